@@ -1,0 +1,1 @@
+"""Design description: particles, materials, design files."""

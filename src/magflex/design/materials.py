@@ -1,0 +1,287 @@
+"""Magnetic and mechanical materials.
+
+Magnetic materials are isotropic and hysteresis-free (the paper's iron powder has a
+loop "tending to zero").  Each gives the magnetization magnitude M(H) for a field
+magnitude H (both A/m); vector form M = M(|H|) H/|H|.
+
+Permeability assumption for the paper's iron powder
+---------------------------------------------------
+The paper's Fig. 3(f) plots the powder's permeability against field but prints no
+numbers.  We assume solid soft iron: initial susceptibility chi0 = 1000 and
+saturation mu0*Ms = 2.15 T (Ms = 1.71 MA/m), joined by the Froehlich-Kennelly law
+``M = chi0*Ms*H/(Ms + chi0*H)``.  For an isolated sphere the result barely depends
+on chi0 once chi0 >> 1 (the moment factor beta = (mu-1)/(mu+2) is 0.997 at
+mu_r = 1001 and 0.970 at mu_r = 101), so the missing curve matters mostly through
+saturation, which only bites at close gaps where the field concentrates.
+Preset names: ``"iron"`` (saturating, as above), ``"iron-linear"`` (mu_r = 1000,
+the paper's "constant permeability well below saturation" assumption).
+"""
+from __future__ import annotations
+
+import csv
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+
+from ..errors import MagflexInputError
+from ..units import MU0, to_si
+from ..validate import fail
+
+
+class MagneticMaterial:
+    """Base class: isotropic, anhysteretic magnetic material."""
+
+    name: str = "material"
+    density: float = 7870.0  # kg/m^3
+    linear: bool = False
+
+    def M(self, H):
+        """Magnetization magnitude (A/m) at field magnitude ``H`` (A/m)."""
+        raise NotImplementedError
+
+    def dM_dH(self, H):
+        """Differential susceptibility dM/dH."""
+        raise NotImplementedError
+
+    def M_integral(self, H):
+        """int_0^H M(h) dh (A^2/m^2): the magnetic part of the co-energy density / mu0."""
+        raise NotImplementedError
+
+    @property
+    def mu_r_initial(self) -> float:
+        return 1.0 + float(self.dM_dH(np.array(0.0)))
+
+    def mu_secant(self, H):
+        """Secant relative permeability 1 + M(H)/H (initial value at H = 0)."""
+        H = np.asarray(H, dtype=float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            chi = np.where(H > 0, self.M(H) / np.where(H > 0, H, 1.0), self.mu_r_initial - 1.0)
+        return 1.0 + chi
+
+    def B(self, H):
+        """Flux density magnitude (T) at field magnitude H (A/m)."""
+        return MU0 * (np.asarray(H, dtype=float) + self.M(H))
+
+
+@dataclass(frozen=True)
+class LinearMaterial(MagneticMaterial):
+    """Constant relative permeability ``mu_r`` (>= 1)."""
+
+    mu_r: float
+    name: str = "linear"
+    density: float = 7870.0
+    linear: bool = field(default=True, init=False)
+
+    def __post_init__(self):
+        if not np.isfinite(self.mu_r) or self.mu_r < 1.0:
+            fail("mu_r", "a finite relative permeability >= 1 (soft magnetic or non-magnetic)",
+                 self.mu_r)
+
+    def M(self, H):
+        return (self.mu_r - 1.0) * np.asarray(H, dtype=float)
+
+    def dM_dH(self, H):
+        return np.full_like(np.asarray(H, dtype=float), self.mu_r - 1.0)
+
+    def M_integral(self, H):
+        return 0.5 * (self.mu_r - 1.0) * np.asarray(H, dtype=float) ** 2
+
+
+@dataclass(frozen=True)
+class FrohlichKennelly(MagneticMaterial):
+    """Saturating law M = chi0*Ms*H/(Ms + chi0*H)."""
+
+    chi0: float
+    Ms: float  # A/m
+    name: str = "frohlich-kennelly"
+    density: float = 7870.0
+
+    def __post_init__(self):
+        if not np.isfinite(self.chi0) or self.chi0 <= 0:
+            fail("chi0", "a positive initial susceptibility", self.chi0)
+        if not np.isfinite(self.Ms) or self.Ms <= 0:
+            fail("Ms", "a positive saturation magnetization in A/m", self.Ms)
+
+    def M(self, H):
+        H = np.asarray(H, dtype=float)
+        return self.chi0 * self.Ms * H / (self.Ms + self.chi0 * H)
+
+    def dM_dH(self, H):
+        H = np.asarray(H, dtype=float)
+        return self.chi0 * self.Ms ** 2 / (self.Ms + self.chi0 * H) ** 2
+
+    def M_integral(self, H):
+        H = np.asarray(H, dtype=float)
+        a = self.Ms / self.chi0
+        return self.Ms * (H - a * np.log1p(H / a))
+
+
+class BHTable(MagneticMaterial):
+    """A measured anhysteretic B-H curve (H in A/m, B in T), interpolated monotonically.
+
+    M(H) = B/mu0 - H is interpolated with a shape-preserving PCHIP spline through
+    (0, 0) and the table points; beyond the last point M stays at its last value
+    (saturated), so B grows with slope mu0.  The table must have increasing H >= 0,
+    increasing B and non-negative, non-decreasing M.
+    """
+
+    def __init__(self, H, B, name: str = "bh-table", density: float = 7870.0):
+        H = np.asarray(H, dtype=float)
+        B = np.asarray(B, dtype=float)
+        if H.ndim != 1 or H.shape != B.shape or H.size < 2:
+            fail("B-H table", "two equal-length 1-D columns H, B with at least 2 rows",
+                 f"H shape {H.shape}, B shape {B.shape}")
+        if not (np.all(np.isfinite(H)) and np.all(np.isfinite(B))):
+            fail("B-H table", "finite numbers", "NaN or inf")
+        if H[0] != 0.0:
+            H = np.concatenate([[0.0], H])
+            B = np.concatenate([[0.0], B])
+        if np.any(np.diff(H) <= 0) or np.any(H < 0):
+            fail("B-H table H column", "strictly increasing and >= 0", H.tolist())
+        M = B / MU0 - H
+        if np.any(np.diff(B) <= 0):
+            fail("B-H table B column", "strictly increasing", B.tolist())
+        if np.any(M < -1e-9 * np.max(np.abs(M))) or np.any(np.diff(M) < -1e-9 * np.max(np.abs(M))):
+            fail("B-H table", "a soft magnetic curve with M = B/mu0 - H >= 0 and non-decreasing",
+                 "a curve with M decreasing somewhere (check units: H in A/m, B in T)")
+        self.H_table, self.B_table = H, B
+        self._M = PchipInterpolator(H, M, extrapolate=False)
+        self._dM = self._M.derivative()
+        self._IM = self._M.antiderivative()
+        self._Hmax, self._Mmax = H[-1], M[-1]
+        self.name, self.density = name, density
+
+    @classmethod
+    def from_csv(cls, path, **kw):
+        """Read a CSV with header columns ``H`` (A/m) and ``B`` (T)."""
+        path = Path(path)
+        if not path.is_file():
+            fail("B-H table path", "an existing CSV file", str(path))
+        with path.open(newline="") as fh:
+            rows = list(csv.DictReader(fh))
+        if not rows or not {"H", "B"} <= set(rows[0]):
+            fail(f"B-H table {path}", "a CSV with header columns H (A/m) and B (T)",
+                 list(rows[0]) if rows else "an empty file")
+        return cls([float(r["H"]) for r in rows], [float(r["B"]) for r in rows], **kw)
+
+    def M(self, H):
+        H = np.asarray(H, dtype=float)
+        return np.where(H >= self._Hmax, self._Mmax, np.nan_to_num(self._M(np.minimum(H, self._Hmax))))
+
+    def dM_dH(self, H):
+        H = np.asarray(H, dtype=float)
+        return np.where(H >= self._Hmax, 0.0, np.nan_to_num(self._dM(np.minimum(H, self._Hmax))))
+
+    def M_integral(self, H):
+        H = np.asarray(H, dtype=float)
+        inner = np.nan_to_num(self._IM(np.minimum(H, self._Hmax)))
+        return inner + np.where(H > self._Hmax, self._Mmax * (H - self._Hmax), 0.0)
+
+    def __repr__(self):
+        return f"BHTable(name={self.name!r}, points={self.H_table.size})"
+
+
+# --- mechanical -------------------------------------------------------------------------
+
+@dataclass(frozen=True)
+class MooneyRivlin:
+    """Two-parameter Mooney-Rivlin matrix, nearly incompressible.
+
+    W = C10 (I1b - 3) + C01 (I2b - 3) + K/2 (J - 1)^2 (the paper's Eq. (11) with its
+    sign typos corrected).  Initial shear modulus G = 2 (C10 + C01) -- the paper
+    prints C10 + C01 = 0.0107 MPa by mistake; the correct value is 0.0214 MPa.
+    """
+
+    C10: float  # Pa
+    C01: float  # Pa
+    nu: float = 0.49
+    density: float = 1030.0  # kg/m^3
+    name: str = "mooney-rivlin"
+
+    def __post_init__(self):
+        if not (np.isfinite(self.C10) and np.isfinite(self.C01)) or self.C10 + self.C01 <= 0:
+            fail("C10 + C01", "positive (initial shear modulus G = 2(C10 + C01) > 0)",
+                 (self.C10, self.C01))
+        if not (0.0 <= self.nu < 0.5):
+            fail("nu (Poisson's ratio)", "in [0, 0.5)", self.nu)
+
+    @property
+    def G(self) -> float:
+        return 2.0 * (self.C10 + self.C01)
+
+    @property
+    def K(self) -> float:
+        return 2.0 * self.G * (1.0 + self.nu) / (3.0 * (1.0 - 2.0 * self.nu))
+
+    def uniaxial_nominal_stress(self, stretch):
+        """Incompressible uniaxial nominal stress P(lambda) = 2(l - l^-2)(C10 + C01/l), Pa."""
+        lam = np.asarray(stretch, dtype=float)
+        return 2.0 * (lam - lam ** -2) * (self.C10 + self.C01 / lam)
+
+
+# --- presets ----------------------------------------------------------------------------
+
+IRON_MS = 2.15 / MU0  # 1.711 MA/m
+
+MAGNETIC_PRESETS = {
+    "iron": lambda: FrohlichKennelly(chi0=1000.0, Ms=IRON_MS, name="iron"),
+    "iron-linear": lambda: LinearMaterial(mu_r=1000.0, name="iron-linear"),
+}
+
+MATRIX_PRESETS = {
+    "silicone": lambda: MooneyRivlin(C10=0.0308e6, C01=-0.0201e6, nu=0.49, density=1030.0,
+                                     name="silicone"),
+}
+
+
+def magnetic_material(spec, name: str = "material") -> MagneticMaterial:
+    """Build a magnetic material from a preset name, a dict or a material object.
+
+    Dict forms: ``{"mu_r": 1000}``, ``{"chi0": 1000, "Ms": "1.71 MA/m"}``,
+    ``{"bh_table": "path.csv"}``, optionally with ``"preset"`` alone.
+    """
+    if isinstance(spec, MagneticMaterial):
+        return spec
+    if isinstance(spec, str):
+        if spec not in MAGNETIC_PRESETS:
+            fail(name, f"a preset name ({', '.join(sorted(MAGNETIC_PRESETS))}) or a table", spec)
+        return MAGNETIC_PRESETS[spec]()
+    if isinstance(spec, dict):
+        keys = set(spec)
+        density = to_si(spec["density"], "density", f"{name}.density") if "density" in spec else 7870.0
+        keys.discard("density")
+        if keys == {"preset"}:
+            return magnetic_material(spec["preset"], name)
+        if keys == {"mu_r"}:
+            return LinearMaterial(mu_r=float(spec["mu_r"]), density=density)
+        if keys == {"chi0", "Ms"}:
+            return FrohlichKennelly(chi0=float(spec["chi0"]),
+                                    Ms=to_si(spec["Ms"], "magnetization", f"{name}.Ms"),
+                                    density=density)
+        if keys == {"bh_table"}:
+            return BHTable.from_csv(spec["bh_table"], density=density)
+        raise MagflexInputError(
+            f"Input {name} must be one of {{mu_r}}, {{chi0, Ms}}, {{bh_table}} or {{preset}} "
+            f"(plus optional density); instead received keys {sorted(spec)}")
+    fail(name, "a preset name, a dict or a MagneticMaterial", spec)
+
+
+def matrix_material(spec, name: str = "matrix.material") -> MooneyRivlin:
+    if isinstance(spec, MooneyRivlin):
+        return spec
+    if isinstance(spec, str):
+        if spec not in MATRIX_PRESETS:
+            fail(name, f"a preset name ({', '.join(sorted(MATRIX_PRESETS))})", spec)
+        return MATRIX_PRESETS[spec]()
+    if isinstance(spec, dict):
+        unknown = set(spec) - {"C10", "C01", "nu", "density"}
+        if unknown:
+            fail(name, "keys among C10, C01, nu, density", sorted(unknown))
+        return MooneyRivlin(C10=to_si(spec["C10"], "pressure", f"{name}.C10"),
+                            C01=to_si(spec["C01"], "pressure", f"{name}.C01"),
+                            nu=float(spec.get("nu", 0.49)),
+                            density=to_si(spec.get("density", 1030.0), "density", f"{name}.density"))
+    fail(name, "a preset name or a dict", spec)

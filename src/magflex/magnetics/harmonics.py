@@ -1,0 +1,320 @@
+"""Spherical-harmonic kernels for the multipole solver (pure functions over arrays).
+
+Conventions
+-----------
+* Orthonormal complex spherical harmonics Y_n^m with the Condon-Shortley phase
+  (``scipy.special.sph_harm_y``).
+* Coefficient arrays have shape ``(..., L+1, 2L+1)``; entry ``[n, m + L]`` is the
+  coefficient of degree n, order m (zero where |m| > n).
+* Around a sphere of radius R the potential is written in units of R:
+  exterior (outgoing) part ``sum a_nm (R/r)^(n+1) Y_nm``, regular (local) part
+  ``sum A_nm (r/R)^n Y_nm``.
+* Rotations: for R = Rz(alpha) Ry(beta) Rz(gamma) (active, zyz),
+  ``Y_n^m(R^-1 x) = sum_m' Y_n^m'(x) D_m'm(R)`` with
+  ``D_m'm = exp(-i m' alpha) d_m'm(beta) exp(-i m gamma)`` and
+  ``d(beta) = exp(-i beta J_y)``.  ``d`` is applied as ``V exp(-i beta Lambda) V^H``
+  with ``J_y = V Lambda V^H`` diagonalised once per degree: O(n^2) per degree and
+  vector, stable to high degree because J_y's eigenvalues are the integers -n..n.
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+from scipy.special import gammaln
+
+MAX_DEGREE = 400  # translation factors reach ~1e240 at 800!/(400!)^2: float64 limit
+
+
+# ---------------------------------------------------------------------------------------
+# degree-1 coefficients <-> Cartesian vectors
+# ---------------------------------------------------------------------------------------
+_S = math.sqrt(4.0 * math.pi / 3.0)
+
+
+def l1_from_vector(v):
+    """Coefficients (m = -1, 0, 1) of the function ``v . r_hat`` in Y_1^m; v shape (..., 3)."""
+    v = np.asarray(v)
+    c = np.empty(v.shape[:-1] + (3,), dtype=complex)
+    c[..., 0] = _S * (v[..., 0] + 1j * v[..., 1]) / math.sqrt(2.0)
+    c[..., 1] = _S * v[..., 2]
+    c[..., 2] = _S * (-v[..., 0] + 1j * v[..., 1]) / math.sqrt(2.0)
+    return c
+
+
+def vector_from_l1(c):
+    """Inverse of :func:`l1_from_vector` (real part of the result is returned)."""
+    c = np.asarray(c)
+    v = np.empty(c.shape[:-1] + (3,))
+    v[..., 0] = np.real((c[..., 0] - c[..., 2]) / math.sqrt(2.0)) / _S
+    v[..., 1] = np.real((c[..., 0] + c[..., 2]) / (1j * math.sqrt(2.0))) / _S
+    v[..., 2] = np.real(c[..., 1]) / _S
+    return v
+
+
+# ---------------------------------------------------------------------------------------
+# projection of functions on the unit sphere
+# ---------------------------------------------------------------------------------------
+@lru_cache(maxsize=32)
+def sphere_quadrature(L: int):
+    """Gauss-Legendre x trapezoid grid exact for spherical polynomials of degree <= 2L+1.
+
+    Returns (points (Q, 3), weights (Q,), theta (Q,), phi (Q,)).
+    """
+    nt = L + 1
+    nphi = 2 * L + 2
+    x, w = np.polynomial.legendre.leggauss(nt)
+    theta = np.arccos(x)
+    phi = 2 * np.pi * np.arange(nphi) / nphi
+    T, P = np.meshgrid(theta, phi, indexing="ij")
+    W = np.repeat(w[:, None], nphi, axis=1) * (2 * np.pi / nphi)
+    pts = np.stack([np.sin(T) * np.cos(P), np.sin(T) * np.sin(P), np.cos(T)], -1).reshape(-1, 3)
+    return pts, W.ravel(), T.ravel(), P.ravel()
+
+
+@lru_cache(maxsize=32)
+def _ylm_table(L: int):
+    """Y_n^m at the quadrature nodes of :func:`sphere_quadrature`: (Q, L+1, 2L+1)."""
+    from scipy.special import sph_harm_y
+
+    _, _, T, P = sphere_quadrature(L)
+    Y = np.zeros((T.size, L + 1, 2 * L + 1), dtype=complex)
+    for n in range(L + 1):
+        for m in range(-n, n + 1):
+            Y[:, n, m + L] = sph_harm_y(n, m, T, P)
+    return Y
+
+
+def project(values, L: int):
+    """Coefficients up to degree L of a function sampled at ``sphere_quadrature(L)`` nodes.
+
+    ``values`` shape (Q,) or (Q, K); exact for band-limited functions of degree <= L+1.
+    """
+    _, W, _, _ = sphere_quadrature(L)
+    Y = _ylm_table(L)
+    return np.einsum("q...,qnm->...nm", values * (W if np.ndim(values) == 1 else W[:, None]),
+                     Y.conj())
+
+
+def evaluate(coeffs, L: int):
+    """Values at the quadrature nodes of sum c_nm Y_nm; coeffs (..., L+1, 2L+1) -> (..., Q)."""
+    return np.einsum("...nm,qnm->...q", coeffs, _ylm_table(L))
+
+
+# ---------------------------------------------------------------------------------------
+# rotations
+# ---------------------------------------------------------------------------------------
+@lru_cache(maxsize=None)
+def jy_eigen(n: int):
+    """Eigen-decomposition J_y = V diag(lam) V^H in the basis m = -n..n."""
+    m = np.arange(-n, n)  # J+ |m> = sqrt(n(n+1) - m(m+1)) |m+1>
+    jp = np.sqrt(n * (n + 1) - m * (m + 1.0))
+    J = np.zeros((2 * n + 1, 2 * n + 1), dtype=complex)
+    J[np.arange(1, 2 * n + 1), np.arange(0, 2 * n)] = jp / 2j   # <m+1|Jy|m>
+    J[np.arange(0, 2 * n), np.arange(1, 2 * n + 1)] = -jp / 2j  # <m-1|Jy|m>
+    lam, V = np.linalg.eigh(J)
+    return np.rint(lam), V
+
+
+def rotate(c, alpha, beta, gamma):
+    """Apply D(Rz(alpha) Ry(beta) Rz(gamma)) to coefficient arrays.
+
+    ``c`` shape (P, L+1, 2L+1); angles scalars or arrays of shape (P,).  Returns the
+    coefficients of the rotated function f(R^-1 x) where f has coefficients c.
+    """
+    c = np.asarray(c, dtype=complex)
+    P, L1, M = c.shape
+    L = L1 - 1
+    alpha, beta, gamma = (np.broadcast_to(np.asarray(a, dtype=float), (P,)) for a in (alpha, beta, gamma))
+    ms = np.arange(-L, L + 1)
+    out = np.zeros_like(c)
+    pg = np.exp(-1j * np.outer(gamma, ms))  # (P, 2L+1)
+    pa = np.exp(-1j * np.outer(alpha, ms))
+    x = c * pg[:, None, :]
+    for n in range(L1):
+        sl = slice(L - n, L + n + 1)
+        lam, V = jy_eigen(n)
+        y = x[:, n, sl] @ V.conj()            # V^H x  (row-vector form)
+        y *= np.exp(-1j * np.outer(beta, lam))
+        out[:, n, sl] = y @ V.T                # V y
+    return out * pa[:, None, :]
+
+
+def rotation_to(u):
+    """Euler angles (alpha, beta) of the rotation Rz(alpha) Ry(beta) taking z-hat to u (P, 3)."""
+    u = np.asarray(u, dtype=float)
+    beta = np.arccos(np.clip(u[..., 2] / np.linalg.norm(u, axis=-1), -1.0, 1.0))
+    alpha = np.arctan2(u[..., 1], u[..., 0])
+    return alpha, beta
+
+
+# ---------------------------------------------------------------------------------------
+# axial translation (outgoing about a source -> regular about a target at +d z-hat)
+# ---------------------------------------------------------------------------------------
+@lru_cache(maxsize=16)
+def axial_factors(L: int):
+    """F[mm] (L+1-mm, L+1-mm) for mm = 0..L, degrees k, n = mm..L.
+
+    For a source at the origin and target at +d z-hat, radii Rs, Rt (scaled units):
+    ``A_t[k, m] = sum_n F[|m|][k, n] (Rt/d)^k (Rs/d)^(n+1) a_s[n, m]``.
+    Derived from P_n^m(cos th_A)/r_A^(n+1) = sum_k (-1)^(k+m) (n+k)!/((n-m)!(k+m)!)
+    r_B^k P_k^m(cos th_B)/d^(n+k+1) (m >= 0, no Condon-Shortley phase; checked
+    numerically in the tests -- the form with (n+k)!/((n+m)!(k-m)!) found in
+    some notes is right only for m = 0), changed to the orthonormal basis, where the
+    phase of order m cancels and the normalisations leave sqrt(N_n^2/N_k^2).
+    """
+    if L > MAX_DEGREE:
+        raise ValueError(f"degree {L} exceeds the supported maximum {MAX_DEGREE}")
+    out = []
+    for mm in range(L + 1):
+        deg = np.arange(mm, L + 1)
+        k = deg[:, None]
+        n = deg[None, :]
+        logN2 = lambda q: np.log((2 * q + 1) / (4 * np.pi)) + gammaln(q - mm + 1) - gammaln(q + mm + 1)
+        logF = (0.5 * (logN2(n) - logN2(k)) + gammaln(n + k + 1) - gammaln(n - mm + 1)
+                - gammaln(k + mm + 1))
+        sign = np.where((k + mm) % 2 == 0, 1.0, -1.0)
+        out.append(sign * np.exp(logF))
+    return tuple(out)
+
+
+def translate_axial(c, d, Rs, Rt, flip=None):
+    """Translate outgoing coefficients c (P, L+1, 2L+1) along +z by distances d (P,).
+
+    ``flip`` (P,) bool: translate along -z instead (factor (-1)^(n+k)).
+    Returns regular coefficients about the targets, shape like c.
+    """
+    P, L1, M = c.shape
+    L = L1 - 1
+    F = axial_factors(L)
+    deg = np.arange(L1)
+    s_out = (np.asarray(Rs, float)[:, None] / np.asarray(d, float)[:, None]) ** (deg + 1)  # (P, L+1)
+    s_in = (np.asarray(Rt, float)[:, None] / np.asarray(d, float)[:, None]) ** deg
+    if flip is not None:
+        sgn = np.where(np.asarray(flip)[:, None], (-1.0) ** deg, 1.0)
+        s_out = s_out * sgn
+        s_in = s_in * sgn
+    x = c * s_out[:, :, None]
+    out = np.zeros_like(c)
+    for mm in range(L1):
+        cols = [L + mm] if mm == 0 else [L - mm, L + mm]
+        blk = x[:, mm:, cols]                         # (P, L+1-mm, ncol)
+        out[:, mm:, cols] = np.einsum("kn,pnc->pkc", F[mm], blk)
+    return out * s_in[:, :, None]
+
+
+# ---------------------------------------------------------------------------------------
+# forces and torques from (a, A) pairs
+# ---------------------------------------------------------------------------------------
+def fz_coefficient(L: int):
+    """c[n, m] = sqrt((2n+1)/(2n-1) (n^2 - m^2)) for n = 1..L (0 elsewhere)."""
+    n = np.arange(L + 1)[:, None].astype(float)
+    m = np.arange(-L, L + 1)[None, :].astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        c = np.sqrt(np.where(n >= 1, (2 * n + 1) / (2 * n - 1), 0.0) * np.clip(n ** 2 - m ** 2, 0, None))
+    return np.nan_to_num(c)
+
+
+def force_z(a, A):
+    """Dimensionless F_z = -sum (2k+1) c_{k+1,m} Re(A_{k+1,m} conj(a_{k,m})) (times mu0 H^2 R^2)."""
+    L = a.shape[-2] - 1
+    c = fz_coefficient(L)
+    k = np.arange(L)[:, None]
+    term = (2 * k + 1) * c[1:, :] * np.real(A[..., 1:, :] * np.conj(a[..., :-1, :]))
+    return -term.sum(axis=(-2, -1))
+
+
+def torque_z(a, A):
+    """Dimensionless T_z = -sum (2n+1) Re(i m A_nm conj(a_nm)) (times mu0 H^2 R^3)."""
+    L = a.shape[-2] - 1
+    n = np.arange(L + 1)[:, None]
+    m = np.arange(-L, L + 1)[None, :]
+    return -((2 * n + 1) * np.real(1j * m * A * np.conj(a))).sum(axis=(-2, -1))
+
+
+def interaction_sum(a, A):
+    """sum (2n+1) Re(A_nm conj(a_nm)): the interaction energy / (mu0 H^2 R^3)."""
+    L = a.shape[-2] - 1
+    n = np.arange(L + 1)[:, None]
+    return ((2 * n + 1) * np.real(A * np.conj(a))).sum(axis=(-2, -1))
+
+
+def _shift(c, dm):
+    """c[..., n, m] -> c[..., n, m + dm] (zero-filled), for order ladders."""
+    out = np.zeros_like(c)
+    if dm > 0:
+        out[..., :-dm] = c[..., dm:]
+    else:
+        out[..., -dm:] = c[..., :dm]
+    return out
+
+
+def forces_and_torques(a, A):
+    """Cartesian force (P, 3) and torque about each centre (P, 3), dimensionless
+    (times mu0 H^2 R^2 and mu0 H^2 R^3).
+
+    U(shift) = sum (2n+1) A_nm(shift) conj(a_nm) is the interaction energy of the frozen
+    magnetization with the external field; F = -dU/dx, T = -dU/d(angle).  Ladders used:
+    d+(r^n Y_nm) = p r^(n-1) Y_(n-1,m+1), d-(r^n Y_nm) = q r^(n-1) Y_(n-1,m-1) with
+    d+- = d/dx +- i d/dy, p = f sqrt((n-m)(n-m-1)), q = -f sqrt((n+m)(n+m-1)),
+    f = sqrt((2n+1)/(2n-1)); and L+- Y_nm = sqrt(n(n+1) - m(m+-1)) Y_(n,m+-1).
+    ``A`` may have a higher degree than ``a`` (the force needs A to degree L+1).
+    """
+    LA, La = A.shape[-2] - 1, a.shape[-2] - 1
+    if La < LA:
+        ap = np.zeros_like(A)
+        ap[..., :La + 1, LA - La:LA + La + 1] = a
+        a = ap
+    L = LA
+    n = np.arange(L + 1)[:, None].astype(float)
+    m = np.arange(-L, L + 1)[None, :].astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.nan_to_num(np.sqrt(np.where(n >= 1, (2 * n + 1) / (2 * n - 1), 0.0)))
+    p = f * np.sqrt(np.clip((n - m) * (n - m - 1), 0, None))
+    q = -f * np.sqrt(np.clip((n + m) * (n + m - 1), 0, None))
+    c = fz_coefficient(L)
+    # conj(a) at degree n-1 aligned with A at degree n
+    ac = np.zeros_like(a)
+    ac[..., 1:, :] = np.conj(a[..., :-1, :])
+    w = (2 * n - 1)
+    Sp = (w * p * A * _shift(ac, +1)).sum(axis=(-2, -1))   # pairs (n, m) with (n-1, m+1)
+    Sm = (w * q * A * _shift(ac, -1)).sum(axis=(-2, -1))
+    Sz = (w * c * A * ac).sum(axis=(-2, -1))
+    F = np.empty(a.shape[:-2] + (3,))
+    F[..., 0] = -np.real(Sp + Sm) / 2
+    F[..., 1] = -np.real((Sp - Sm) / 2j)
+    F[..., 2] = -np.real(Sz)
+    lp = np.sqrt(np.clip(n * (n + 1) - m * (m + 1), 0, None))
+    lm = np.sqrt(np.clip(n * (n + 1) - m * (m - 1), 0, None))
+    a_c = np.conj(a)
+    Tp = ((2 * n + 1) * lp * A * _shift(a_c, +1)).sum(axis=(-2, -1))
+    Tm = ((2 * n + 1) * lm * A * _shift(a_c, -1)).sum(axis=(-2, -1))
+    Tz = ((2 * n + 1) * m * A * a_c).sum(axis=(-2, -1))
+    T = np.empty_like(F)
+    T[..., 0] = -np.real(1j * (Tp + Tm) / 2)
+    T[..., 1] = -np.real((Tp - Tm) / 2)
+    T[..., 2] = -np.real(1j * Tz)
+    return F, T
+
+
+_TO_X = (0.0, -np.pi / 2, 0.0)          # D(Ry(pi/2))^H : frame with z' = x
+_TO_Y = (0.0, -np.pi / 2, -np.pi / 2)   # D(Rz(pi/2) Ry(pi/2))^H : frame with z' = y
+
+
+def forces_and_torques_by_rotation(a, A):
+    """Same as :func:`forces_and_torques` via rotated z-formulas (independent check)."""
+    LA, La = A.shape[-2] - 1, a.shape[-2] - 1
+    if La < LA:
+        ap = np.zeros_like(A)
+        ap[..., :La + 1, LA - La:LA + La + 1] = a
+        a = ap
+    F = np.empty(a.shape[:-2] + (3,))
+    T = np.empty_like(F)
+    F[..., 2] = force_z(a, A)
+    T[..., 2] = torque_z(a, A)
+    for axis, ang in ((0, _TO_X), (1, _TO_Y)):
+        ar, Ar = rotate(a, *ang), rotate(A, *ang)
+        F[..., axis] = force_z(ar, Ar)
+        T[..., axis] = torque_z(ar, Ar)
+    return F, T

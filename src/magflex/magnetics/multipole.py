@@ -1,0 +1,341 @@
+"""Exact multipole solution for N permeable spheres in an applied field.
+
+Each sphere i carries an outgoing expansion a_i (degree 1..L) and sees a regular
+(local) field A_i = A0_i + sum_j T_ij a_j, where A0_i is the applied field about its
+centre (degree <= 2: value and gradient) and T_ij re-expands sphere j's outgoing
+field about sphere i (rotate so the pair axis is z, translate axially, rotate back).
+A sphere of relative permeability mu answers with a_n = B_n A_n,
+B_n = -n (mu - 1)/(n mu + n + 1) (all orders m), so the unknowns solve
+``(I - B T) a = B A0``.
+
+* Collinear arrangements (every case of the paper's Figs. 9-12) are solved in a frame
+  with the line along z, where orders m decouple: a small dense real system per m.
+* General 3D arrangements use GMRES on the full pair operator.
+* The degree L is raised until the forces change by less than ``rtol`` (relative to
+  the largest force) between two degrees; the last change is reported as the error
+  estimate.  Convergence is geometric, so the estimate is conservative.
+* Saturating materials: each sphere gets a uniform secant permeability evaluated at
+  its mean interior field, iterated to a fixed point.  This is an approximation: it
+  ignores the local saturation of the poles at close gaps (compare method="fem").
+
+Forces: F_z = -mu0 H^2 R^2 sum_k (2k+1) c_{k+1,m} Re(A_{k+1,m} conj(a_{k,m})) with
+c_{n,m} = sqrt((2n+1)(n^2-m^2)/(2n-1)), and x, y by rotating the frame.  It is the
+force on the sphere's (frozen) magnetization in the field of everything else.
+"""
+from __future__ import annotations
+
+import time
+
+import numpy as np
+from scipy.sparse.linalg import LinearOperator, gmres
+
+from ..units import MU0
+from . import harmonics as hm
+from .result import MagneticResult, assembly_torque
+
+
+# ---------------------------------------------------------------------------------------
+# pieces
+# ---------------------------------------------------------------------------------------
+def response(mu: np.ndarray, L: int) -> np.ndarray:
+    """B[i, n] = -n (mu_i - 1)/(n mu_i + n + 1), shape (N, L+1); B[:, 0] = 0."""
+    n = np.arange(L + 1)[None, :].astype(float)
+    mu = np.asarray(mu, dtype=float)[:, None]
+    return -n * (mu - 1.0) / (n * mu + n + 1.0)
+
+
+def applied_coefficients(H, G, R, Hs, L):
+    """Local coefficients (N, L+1, 2L+1) of the applied potential about each centre.
+
+    phi = -H.r - r.G r/2 (G = grad H, symmetric traceless), in units Hs*R with r in R.
+    """
+    N = H.shape[0]
+    A0 = np.zeros((N, L + 1, 2 * L + 1), dtype=complex)
+    A0[:, 1, L - 1:L + 2] = hm.l1_from_vector(-H / Hs)
+    if np.any(G) and L >= 2:
+        Lq = 2
+        pts, _, _, _ = hm.sphere_quadrature(Lq)
+        # quadratic part on the unit sphere: -1/2 (R/Hs) p.G p
+        vals = -0.5 * np.einsum("qi,nij,qj->qn", pts, G, pts) * (R / Hs)[None, :]
+        c = hm.project(vals, Lq)  # (N, 3, 5)
+        A0[:, 2, L - 2:L + 3] = c[:, 2, :]
+    return A0
+
+
+def _pad(c, L):
+    """Zero-pad / truncate coefficient arrays to degree L."""
+    N, L1, M = c.shape
+    Lc = L1 - 1
+    out = np.zeros((N, L + 1, 2 * L + 1), dtype=complex)
+    k = min(L, Lc)
+    out[:, :k + 1, L - k:L + k + 1] = c[:, :k + 1, Lc - k:Lc + k + 1]
+    return out
+
+
+def _collinear_axis(pos):
+    """Unit axis if all centres lie on one line (to 1e-12 of the extent), else None."""
+    if pos.shape[0] == 1:
+        return np.array([0.0, 0.0, 1.0])
+    X = pos - pos.mean(axis=0)
+    U, s, Vt = np.linalg.svd(X, full_matrices=False)
+    if s[0] == 0:
+        return np.array([0.0, 0.0, 1.0])
+    if len(s) > 1 and s[1] > 1e-12 * s[0]:
+        return None
+    return Vt[0]
+
+
+class _Geometry:
+    """Pair data for the general operator: target i, source j, distance, Euler angles."""
+
+    def __init__(self, pos, R):
+        N = pos.shape[0]
+        ii, jj = np.nonzero(~np.eye(N, dtype=bool))
+        u = pos[ii] - pos[jj]
+        self.ii, self.jj = ii, jj
+        self.d = np.linalg.norm(u, axis=1)
+        self.alpha, self.beta = hm.rotation_to(u)
+        self.Rt, self.Rs = R[ii], R[jj]
+        self.N = N
+
+    def interact(self, a, Lout):
+        """sum_j T_ij a_j for every i, to degree Lout (>= degree of a)."""
+        if self.N == 1:
+            return np.zeros((1, Lout + 1, 2 * Lout + 1), dtype=complex)
+        c = _pad(a[self.jj], Lout)
+        c = hm.rotate(c, 0.0, -self.beta, -self.alpha)
+        c = hm.translate_axial(c, self.d, self.Rs, self.Rt)
+        c = hm.rotate(c, self.alpha, self.beta, 0.0)
+        out = np.zeros((self.N, Lout + 1, 2 * Lout + 1), dtype=complex)
+        np.add.at(out, self.ii, c)
+        return out
+
+
+def _mask(L):
+    n = np.arange(L + 1)[:, None]
+    m = np.arange(-L, L + 1)[None, :]
+    return (np.abs(m) <= n) & (n >= 1)
+
+
+def _solve_general(geom, B, A0, L, tol, x0=None):
+    N = A0.shape[0]
+    mask = _mask(L)
+    nd = int(mask.sum())
+
+    def unpack(v):
+        a = np.zeros((N, L + 1, 2 * L + 1), dtype=complex)
+        a[:, mask] = v.reshape(N, nd)
+        return a
+
+    def matvec(v):
+        a = unpack(v)
+        y = a - B[:, :, None] * geom.interact(a, L)
+        return y[:, mask].ravel()
+
+    rhs = (B[:, :, None] * A0)[:, mask].ravel()
+    op = LinearOperator((N * nd, N * nd), matvec=matvec, dtype=complex)
+    it = [0]
+
+    def cb(_):
+        it[0] += 1
+
+    x, info = gmres(op, rhs, x0=None if x0 is None else _pad(x0, L)[:, mask].ravel(),
+                    rtol=tol, atol=0.0, restart=min(200, N * nd), maxiter=50,
+                    callback=cb, callback_type="pr_norm")
+    res = np.linalg.norm(matvec(x) - rhs) / max(np.linalg.norm(rhs), 1e-300)
+    return unpack(x), res, it[0], info == 0
+
+
+def _solve_collinear(t, R, B, A0, L):
+    """Orders decouple on a line along z: dense real solve per |m| present in A0."""
+    N = t.size
+    a = np.zeros((N, L + 1, 2 * L + 1), dtype=complex)
+    F = hm.axial_factors(L)
+    ii, jj = np.nonzero(~np.eye(N, dtype=bool))
+    d = np.abs(t[ii] - t[jj])
+    flip = t[ii] < t[jj]
+    res_max = 0.0
+    for mm in range(0, min(L, 2) + 1):
+        cols = [L] if mm == 0 else [L - mm, L + mm]
+        if not np.any(A0[:, :, cols]):
+            continue
+        lo = max(mm, 1)
+        deg = np.arange(lo, L + 1)
+        nd = deg.size
+        Fm = F[mm][lo - mm:, lo - mm:]  # rows k, cols n, degrees lo..L
+        M = np.eye(N * nd)
+        for p in range(ii.size):
+            i, j = ii[p], jj[p]
+            T = Fm * (R[i] / d[p]) ** deg[:, None] * (R[j] / d[p]) ** (deg[None, :] + 1)
+            if flip[p]:
+                T = T * (-1.0) ** (deg[:, None] + deg[None, :])
+            M[i * nd:(i + 1) * nd, j * nd:(j + 1) * nd] -= B[i, deg][:, None] * T
+        rhs = (B[:, deg, None] * A0[:, deg][:, :, cols]).reshape(N * nd, len(cols))
+        sol = np.linalg.solve(M, np.concatenate([rhs.real, rhs.imag], axis=1))
+        x = sol[:, :len(cols)] + 1j * sol[:, len(cols):]
+        res = np.linalg.norm(M @ x - rhs) / max(np.linalg.norm(rhs), 1e-300)
+        res_max = max(res_max, res)
+        a[:, lo:, cols] = x.reshape(N, nd, len(cols))
+    return a, res_max
+
+
+def _local_total(a, A0, t, R, L1):
+    """A = A0 + sum_j T_ij a_j on a z-line, to degree L1 (for forces)."""
+    N = a.shape[0]
+    A = _pad(A0, L1)
+    if N == 1:
+        return A
+    ii, jj = np.nonzero(~np.eye(N, dtype=bool))
+    d = np.abs(t[ii] - t[jj])
+    c = hm.translate_axial(_pad(a[jj], L1), d, R[jj], R[ii], flip=t[ii] < t[jj])
+    np.add.at(A, ii, c)
+    return A
+
+
+def initial_degree(pos, R, mu_max, rtol):
+    """Degree to start the adaptive loop from the closest pair's bispherical parameter.
+
+    For spheres at centre distance d the re-expansion error falls like exp(-xi n),
+    cosh xi = d/(Ri + Rj) (Kelvin images); high permeability slows the decay, so we
+    start at the estimate for the requested tolerance and let the loop verify.
+    """
+    N = pos.shape[0]
+    if N == 1:
+        return 2
+    ii, jj = np.triu_indices(N, 1)
+    s = np.linalg.norm(pos[ii] - pos[jj], axis=1) / (R[ii] + R[jj])
+    xi = np.arccosh(max(float(s.min()), 1.0 + 1e-12))
+    L = int(np.ceil(0.5 * np.log(1.0 / rtol) / max(xi, 1e-3)))
+    return int(np.clip(L, 4, 120))
+
+
+# ---------------------------------------------------------------------------------------
+# entry point
+# ---------------------------------------------------------------------------------------
+def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
+          max_degree: int = 200, saturation_tol: float = 1e-6, max_saturation_iter: int = 100):
+    """Multipole solution; see the module docstring.  Returns a :class:`MagneticResult`.
+
+    ``degree`` fixes L (no adaptivity).  ``rtol`` is the target relative change of the
+    forces between successive degrees.
+    """
+    t0 = time.perf_counter()
+    pos, R = particles.positions, particles.radii
+    N = pos.shape[0]
+    H = field.H(pos)
+    G = field.grad_H(pos)
+    Hs = float(np.max(np.linalg.norm(H, axis=1)))
+    if Hs == 0.0:
+        Hs = float(np.max(np.abs(G)) * R.max()) if np.any(G) else 0.0
+    if Hs == 0.0:  # no field: nothing is magnetized
+        z = np.zeros((N, 3))
+        return MagneticResult("multipole", z, z.copy(), z.copy(), np.zeros(3), particles.centroid,
+                              0.0, True, "zero applied field", degree=0)
+    mats = particles.materials
+    linear = all(m.linear for m in mats)
+    mu0_guess = np.array([m.mu_r_initial if m.linear else
+                          float(m.mu_secant(3.0 * np.linalg.norm(H[i]) / (m.mu_r_initial + 2.0)))
+                          for i, m in enumerate(mats)])
+
+    axis = _collinear_axis(pos)
+    if axis is not None:
+        al, be = hm.rotation_to(axis[None, :])
+        Rm = _rotmat(float(al[0]), float(be[0]))  # frame z -> axis
+        pos_f = (pos - pos.mean(axis=0)) @ Rm       # coordinates in the frame (rows: x' = R^T x)
+        t = pos_f[:, 2]
+        Hf = H @ Rm
+        Gf = np.einsum("ai,nab,bj->nij", Rm, G, Rm)
+    else:
+        Rm = np.eye(3)
+        Hf, Gf = H, G
+        geom = _Geometry(pos, R)
+
+    def solve_at(L, mu, a_prev=None):
+        A0 = applied_coefficients(Hf, Gf, R, Hs, L)
+        B = response(mu, L)
+        if axis is not None:
+            a, res = _solve_collinear(t, R, B, A0, L)
+            A = _local_total(a, A0, t, R, L + 1)
+            return a, A, res, 1, True
+        a, res, its, ok = _solve_general(geom, B, A0, L, tol=min(1e-10, rtol * 1e-3), x0=a_prev)
+        A = _pad(A0, L + 1) + geom.interact(a, L + 1)
+        return a, A, res, its, ok
+
+    def solve_mu(L, mu, a_prev=None):
+        """Linear solve, or the effective-permeability fixed point for saturating spheres."""
+        its_sat = 0
+        while True:
+            a, A, res, its, ok = solve_at(L, mu, a_prev)
+            if linear:
+                return a, A, res, its, ok, mu, 0, True
+            Hin = np.linalg.norm(hm.vector_from_l1(A[:, 1, (L + 1) - 1:(L + 1) + 2]
+                                                   + a[:, 1, L - 1:L + 2]), axis=1) * Hs
+            mu_new = np.array([m.mu_secant(h) if not m.linear else m.mu_r_initial
+                               for m, h in zip(mats, Hin)], dtype=float)
+            its_sat += 1
+            change = float(np.max(np.abs(mu_new - mu) / mu))
+            mu = mu_new
+            if change < saturation_tol:
+                return a, A, res, its, ok, mu, its_sat, True
+            if its_sat >= max_saturation_iter:
+                return a, A, res, its, ok, mu, its_sat, False
+            a_prev = a
+
+    def observables(a, A):
+        f, tq = hm.forces_and_torques(a, A)
+        F = MU0 * Hs ** 2 * R[:, None] ** 2 * f
+        T = MU0 * Hs ** 2 * R[:, None] ** 3 * tq
+        m = 4 * np.pi * Hs * R[:, None] ** 3 * hm.vector_from_l1(a[:, 1, a.shape[1] - 2:a.shape[1] + 1])
+        return F @ Rm.T, T @ Rm.T, m @ Rm.T
+
+    mu = mu0_guess
+    L = int(degree) if degree is not None else initial_degree(pos, R, mu.max(), rtol)
+    history = []
+    prev = None
+    a_prev = None
+    converged, err, message = False, None, ""
+    total_its = 0
+    while True:
+        a, A, res, its, ok, mu, its_sat, sat_ok = solve_mu(L, mu, a_prev)
+        total_its += its
+        F, T, m = observables(a, A)
+        if prev is not None:
+            scale = max(np.max(np.linalg.norm(F, axis=1)), 1e-300)
+            err = float(np.max(np.linalg.norm(F - prev[0], axis=1)) / scale)
+            if np.max(np.linalg.norm(F, axis=1)) == 0:  # symmetric: forces vanish, use moments
+                err = float(np.max(np.linalg.norm(m - prev[2], axis=1)) / np.max(np.linalg.norm(m, axis=1)))
+        history.append((L, err))
+        if degree is not None:
+            converged = ok and sat_ok
+            message = "fixed degree (no error estimate)" if converged else "linear solve did not converge"
+            break
+        if err is not None and err < rtol:
+            converged = ok and sat_ok
+            message = (f"converged: force change {err:.2e} < rtol {rtol:g} at degree {L}"
+                       if converged else "degree converged but the linear or saturation iteration did not")
+            break
+        if L >= max_degree:
+            message = (f"not converged: degree limit {max_degree} reached with force change "
+                       f"{err:.2e} > rtol {rtol:g}; the gap is too small for this tolerance")
+            break
+        prev = (F, T, m)
+        a_prev = a
+        L = min(max_degree, max(L + 2, int(np.ceil(L * 1.3))))
+
+    sphere_T = T
+    torque, c = assembly_torque(pos, F, sphere_T)
+    A0 = applied_coefficients(Hf, Gf, R, Hs, L)
+    W = -0.5 * MU0 * Hs ** 2 * float(np.sum(R ** 3 * hm.interaction_sum(a, A0)))
+    info = {"collinear": axis is not None, "degree_history": history,
+            "mu_effective": mu.tolist(), "saturation_iterations": its_sat,
+            "time_s": time.perf_counter() - t0}
+    return MagneticResult("multipole", m, F, sphere_T, torque, c, W, converged, message,
+                          degree=L, residual=float(res), error_estimate=err,
+                          iterations=total_its, info=info)
+
+
+def _rotmat(alpha, beta):
+    ca, sa, cb, sb = np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta)
+    Rz = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1.0]])
+    Ry = np.array([[cb, 0, sb], [0, 1.0, 0], [-sb, 0, cb]])
+    return Rz @ Ry

@@ -1,0 +1,74 @@
+"""The one result object every magnetic solver returns."""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+
+@dataclass
+class MagneticResult:
+    """Induced moments, forces and torques on N particles, with convergence info.
+
+    Attributes (SI units)
+    ---------------------
+    method : "multipole" | "dipole" | "fem"
+    moments : (N, 3) induced magnetic moments, A*m^2
+    forces : (N, 3) force on each particle, N
+    sphere_torques : (N, 3) torque on each particle about its own centre, N*m
+    torque : (3,) torque of the whole assembly about ``center``, N*m
+        (sum of r_i x F_i plus the sphere torques)
+    center : (3,) point the assembly torque is taken about (the centroid), m
+    coenergy : magnetic co-energy W' (J) relative to the field without particles;
+        at fixed applied field the force on particle i is +dW'/dx_i
+    converged : whether the solver met its tolerance
+    message : human-readable status
+    degree : multipole degree used (None for other methods)
+    residual : final relative residual of the linear / nonlinear solve
+    error_estimate : estimated relative error of the forces (None if unknown)
+    iterations : iterations of the outer (linear or nonlinear) solve
+    info : method-specific extras (timings, mesh size, effective permeabilities, ...)
+    """
+
+    method: str
+    moments: np.ndarray
+    forces: np.ndarray
+    sphere_torques: np.ndarray
+    torque: np.ndarray
+    center: np.ndarray
+    coenergy: float
+    converged: bool
+    message: str = ""
+    degree: int | None = None
+    residual: float = 0.0
+    error_estimate: float | None = None
+    iterations: int = 0
+    info: dict = field(default_factory=dict)
+
+    UNITS = {"moments": "A*m^2", "forces": "N", "sphere_torques": "N*m", "torque": "N*m",
+             "center": "m", "coenergy": "J"}
+
+    def to_dict(self) -> dict:
+        """JSON-ready dict; array values are nested lists, units under ``units``."""
+        out = {}
+        for k in ("method", "converged", "message", "degree", "residual", "error_estimate",
+                  "iterations"):
+            v = getattr(self, k)
+            out[k] = v.item() if isinstance(v, np.generic) else v
+        for k in ("moments", "forces", "sphere_torques", "torque", "center"):
+            out[k] = np.asarray(getattr(self, k)).tolist()
+        out["coenergy"] = float(self.coenergy)
+        out["units"] = dict(self.UNITS)
+        out["info"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
+                       for k, v in self.info.items() if _jsonable(v)}
+        return out
+
+
+def _jsonable(v):
+    return isinstance(v, (int, float, str, bool, list, tuple, dict, np.ndarray, type(None)))
+
+
+def assembly_torque(positions, forces, sphere_torques, center=None):
+    """Total torque about ``center`` (default: centroid)."""
+    c = positions.mean(axis=0) if center is None else np.asarray(center, float)
+    return np.cross(positions - c, forces).sum(axis=0) + sphere_torques.sum(axis=0), c

@@ -1,0 +1,88 @@
+"""Units at the boundary: every user-facing quantity may be a number (SI) or a
+string/pint quantity with units.  Inside magflex everything is SI floats.
+
+>>> to_si("100 mT", "magnetic_flux_density")
+0.1
+>>> to_si("180 um", "length")
+0.00018
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+import pint
+
+from .errors import MagflexInputError
+
+MU0 = 4e-7 * math.pi  # vacuum permeability, H/m (the paper's value; SI 2019 differs by 1e-10)
+
+ureg = pint.UnitRegistry()
+Q_ = ureg.Quantity
+
+#: dimension name -> (pint dimensionality string, SI unit used internally)
+DIMENSIONS = {
+    "length": ("[length]", "m"),
+    "magnetic_flux_density": ("[mass] / [current] / [time] ** 2", "T"),
+    "magnetic_field_strength": ("[current] / [length]", "A/m"),
+    "magnetization": ("[current] / [length]", "A/m"),
+    "pressure": ("[mass] / [length] / [time] ** 2", "Pa"),
+    "density": ("[mass] / [length] ** 3", "kg/m^3"),
+    "field_gradient": ("[mass] / [current] / [time] ** 2 / [length]", "T/m"),
+    "force": ("[length] * [mass] / [time] ** 2", "N"),
+    "time": ("[time]", "s"),
+    "frequency": ("1 / [time]", "Hz"),
+    "dimensionless": ("", ""),
+}
+
+
+@lru_cache(maxsize=None)
+def _dim(name: str):
+    if name not in DIMENSIONS:
+        raise KeyError(name)
+    s = DIMENSIONS[name][0]
+    return ureg.Quantity(1).dimensionality if s == "" else ureg.get_dimensionality(s)
+
+
+def to_si(value, dimension: str, name: str = "value"):
+    """Convert ``value`` to a float (or float array) in SI units of ``dimension``.
+
+    ``value`` may be a number (taken as SI already), a sequence/array of numbers,
+    a string such as ``"100 mT"`` or a pint Quantity.  A wrong dimension raises
+    :class:`MagflexInputError` naming ``name``.
+    """
+    si_unit = DIMENSIONS[dimension][1]
+    if isinstance(value, str):
+        try:
+            q = Q_(value.strip())
+        except Exception as exc:  # pint raises many types
+            raise MagflexInputError(
+                f"Input {name} must be a quantity in {si_unit or 'dimensionless'} units "
+                f"(e.g. '1 {si_unit}'); instead received {value!r} ({exc})") from None
+    elif isinstance(value, pint.Quantity):
+        q = value
+    else:
+        arr = np.asarray(value, dtype=float) if not isinstance(value, (int, float)) else float(value)
+        _check_finite(arr, name)
+        return arr
+    if not isinstance(q, pint.Quantity):  # a bare number inside a string: SI
+        q = Q_(float(q))
+    if q.dimensionality != _dim(dimension):
+        raise MagflexInputError(
+            f"Input {name} must have dimension of {dimension.replace('_', ' ')} "
+            f"(e.g. '{si_unit}'); instead received {value!r} with units '{q.units}'")
+    mag = q.to(si_unit).magnitude if si_unit else q.to("").magnitude
+    mag = np.asarray(mag, dtype=float) if np.ndim(mag) else float(mag)
+    _check_finite(mag, name)
+    return mag
+
+
+def _check_finite(x, name):
+    if not np.all(np.isfinite(x)):
+        raise MagflexInputError(f"Input {name} must be finite; instead received {x!r}")
+
+
+def B_to_H(B):
+    """Applied flux density in a non-magnetic medium (T) to field strength (A/m)."""
+    return np.asarray(B) / MU0
