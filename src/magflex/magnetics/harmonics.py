@@ -157,7 +157,8 @@ def axial_factors(L: int):
     """F[mm] (L+1-mm, L+1-mm) for mm = 0..L, degrees k, n = mm..L.
 
     For a source at the origin and target at +d z-hat, radii Rs, Rt (scaled units):
-    ``A_t[k, m] = sum_n F[|m|][k, n] (Rt/d)^k (Rs/d)^(n+1) a_s[n, m]``.
+    ``A_t[k, m] = sum_n F[|m|][k, n] (Rt/d)^k (Rs/d)^(n+1) (Rs/Rt) a_s[n, m]``
+    (each sphere's potential is in units of H*R_own, hence Rs/Rt).
     Derived from P_n^m(cos th_A)/r_A^(n+1) = sum_k (-1)^(k+m) (n+k)!/((n-m)!(k+m)!)
     r_B^k P_k^m(cos th_B)/d^(n+k+1) (m >= 0, no Condon-Shortley phase; checked
     numerically in the tests -- the form with (n+k)!/((n+m)!(k-m)!) found in
@@ -189,8 +190,10 @@ def translate_axial(c, d, Rs, Rt, flip=None):
     L = L1 - 1
     F = axial_factors(L)
     deg = np.arange(L1)
-    s_out = (np.asarray(Rs, float)[:, None] / np.asarray(d, float)[:, None]) ** (deg + 1)  # (P, L+1)
-    s_in = (np.asarray(Rt, float)[:, None] / np.asarray(d, float)[:, None]) ** deg
+    Rs, Rt = np.asarray(Rs, float)[:, None], np.asarray(Rt, float)[:, None]
+    # potentials are scaled by H*R of their own sphere: the factor Rs/Rt converts
+    s_out = (Rs / np.asarray(d, float)[:, None]) ** (deg + 1) * (Rs / Rt)  # (P, L+1)
+    s_in = (Rt / np.asarray(d, float)[:, None]) ** deg
     if flip is not None:
         sgn = np.where(np.asarray(flip)[:, None], (-1.0) ** deg, 1.0)
         s_out = s_out * sgn

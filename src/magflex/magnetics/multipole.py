@@ -29,6 +29,7 @@ import time
 import numpy as np
 from scipy.sparse.linalg import LinearOperator, gmres
 
+from ..errors import MagflexInputError
 from ..units import MU0
 from . import harmonics as hm
 from .result import MagneticResult, assembly_torque
@@ -166,7 +167,7 @@ def _solve_collinear(t, R, B, A0, L):
         M = np.eye(N * nd)
         for p in range(ii.size):
             i, j = ii[p], jj[p]
-            T = Fm * (R[i] / d[p]) ** deg[:, None] * (R[j] / d[p]) ** (deg[None, :] + 1)
+            T = Fm * (R[i] / d[p]) ** deg[:, None] * (R[j] / d[p]) ** (deg[None, :] + 1) * (R[j] / R[i])
             if flip[p]:
                 T = T * (-1.0) ** (deg[:, None] + deg[None, :])
             M[i * nd:(i + 1) * nd, j * nd:(j + 1) * nd] -= B[i, deg][:, None] * T
@@ -289,7 +290,19 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
         return F @ Rm.T, T @ Rm.T, m @ Rm.T
 
     mu = mu0_guess
-    L = int(degree) if degree is not None else initial_degree(pos, R, mu.max(), rtol)
+    if degree is not None:
+        L = int(degree)
+        if not 1 <= L <= hm.MAX_DEGREE:
+            raise MagflexInputError(f"Input degree must be an integer in [1, {hm.MAX_DEGREE}]; "
+                                    f"instead received {degree!r}")
+    else:
+        if not 2 <= int(max_degree) <= hm.MAX_DEGREE:
+            raise MagflexInputError(f"Input max_degree must be an integer in [2, {hm.MAX_DEGREE}]; "
+                                    f"instead received {max_degree!r}")
+        if not 0 < rtol < 1:
+            raise MagflexInputError(f"Input rtol must be in (0, 1); instead received {rtol!r}")
+        # start below the limit so that at least two degrees are compared
+        L = min(initial_degree(pos, R, mu.max(), rtol), max(1, int(max_degree) - 4))
     history = []
     prev = None
     a_prev = None
@@ -328,7 +341,9 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     W = -0.5 * MU0 * Hs ** 2 * float(np.sum(R ** 3 * hm.interaction_sum(a, A0)))
     info = {"collinear": axis is not None, "degree_history": history,
             "mu_effective": mu.tolist(), "saturation_iterations": its_sat,
-            "time_s": time.perf_counter() - t0}
+            "time_s": time.perf_counter() - t0,
+            # expansions in the solver frame (x_frame = x @ frame), for checks; not exported
+            "_a": a, "_A": A, "_frame": Rm, "_Hs": Hs}
     return MagneticResult("multipole", m, F, sphere_T, torque, c, W, converged, message,
                           degree=L, residual=float(res), error_estimate=err,
                           iterations=total_its, info=info)

@@ -60,7 +60,7 @@ class MagneticResult:
         out["coenergy"] = float(self.coenergy)
         out["units"] = dict(self.UNITS)
         out["info"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
-                       for k, v in self.info.items() if _jsonable(v)}
+                       for k, v in self.info.items() if _jsonable(v) and not k.startswith("_")}
         return out
 
 
