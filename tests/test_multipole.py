@@ -240,3 +240,30 @@ def test_saturation_reduces_close_gap_force_and_low_field_matches_linear():
             assert abs(ratio - 1) < 1e-3  # H_in ~ 1 A/m: chi within 1e-3 of chi0
         else:
             assert ratio < 0.9           # 2 T is near saturation (mu0 Ms = 2.15 T)
+
+
+@pytest.mark.parametrize("config", ["row", "triangle", "gradient"])
+def test_analytic_stiffness_matches_finite_differences(config):
+    f = mf.UniformField("100 mT", [1, 0.2, 0.1])
+    if config == "row":
+        pos = mf.Particles.row(3, "0.3 R", radius=R).positions
+    elif config == "triangle":
+        pos = np.array([[0, 0, 0], [2.4, 0.3, 0], [1.1, 2.3, 0.4]]) * R
+    else:
+        pos = mf.Particles.row(2, "0.5 R", radius=R, direction=[0, 1, 0]).positions
+        f = mf.GradientField.axial("50 mT", [0, 1, 0], "5 T/m", [1, 0, 0])
+    mk = lambda x: mf.Particles(x, radius=R, material={"mu_r": 1000})
+    r = solve(mk(pos), f, rtol=1e-8, stiffness=True)
+    N = len(pos)
+    K = np.zeros((3 * N, 3 * N))
+    h = 1e-5 * R
+    for k in range(N):
+        for c in range(3):
+            e = np.zeros_like(pos)
+            e[k, c] = h
+            K[:, 3 * k + c] = ((solve(mk(pos + e), f, degree=r.degree).forces
+                                - solve(mk(pos - e), f, degree=r.degree).forces) / (2 * h)).ravel()
+    # central differences at fixed degree: O(h^2) ~ 1e-10, round-off ~1e-9 of the largest entry
+    assert np.abs(r.stiffness - K).max() < 1e-6 * np.abs(K).max()
+    # conservative forces: the stiffness is the (negative) Hessian of -W', hence symmetric
+    assert np.allclose(r.stiffness, r.stiffness.T, atol=1e-7 * np.abs(K).max())

@@ -86,30 +86,121 @@ def _collinear_axis(pos):
     return Vt[0]
 
 
-class _Geometry:
-    """Pair data for the general operator: target i, source j, distance, Euler angles."""
+class _Interactions:
+    """Pair re-expansions T_ij for one geometry, in the solver frame.
 
-    def __init__(self, pos, R):
+    ``collinear``: centres on the frame's z axis at heights ``t`` -- pairs translate
+    axially (orders m decouple); otherwise rotate-translate-rotate per pair.
+    """
+
+    def __init__(self, pos, R, collinear):
         N = pos.shape[0]
         ii, jj = np.nonzero(~np.eye(N, dtype=bool))
-        u = pos[ii] - pos[jj]
-        self.ii, self.jj = ii, jj
-        self.d = np.linalg.norm(u, axis=1)
-        self.alpha, self.beta = hm.rotation_to(u)
+        self.ii, self.jj, self.N, self.R = ii, jj, N, R
         self.Rt, self.Rs = R[ii], R[jj]
-        self.N = N
+        self.collinear = collinear
+        u = pos[ii] - pos[jj]
+        self.d = np.linalg.norm(u, axis=1)
+        if collinear:
+            self.flip = u[:, 2] < 0
+        else:
+            self.alpha, self.beta = hm.rotation_to(u)
+        self._lu = {}
 
-    def interact(self, a, Lout):
-        """sum_j T_ij a_j for every i, to degree Lout (>= degree of a)."""
-        if self.N == 1:
-            return np.zeros((1, Lout + 1, 2 * Lout + 1), dtype=complex)
+    def pairs(self, a, Lout):
+        """T_ij a_j for every ordered pair (i = ii[p], j = jj[p]), to degree Lout."""
         c = _pad(a[self.jj], Lout)
+        if self.collinear:
+            return hm.translate_axial(c, self.d, self.Rs, self.Rt, flip=self.flip)
         c = hm.rotate(c, 0.0, -self.beta, -self.alpha)
         c = hm.translate_axial(c, self.d, self.Rs, self.Rt)
-        c = hm.rotate(c, self.alpha, self.beta, 0.0)
+        return hm.rotate(c, self.alpha, self.beta, 0.0)
+
+    def total(self, a, Lout):
+        """sum_j T_ij a_j for every i, to degree Lout."""
         out = np.zeros((self.N, Lout + 1, 2 * Lout + 1), dtype=complex)
-        np.add.at(out, self.ii, c)
+        if self.N > 1:
+            np.add.at(out, self.ii, self.pairs(a, Lout))
         return out
+
+    # -- solving (I - B T) a = rhs --------------------------------------------------------
+    def solve(self, B, rhs, tol, x0=None):
+        """Returns (a, relative residual, iterations, ok)."""
+        L = rhs.shape[1] - 1
+        if self.N == 1:
+            return rhs.copy(), 0.0, 0, True
+        if self.collinear:
+            return self._solve_collinear(B, rhs)
+        return self._solve_gmres(B, rhs, tol, x0)
+
+    def _collinear_lu(self, B, L, mm):
+        key = (L, mm, B.tobytes())
+        if key not in self._lu:
+            from scipy.linalg import lu_factor
+
+            F = hm.axial_factors(L)
+            lo = max(mm, 1)
+            deg = np.arange(lo, L + 1)
+            nd = deg.size
+            Fm = F[mm][lo - mm:, lo - mm:]  # rows k, cols n, degrees lo..L
+            M = np.eye(self.N * nd)
+            R = self.R
+            for p in range(self.ii.size):
+                i, j, d = self.ii[p], self.jj[p], self.d[p]
+                T = Fm * (R[i] / d) ** deg[:, None] * (R[j] / d) ** (deg[None, :] + 1) * (R[j] / R[i])
+                if self.flip[p]:
+                    T = T * (-1.0) ** (deg[:, None] + deg[None, :])
+                M[i * nd:(i + 1) * nd, j * nd:(j + 1) * nd] -= B[i, deg][:, None] * T
+            self._lu[key] = (M, lu_factor(M), deg)
+        return self._lu[key]
+
+    def _solve_collinear(self, B, rhs):
+        from scipy.linalg import lu_solve
+
+        N, L = self.N, rhs.shape[1] - 1
+        a = np.zeros_like(rhs)
+        res_max = 0.0
+        for mm in range(0, L + 1):
+            cols = [L] if mm == 0 else [L - mm, L + mm]
+            if not np.any(rhs[:, :, cols]):
+                continue
+            M, lu, deg = self._collinear_lu(B, L, mm)
+            nd = deg.size
+            r = rhs[:, deg][:, :, cols].reshape(N * nd, len(cols))
+            rr = np.concatenate([r.real, r.imag], axis=1)
+            sol = lu_solve(lu, rr)
+            res = np.linalg.norm(M @ sol - rr) / max(np.linalg.norm(rr), 1e-300)
+            res_max = max(res_max, res)
+            x = sol[:, :len(cols)] + 1j * sol[:, len(cols):]
+            a[:, deg[0]:, cols] = x.reshape(N, nd, len(cols))
+        return a, res_max, 1, True
+
+    def _solve_gmres(self, B, rhs, tol, x0):
+        N, L = self.N, rhs.shape[1] - 1
+        mask = _mask(L)
+        nd = int(mask.sum())
+
+        def unpack(v):
+            a = np.zeros((N, L + 1, 2 * L + 1), dtype=complex)
+            a[:, mask] = v.reshape(N, nd)
+            return a
+
+        def matvec(v):
+            a = unpack(v)
+            return (a - B[:, :, None] * self.total(a, L))[:, mask].ravel()
+
+        b = rhs[:, mask].ravel()
+        op = LinearOperator((N * nd, N * nd), matvec=matvec, dtype=complex)
+        it = [0]
+
+        def cb(_):
+            it[0] += 1
+
+        x, info = gmres(op, b, x0=None if x0 is None else _pad(x0, L)[:, mask].ravel(),
+                        rtol=tol, atol=0.0, restart=min(200, N * nd), maxiter=50,
+                        callback=cb, callback_type="pr_norm")
+        res = np.linalg.norm(matvec(x) - b) / max(np.linalg.norm(b), 1e-300)
+        return unpack(x), res, it[0], info == 0
 
 
 def _mask(L):
@@ -118,79 +209,71 @@ def _mask(L):
     return (np.abs(m) <= n) & (n >= 1)
 
 
-def _solve_general(geom, B, A0, L, tol, x0=None):
-    N = A0.shape[0]
-    mask = _mask(L)
-    nd = int(mask.sum())
+def gradient_ladders(A):
+    """Coefficients of d/dx, d/dy, d/dz (in units of 1/R) of a regular expansion.
 
-    def unpack(v):
-        a = np.zeros((N, L + 1, 2 * L + 1), dtype=complex)
-        a[:, mask] = v.reshape(N, nd)
-        return a
-
-    def matvec(v):
-        a = unpack(v)
-        y = a - B[:, :, None] * geom.interact(a, L)
-        return y[:, mask].ravel()
-
-    rhs = (B[:, :, None] * A0)[:, mask].ravel()
-    op = LinearOperator((N * nd, N * nd), matvec=matvec, dtype=complex)
-    it = [0]
-
-    def cb(_):
-        it[0] += 1
-
-    x, info = gmres(op, rhs, x0=None if x0 is None else _pad(x0, L)[:, mask].ravel(),
-                    rtol=tol, atol=0.0, restart=min(200, N * nd), maxiter=50,
-                    callback=cb, callback_type="pr_norm")
-    res = np.linalg.norm(matvec(x) - rhs) / max(np.linalg.norm(rhs), 1e-300)
-    return unpack(x), res, it[0], info == 0
+    A (P, L+1, 2L+1) -> three arrays of degree L-1 (the top degree is lost).
+    Uses d+- (r^n Y_nm) = p, q ladders and d_z (r^n Y_nm) = c r^(n-1) Y_(n-1,m).
+    """
+    L = A.shape[-2] - 1
+    n = np.arange(L + 1)[:, None].astype(float)
+    m = np.arange(-L, L + 1)[None, :].astype(float)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        f = np.nan_to_num(np.sqrt(np.where(n >= 1, (2 * n + 1) / (2 * n - 1), 0.0)))
+    p = f * np.sqrt(np.clip((n - m) * (n - m - 1), 0, None))
+    q = -f * np.sqrt(np.clip((n + m) * (n + m - 1), 0, None))
+    c = hm.fz_coefficient(L)
+    Dp = np.zeros_like(A)   # d+ : (n, m) -> (n-1, m+1)
+    Dm = np.zeros_like(A)   # d- : (n, m) -> (n-1, m-1)
+    Dz = np.zeros_like(A)
+    Dp[..., :-1, 1:] = (p * A)[..., 1:, :-1]
+    Dm[..., :-1, :-1] = (q * A)[..., 1:, 1:]
+    Dz[..., :-1, :] = (c * A)[..., 1:, :]
+    Dx, Dy = (Dp + Dm) / 2, (Dp - Dm) / 2j
+    return [_pad_like(D, L - 1) for D in (Dx, Dy, Dz)]
 
 
-def _solve_collinear(t, R, B, A0, L):
-    """Orders decouple on a line along z: dense real solve per |m| present in A0."""
-    N = t.size
-    a = np.zeros((N, L + 1, 2 * L + 1), dtype=complex)
-    F = hm.axial_factors(L)
-    ii, jj = np.nonzero(~np.eye(N, dtype=bool))
-    d = np.abs(t[ii] - t[jj])
-    flip = t[ii] < t[jj]
-    res_max = 0.0
-    for mm in range(0, min(L, 2) + 1):
-        cols = [L] if mm == 0 else [L - mm, L + mm]
-        if not np.any(A0[:, :, cols]):
-            continue
-        lo = max(mm, 1)
-        deg = np.arange(lo, L + 1)
-        nd = deg.size
-        Fm = F[mm][lo - mm:, lo - mm:]  # rows k, cols n, degrees lo..L
-        M = np.eye(N * nd)
-        for p in range(ii.size):
-            i, j = ii[p], jj[p]
-            T = Fm * (R[i] / d[p]) ** deg[:, None] * (R[j] / d[p]) ** (deg[None, :] + 1) * (R[j] / R[i])
-            if flip[p]:
-                T = T * (-1.0) ** (deg[:, None] + deg[None, :])
-            M[i * nd:(i + 1) * nd, j * nd:(j + 1) * nd] -= B[i, deg][:, None] * T
-        rhs = (B[:, deg, None] * A0[:, deg][:, :, cols]).reshape(N * nd, len(cols))
-        sol = np.linalg.solve(M, np.concatenate([rhs.real, rhs.imag], axis=1))
-        x = sol[:, :len(cols)] + 1j * sol[:, len(cols):]
-        res = np.linalg.norm(M @ x - rhs) / max(np.linalg.norm(rhs), 1e-300)
-        res_max = max(res_max, res)
-        a[:, lo:, cols] = x.reshape(N, nd, len(cols))
-    return a, res_max
+def _pad_like(c, L):
+    return _pad(c, L)
 
 
-def _local_total(a, A0, t, R, L1):
-    """A = A0 + sum_j T_ij a_j on a z-line, to degree L1 (for forces)."""
+def _stiffness(inter, a, A0, B, R, Hs, tol):
+    """Exact dF_i/dx_k (3N x 3N, frame coordinates, N/m) at frozen permeabilities.
+
+    Moving sphere k by dx changes the local expansions explicitly (gradient ladders of
+    the applied field about k, of the fields others make at k, and minus those of k's
+    field at the others) and, through the solve, the response: da = (I - BT)^-1 B dA.
+    The force is bilinear in (a, A), so dF = f(da, A) + f(a, dA).
+    """
     N = a.shape[0]
-    A = _pad(A0, L1)
-    if N == 1:
-        return A
-    ii, jj = np.nonzero(~np.eye(N, dtype=bool))
-    d = np.abs(t[ii] - t[jj])
-    c = hm.translate_axial(_pad(a[jj], L1), d, R[jj], R[ii], flip=t[ii] < t[jj])
-    np.add.at(A, ii, c)
-    return A
+    L = a.shape[1] - 1
+    L2 = L + 2
+    C = inter.pairs(a, L2) if N > 1 else np.zeros((0, L2 + 1, 2 * L2 + 1), complex)
+    A0p = _pad(A0, L2)
+    A_full = A0p.copy()
+    if N > 1:
+        np.add.at(A_full, inter.ii, C)
+    A1 = _pad(A_full, L + 1)
+    gC = gradient_ladders(C) if N > 1 else None
+    gA0 = gradient_ladders(A0p)
+    K = np.zeros((3 * N, 3 * N))
+    scale = MU0 * Hs ** 2 * R[:, None] ** 2
+    for k in range(N):
+        for c in range(3):
+            E = np.zeros((N, L + 2, 2 * L + 3), dtype=complex)
+            E[k] += gA0[c][k]
+            if N > 1:
+                t = inter.ii == k
+                E[k] += gC[c][t].sum(axis=0)
+                s_ = inter.jj == k
+                np.add.at(E, inter.ii[s_], -gC[c][s_])
+            E /= R[:, None, None]          # ladders are per unit scaled length of the target
+            da, _, _, _ = inter.solve(B, B[:, :, None] * _pad(E, L), tol)
+            dA = E + inter.total(da, L + 1)
+            f1, _ = hm.forces_and_torques(da, A1)
+            f2, _ = hm.forces_and_torques(a, dA)
+            K[:, 3 * k + c] = ((f1 + f2) * scale).ravel()
+    return K
 
 
 def initial_degree(pos, R, mu_max, rtol):
@@ -214,11 +297,14 @@ def initial_degree(pos, R, mu_max, rtol):
 # entry point
 # ---------------------------------------------------------------------------------------
 def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
-          max_degree: int = 200, saturation_tol: float = 1e-6, max_saturation_iter: int = 100):
+          max_degree: int = 200, saturation_tol: float = 1e-6, max_saturation_iter: int = 100,
+          stiffness: bool = False):
     """Multipole solution; see the module docstring.  Returns a :class:`MagneticResult`.
 
     ``degree`` fixes L (no adaptivity).  ``rtol`` is the target relative change of the
-    forces between successive degrees.
+    forces between successive degrees.  ``stiffness=True`` adds the exact magnetic
+    stiffness dF_i/dx_k (3N x 3N, N/m, at frozen effective permeabilities) as
+    ``result.stiffness``.
     """
     t0 = time.perf_counter()
     pos, R = particles.positions, particles.radii
@@ -242,24 +328,19 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     if axis is not None:
         al, be = hm.rotation_to(axis[None, :])
         Rm = _rotmat(float(al[0]), float(be[0]))  # frame z -> axis
-        pos_f = (pos - pos.mean(axis=0)) @ Rm       # coordinates in the frame (rows: x' = R^T x)
-        t = pos_f[:, 2]
-        Hf = H @ Rm
-        Gf = np.einsum("ai,nab,bj->nij", Rm, G, Rm)
     else:
         Rm = np.eye(3)
-        Hf, Gf = H, G
-        geom = _Geometry(pos, R)
+    pos_f = (pos - pos.mean(axis=0)) @ Rm           # frame coordinates (x' = Rm^T x)
+    Hf = H @ Rm
+    Gf = np.einsum("ai,nab,bj->nij", Rm, G, Rm)
+    inter = _Interactions(pos_f, R, collinear=axis is not None)
+    lin_tol = min(1e-10, rtol * 1e-3)
 
     def solve_at(L, mu, a_prev=None):
         A0 = applied_coefficients(Hf, Gf, R, Hs, L)
         B = response(mu, L)
-        if axis is not None:
-            a, res = _solve_collinear(t, R, B, A0, L)
-            A = _local_total(a, A0, t, R, L + 1)
-            return a, A, res, 1, True
-        a, res, its, ok = _solve_general(geom, B, A0, L, tol=min(1e-10, rtol * 1e-3), x0=a_prev)
-        A = _pad(A0, L + 1) + geom.interact(a, L + 1)
+        a, res, its, ok = inter.solve(B, B[:, :, None] * A0, lin_tol, x0=a_prev)
+        A = _pad(A0, L + 1) + inter.total(a, L + 1)
         return a, A, res, its, ok
 
     def solve_mu(L, mu, a_prev=None):
@@ -337,6 +418,12 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
 
     sphere_T = T
     torque, c = assembly_torque(pos, F, sphere_T)
+    K = None
+    if stiffness:
+        Kf = _stiffness(inter, a, applied_coefficients(Hf, Gf, R, Hs, L + 2), response(mu, L), R, Hs,
+                        lin_tol)
+        Q = np.kron(np.eye(N), Rm)
+        K = Q @ Kf @ Q.T
     A0 = applied_coefficients(Hf, Gf, R, Hs, L)
     W = -0.5 * MU0 * Hs ** 2 * float(np.sum(R ** 3 * hm.interaction_sum(a, A0)))
     info = {"collinear": axis is not None, "degree_history": history,
@@ -346,7 +433,7 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
             "_a": a, "_A": A, "_frame": Rm, "_Hs": Hs}
     return MagneticResult("multipole", m, F, sphere_T, torque, c, W, converged, message,
                           degree=L, residual=float(res), error_estimate=err,
-                          iterations=total_its, info=info)
+                          iterations=total_its, info=info, stiffness=K)
 
 
 def _rotmat(alpha, beta):

@@ -28,6 +28,7 @@ class MagneticResult:
     error_estimate : estimated relative error of the forces (None if unknown)
     iterations : iterations of the outer (linear or nonlinear) solve
     info : method-specific extras (timings, mesh size, effective permeabilities, ...)
+    stiffness : (3N, 3N) magnetic stiffness dF_i/dx_k in N/m when requested, else None
     """
 
     method: str
@@ -44,6 +45,7 @@ class MagneticResult:
     error_estimate: float | None = None
     iterations: int = 0
     info: dict = field(default_factory=dict)
+    stiffness: np.ndarray | None = None
 
     UNITS = {"moments": "A*m^2", "forces": "N", "sphere_torques": "N*m", "torque": "N*m",
              "center": "m", "coenergy": "J"}

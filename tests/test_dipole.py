@@ -1,0 +1,290 @@
+"""Tests of the mutual point-dipole solver (magflex.magnetics.dipole).
+
+Every test compares against an independent truth: closed forms, a dense float64
+reference assembled here from the textbook dipole tensor, finite differences of the
+co-energy, symmetry, or the exact multipole solver.
+"""
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+from scipy.spatial import cKDTree
+from scipy.spatial.transform import Rotation
+
+from magflex.design.materials import FrohlichKennelly, LinearMaterial
+from magflex.design.particles import Particles
+from magflex.errors import MagflexInputError
+from magflex.fields import GradientField, UniformField
+from magflex.magnetics import solve
+from magflex.magnetics import dipole
+from magflex.units import MU0
+
+R = 180e-6
+B0 = 0.1
+H0 = B0 / MU0
+
+
+def alpha(mu, r=R):
+    return 4 * np.pi * r ** 3 * (mu - 1) / (mu + 2)
+
+
+def cloud(n, phi=0.08, min_gap=0.1, seed=0, r=R):
+    """Random non-overlapping centres at volume fraction ~phi (random sequential addition)."""
+    rng = np.random.default_rng(seed)
+    L = (n * 4 / 3 * np.pi * r ** 3 / phi) ** (1 / 3)
+    pts = np.zeros((0, 3))
+    dmin = r * (2 + min_gap)
+    while len(pts) < n:
+        c = rng.uniform(0, L, (4 * n, 3))
+        keep = []
+        for p in c:
+            if len(keep) + len(pts) >= n:
+                break
+            if len(pts) and cKDTree(pts).query(p)[0] <= dmin:
+                continue
+            if keep and np.min(np.linalg.norm(np.array(keep) - p, axis=1)) <= dmin:
+                continue
+            keep.append(p)
+        pts = np.concatenate([pts, np.array(keep).reshape(-1, 3)])
+    return pts[:n]
+
+
+def dense_reference(pos, radii, mu, H, G=None):
+    """Dense float64 dipole model: full 3N x 3N tensor, direct solve, pair forces."""
+    N = len(pos)
+    r = pos[:, None, :] - pos[None, :, :]
+    d = np.linalg.norm(r, axis=2)
+    np.fill_diagonal(d, np.inf)
+    T = (3 * r[..., :, None] * r[..., None, :] / d[..., None, None] ** 5
+         - np.eye(3) / d[..., None, None] ** 3) / (4 * np.pi)
+    T = T.transpose(0, 2, 1, 3).reshape(3 * N, 3 * N)
+    a = np.repeat(alpha(mu, radii), 3)
+    m = np.linalg.solve(np.eye(3 * N) - a[:, None] * T, a * H.ravel()).reshape(N, 3)
+    ri = np.einsum("ija,ia->ij", r, m)
+    rj = np.einsum("ija,ja->ij", r, m)
+    mm = m @ m.T
+    f = 3 * MU0 / (4 * np.pi) * ((1 / d ** 5)[..., None] * (ri[..., None] * m[None] + rj[..., None] * m[:, None]
+                                                          + mm[..., None] * r)
+                                 - 5 * (ri * rj / d ** 7)[..., None] * r)
+    F = f.sum(axis=1)
+    if G is not None:
+        F = F + MU0 * np.einsum("nij,nj->ni", G, m)
+    return m, F
+
+
+def rel(a, b):
+    return np.max(np.abs(a - b)) / np.max(np.abs(b))
+
+
+# ---------------------------------------------------------------------------------------
+def test_isolated_sphere_moment_exact():
+    for mu, rad in ((1000.0, R), (5.0, 50e-6), (1.0, R)):
+        p = Particles([[1e-3, 2e-3, -1e-3]], radius=rad, material=LinearMaterial(mu_r=mu))
+        res = solve(p, UniformField("100 mT", direction=(1, 2, 2)), method="dipole")
+        expected = alpha(mu, rad) * H0 * np.array([1, 2, 2]) / 3
+        # a single sphere has no interaction: only round-off separates it from the closed form
+        np.testing.assert_allclose(res.moments[0], expected, rtol=1e-13, atol=1e-30)
+        assert res.converged
+        np.testing.assert_allclose(res.forces, 0, atol=1e-30)
+
+
+def test_isolated_saturating_sphere():
+    mat = FrohlichKennelly(chi0=1000.0, Ms=2.15 / MU0)
+    p = Particles([[0, 0, 0]], radius=R, material=mat)
+    for B in (0.1, 2.0, 10.0):
+        res = solve(p, UniformField(B, direction=(0, 0, 1)), method="dipole")
+        # uniformly magnetised sphere: interior field h satisfies h + M(h)/3 = H0
+        h = brentq(lambda x: x + mat.M(x) / 3 - B / MU0, 0, B / MU0, xtol=1e-14, rtol=1e-15)
+        m_exact = 4 / 3 * np.pi * R ** 3 * mat.M(h)
+        # the per-sphere Newton solve converges to 1e-14; saturation_tol 1e-6 only applies
+        # to the (here trivial) mutual loop, so 1e-9 is a safe bound
+        np.testing.assert_allclose(res.moments[0, 2], m_exact, rtol=1e-9)
+        assert res.converged
+
+
+@pytest.mark.parametrize("gap_R", [0.5, 30.0])
+def test_two_spheres_closed_form(gap_R):
+    mu = 1000.0
+    d = (2 + gap_R) * R
+    a = alpha(mu)
+    p = Particles([[0, 0, 0], [d, 0, 0]], radius=R, material=LinearMaterial(mu_r=mu))
+    k = a / (4 * np.pi * d ** 3)
+    # parallel: mutual induction m = a (H0 + 2 m/(4 pi d^3)); force -3 mu0 m^2/(2 pi d^4)
+    res = solve(p, UniformField(B0, direction=(1, 0, 0)), method="dipole", tol=1e-13)
+    m_par = a * H0 / (1 - 2 * k)
+    np.testing.assert_allclose(res.moments[:, 0], m_par, rtol=1e-11)
+    F = -3 * MU0 * m_par ** 2 / (2 * np.pi * d ** 4)
+    # the model's own closed form holds exactly; 1e-10 covers the 1e-13 solve + round-off
+    np.testing.assert_allclose(res.forces[1, 0], F, rtol=1e-10)
+    np.testing.assert_allclose(res.forces[0, 0], -F, rtol=1e-10)
+    # perpendicular: m = a (H0 - m/(4 pi d^3)); repulsion +3 mu0 m^2/(4 pi d^4)
+    res = solve(p, UniformField(B0, direction=(0, 0, 1)), method="dipole", tol=1e-13)
+    m_perp = a * H0 / (1 + k)
+    np.testing.assert_allclose(res.moments[:, 2], m_perp, rtol=1e-11)
+    np.testing.assert_allclose(res.forces[1, 0], 3 * MU0 * m_perp ** 2 / (4 * np.pi * d ** 4),
+                               rtol=1e-10)
+    np.testing.assert_allclose(res.forces[:, 2], 0, atol=1e-12 * abs(res.forces[1, 0]))
+    if gap_R > 10:  # far apart: the isolated moment alpha H0 is nearly exact (k ~ 1e-5)
+        m0 = a * H0
+        np.testing.assert_allclose(res.forces[1, 0], 3 * MU0 * m0 ** 2 / (4 * np.pi * d ** 4),
+                                   rtol=10 * k)
+
+
+def test_newton_third_law_and_sphere_torques():
+    pos = cloud(40, seed=1)
+    p = Particles(pos, radius=R, material="iron-linear")
+    res = solve(p, UniformField("100 mT", direction=(0.2, 0.5, 1)), method="dipole")
+    scale = np.abs(res.forces).sum()
+    # pair forces cancel exactly in exact arithmetic; 1e-12 of the force scale is round-off
+    assert np.linalg.norm(res.forces.sum(axis=0)) < 1e-12 * scale
+    # isotropic spheres: m parallel to H_loc, so mu0 m x H_loc vanishes up to the residual
+    Tscale = MU0 * np.abs(res.moments).max() * H0
+    assert np.abs(res.sphere_torques).max() < 1e-8 * Tscale
+    # rigid assembly in a uniform field: the mutual (internal) torques cancel, so the
+    # total torque about any point is mu0 (sum m) x H0
+    Hvec = H0 * np.array([0.2, 0.5, 1]) / np.linalg.norm([0.2, 0.5, 1])
+    expected = MU0 * np.cross(res.moments.sum(axis=0), Hvec)
+    np.testing.assert_allclose(res.torque, expected, atol=1e-9 * np.abs(expected).max())
+
+
+def test_force_is_coenergy_derivative():
+    pos = cloud(5, phi=0.15, min_gap=0.3, seed=3)
+    mat = LinearMaterial(mu_r=1000.0)
+    f = UniformField("100 mT", direction=(0.3, -0.2, 1))
+
+    def W(x):
+        return solve(Particles(x, radius=R, material=mat), f, method="dipole", tol=1e-14).coenergy
+
+    res = solve(Particles(pos, radius=R, material=mat), f, method="dipole", tol=1e-14)
+    h = 1e-4 * R
+    Fmax = np.abs(res.forces).max()
+    for i in (0, 3):
+        for a in range(3):
+            xp, xm = pos.copy(), pos.copy()
+            xp[i, a] += h
+            xm[i, a] -= h
+            dW = (W(xp) - W(xm)) / (2 * h)
+            # central difference: truncation (h/d)^2 ~ 1e-8, round-off ~1e-14 W/(h F) ~ 1e-9
+            assert abs(dW - res.forces[i, a]) < 1e-6 * Fmax, (i, a, dW, res.forces[i, a])
+
+
+def test_rotation_invariance():
+    pos = cloud(25, seed=4)
+    p = Particles(pos, radius=R, material="iron-linear")
+    d = np.array([0.1, 0.3, 1.0])
+    res = solve(p, UniformField("50 mT", direction=d), method="dipole", tol=1e-12)
+    Q = Rotation.from_rotvec([0.4, -1.1, 0.7]).as_matrix()
+    c = np.array([1e-3, -2e-3, 5e-4])
+    pr = Particles(pos @ Q.T + c, radius=R, material="iron-linear")
+    rr = solve(pr, UniformField("50 mT", direction=Q @ d), method="dipole", tol=1e-12)
+    # the physics is frame independent; differences are the 1e-12 solve tolerance
+    assert rel(rr.moments, res.moments @ Q.T) < 1e-10
+    assert rel(rr.forces, res.forces @ Q.T) < 1e-10
+    assert abs(rr.coenergy - res.coenergy) < 1e-10 * abs(res.coenergy)
+
+
+def test_dipole_vs_multipole_gap_dependence():
+    gaps = [10.0, 5.0, 2.0, 1.0, 0.5, 0.2]
+    errs, ratios = [], []
+    for g in gaps:
+        p = Particles.row(2, f"{g} R", material="iron-linear")
+        f = UniformField("100 mT", direction=(1, 0, 0))
+        fd = solve(p, f, method="dipole").forces[1, 0]
+        fm = solve(p, f, method="multipole", rtol=1e-8).forces[1, 0]
+        errs.append(abs(fd - fm) / abs(fm))
+        ratios.append(fm / fd)
+        if g == 0.2:  # the isolated-moment formula -3 mu0 (alpha H0)^2 / (2 pi d^4)
+            d = 2.2 * R
+            f_iso = 3 * MU0 * (alpha(1000.0) * H0) ** 2 / (2 * np.pi * d ** 4)
+            ratio_iso = abs(fm) / f_iso
+    # at 10R the higher multipoles contribute < 1 % (GUIDE: dipole limit at large r)
+    assert errs[0] < 0.01, errs
+    # the point-dipole error grows monotonically as the gap closes
+    assert all(e2 > e1 for e1, e2 in zip(errs, errs[1:])), errs
+    # GUIDE sec. 2 says the dipole model underestimates the attraction ~3x at 0.2R for
+    # mu_r 1000.  That figure (2.79 here) belongs to the *isolated-moment* formula; the
+    # self-consistent (mutual) dipoles recover part of the enhancement and are short by
+    # 1.84x.  Both are checked against the exact multipole force.
+    assert 2.0 < ratio_iso < 4.0, ratio_iso
+    assert 1.5 < ratios[-1] < 2.2, ratios
+
+
+def test_dense_reference_and_chunking():
+    pos = cloud(60, seed=5)
+    radii = np.where(np.arange(60) % 3 == 0, 0.8 * R, R)
+    mats = [LinearMaterial(mu_r=1000.0) if k % 2 else LinearMaterial(mu_r=50.0) for k in range(60)]
+    p = Particles(pos, radius=list(radii), material=mats)
+    f = GradientField.axial("80 mT", direction=(0.2, 0.1, 1), gradient="5 T/m", axis=(0, 0, 1),
+                            origin=pos.mean(axis=0))
+    m_ref, F_ref = dense_reference(pos, radii, np.array([m.mu_r for m in mats]),
+                                   f.H(pos), f.grad_H(pos))
+    base = solve(p, f, method="dipole", tol=1e-12, chunk=60)  # one block = unchunked
+    for kw in (dict(chunk=7), dict(chunk=1), dict(chunk=13, near_field=0.0),
+               dict(chunk=13, memory_limit="5 MB")):  # last one: blocks recomputed, not stored
+        r = solve(p, f, method="dipole", tol=1e-12, **kw)
+        # same operator in a different block order: round-off only
+        assert rel(r.moments, base.moments) < 1e-11, kw
+        assert rel(r.forces, base.forces) < 1e-11, kw
+    # the dense reference is an independent implementation; 1e-12 solve tolerance
+    assert rel(base.moments, m_ref) < 1e-10
+    assert rel(base.forces, F_ref) < 1e-10
+
+
+def test_float32_far_field_accuracy():
+    pos = cloud(700, seed=6)
+    p = Particles(pos, radius=R, material="iron-linear")
+    f = UniformField("100 mT", direction=(0, 0, 1))
+    m_ref, F_ref = dense_reference(pos, np.full(700, R), np.full(700, 1000.0), f.H(pos))
+    r = solve(p, f, method="dipole", precision="float32", chunk=64)
+    # float32 Krylov to the 2e-6 floor: moments/forces within ~1e-5 (condition ~5)
+    assert r.info["precision"] == "float32" and r.converged
+    assert rel(r.moments, m_ref) < 5e-5 and rel(r.forces, F_ref) < 5e-5
+    # explicit tight tol: mixed-precision refinement against float64 residuals
+    r = solve(p, f, method="dipole", precision="float32", chunk=64, tol=1e-10)
+    assert r.converged and r.info["refinements"] >= 1 and r.residual <= 1e-9
+    # left: float32 storage of the far weights (1e-7 per pair) bounds the agreement
+    assert rel(r.moments, m_ref) < 1e-6 and rel(r.forces, F_ref) < 1e-6
+
+
+def test_gradient_field_single_sphere():
+    x0 = np.array([3e-4, -2e-4, 1e-4])
+    f = GradientField.axial("100 mT", direction=(0, 0, 1), gradient="2 T/m", axis=(0, 0.6, 0.8))
+    p = Particles([x0], radius=R, material="iron-linear")
+    res = solve(p, f, method="dipole")
+    m = alpha(1000.0) * f.H(x0[None])[0]
+    F = MU0 * f.grad_H(x0[None])[0] @ m  # mu0 (m . grad) H, grad[i, j] = dH_i/dx_j
+    np.testing.assert_allclose(res.moments[0], m, rtol=1e-13)
+    np.testing.assert_allclose(res.forces[0], F, rtol=1e-12, atol=1e-12 * np.abs(F).max())
+
+
+def test_non_convergence_is_reported_not_raised():
+    pos = cloud(200, phi=0.2, seed=7)
+    p = Particles(pos, radius=R, material="iron-linear")
+    res = solve(p, UniformField("100 mT"), method="dipole", max_iter=2)
+    assert not res.converged and "not converged" in res.message
+    assert np.all(np.isfinite(res.forces))
+
+
+def test_zero_field():
+    p = Particles.row(3, "1 R", material="iron-linear")
+    res = solve(p, UniformField(0.0), method="dipole")
+    assert res.converged and not np.any(res.moments) and res.coenergy == 0.0
+
+
+@pytest.mark.parametrize("kw", [dict(tol=0.0), dict(tol=2.0), dict(precision="half"),
+                                dict(memory_limit="lots"), dict(memory_limit=-1),
+                                dict(chunk=0), dict(max_iter=0), dict(near_field=-1.0),
+                                dict(progress="yes"), dict(max_refine=-1),
+                                dict(memory_limit="1 kB")])
+def test_bad_options(kw):
+    p = Particles.row(2, "1 R", material="iron-linear")
+    with pytest.raises(MagflexInputError):
+        solve(p, UniformField("100 mT"), method="dipole", **kw)
+
+
+def test_bad_inputs():
+    with pytest.raises(MagflexInputError):
+        dipole.solve(np.zeros((2, 3)), UniformField("100 mT"))
+    with pytest.raises(MagflexInputError):
+        solve(Particles.row(2, "1 R"), UniformField("100 mT"), method="dipole", degree=3)
+    assert dipole.parse_memory("1.5 GiB") == int(1.5 * 2 ** 30)
+    assert dipole.parse_memory("2GB") == 2_000_000_000
