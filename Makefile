@@ -19,6 +19,7 @@ test: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n 2
 
 bench: $(STAMP)
+	$(BIN)/pip install --quiet magpylib-material-response || true  # optional peer for one benchmark
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
 
 clean:

@@ -32,8 +32,13 @@ def cmd_forces(args):
         B = args.field if args.field is not None else getattr(field, "B0", None)
         field = UniformField(B=B, direction=direction)
     opts = dict(d.solver)
-    method = args.method or opts.pop("method", "multipole")
-    opts.pop("method", None)
+    file_method = opts.pop("method", "multipole")
+    method = args.method or file_method
+    if method != file_method and opts:
+        # the file's [solver] options belong to its own method
+        print(f"magflex: note: --method {method} overrides the design file's method "
+              f"{file_method!r}; its solver options {sorted(opts)} are not used", file=sys.stderr)
+        opts = {}
     res = solve(d.particles, field, method=method, **opts)
     if args.json:
         out = res.to_dict()

@@ -1,0 +1,469 @@
+"""Quasi-static equilibrium of a mechanics model under magnetic forces, traced in the
+applied field B with pseudo-arclength continuation.
+
+Equations.  G(q, B) = f_int(q) + f_contact(q) - P^T F(X(q), B) = 0, with tangent
+G_q = K_int + K_contact - P^T (dF/dX) P - (geometric term), where dF/dX is the
+*magnetic stiffness* (exact for the multipole solver, finite differences otherwise),
+and G_B = -P^T dF/dB (= -2 P^T F / B for linear materials, where F ~ B^2).
+
+Continuation.  Unknowns y = (q / l, B / Bs) (l: particle radius, Bs: largest field).
+Each step predicts along the unit tangent t (G_q t_q l + G_B t_B Bs = 0) and corrects
+with Newton on G = 0 plus t . (y - y_pred) = 0, so the path is followed through limit
+points (pull-in / snap-through), where B turns back.  Steps adapt to the Newton count.
+
+Events.  ``limit_point`` where t_B changes sign (B located by quadratic interpolation),
+``stability_change`` where the number of negative eigenvalues of G_q changes without a
+fold (bifurcation), ``contact`` when a surface gap reaches ``gap_floor`` (a stiff
+penalty then keeps the particles apart: it stands for the matrix layer that cannot be
+squeezed out), model events (e.g. the matrix leaving its stable stretch range) and
+``no_convergence`` (the last good state is kept).
+
+Loading and unloading.  Under load control the system follows stable states: the
+loading path takes the traced stable points in order while B keeps increasing and jumps
+(snaps) at a fold to the next stable branch; the unloading path does the same from the
+end backwards.  Where they differ the response is hysteretic.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from ..errors import MagflexInputError, OverlapError
+from ..fields import UniformField
+from ..validate import unit_vector
+
+
+class MagneticLoad:
+    """Magnetic forces (and stiffness) on the particles at centres X in a uniform field
+    B * direction.  ``method`` / ``options`` go to :func:`magflex.magnetics.solve`.
+
+    ``force_law`` replaces the solver by a callable ``(X, B) -> (F, T, K)`` (for model
+    problems and tests).
+    """
+
+    def __init__(self, particles, direction=(1.0, 0.0, 0.0), method="multipole",
+                 options=None, force_law=None, fd_step=1e-5):
+        self.particles = particles
+        self.direction = unit_vector(direction, "direction")
+        self.method = method
+        self.options = dict(options or {})
+        self.force_law = force_law
+        self.linear = all(m.linear for m in particles.materials)
+        self.fd_step = fd_step * float(np.min(particles.radii))
+        self.evaluations = 0
+
+    def __call__(self, X, B, need_stiffness=True):
+        self.evaluations += 1
+        if self.force_law is not None:
+            return self.force_law(X, B)
+        from ..magnetics import solve
+
+        N = X.shape[0]
+        if B == 0.0:
+            z = np.zeros((N, 3))
+            return z, z.copy(), np.zeros((3 * N, 3 * N))
+        p = self.particles.moved(X)
+        f = UniformField(B=B, direction=self.direction)
+        if self.method == "multipole":
+            r = solve(p, f, method="multipole", stiffness=need_stiffness, **self.options)
+            return r.forces, r.sphere_torques, r.stiffness
+        r = solve(p, f, method=self.method, **self.options)
+        K = None
+        if need_stiffness:
+            K = np.zeros((3 * N, 3 * N))
+            h = self.fd_step
+            for k in range(N):
+                for c in range(3):
+                    e = np.zeros_like(X)
+                    e[k, c] = h
+                    Fp = solve(self.particles.moved(X + e), f, method=self.method, **self.options).forces
+                    Fm = solve(self.particles.moved(X - e), f, method=self.method, **self.options).forces
+                    K[:, 3 * k + c] = ((Fp - Fm) / (2 * h)).ravel()
+        return r.forces, r.sphere_torques, K
+
+    def dF_dB(self, X, B, F):
+        if self.linear or self.force_law is not None:
+            return 2.0 * F / B if B != 0 else np.zeros_like(F)
+        dB = 1e-4 * max(B, 1e-3)
+        Fp = self(X, B + dB, need_stiffness=False)[0]
+        Fm = self(X, max(B - dB, 0.0), need_stiffness=False)[0]
+        return (Fp - Fm) / (B + dB - max(B - dB, 0.0))
+
+
+@dataclass
+class PathPoint:
+    """One equilibrium state on the traced path."""
+
+    B: float                 # T
+    q: np.ndarray            # model DOFs (SI)
+    positions: np.ndarray    # (N, 3) m
+    forces: np.ndarray       # (N, 3) magnetic forces, N
+    stable: bool
+    min_gap: float           # m
+    s: float = 0.0           # arclength (scaled)
+    tB: float = 0.0          # B component of the unit tangent
+    iterations: int = 0
+    residual: float = 0.0
+    converged: bool = True
+    events: list = field(default_factory=list)
+    observables: dict = field(default_factory=dict)
+
+
+@dataclass
+class EquilibriumPath:
+    """All traced states plus the load-controlled loading and unloading paths."""
+
+    points: list
+    loading: list
+    unloading: list
+    events: list
+    converged: bool
+    message: str
+    hysteresis: tuple | None = None   # (B_low, B_high) in T where loading != unloading
+    info: dict = field(default_factory=dict)
+
+    def table(self, which="loading"):
+        rows = []
+        for p in getattr(self, which):
+            row = {"B_T": p.B, "converged": p.converged, "stable": p.stable,
+                   "min_gap_m": p.min_gap, "events": [e["kind"] for e in p.events]}
+            row.update(p.observables)
+            rows.append(row)
+        return rows
+
+
+def _min_gap_pairs(X, R):
+    i, j = np.triu_indices(X.shape[0], 1)
+    d = np.linalg.norm(X[i] - X[j], axis=1)
+    return i, j, d - R[i] - R[j], d
+
+
+class _System:
+    """G(q, B) and its derivatives for a model + magnetic load (+ contact penalty)."""
+
+    def __init__(self, model, load, gap_floor, contact_stiffness):
+        self.model, self.load = model, load
+        self.R = model.particles.radii
+        self.gap_floor = gap_floor
+        f0, K0 = model.internal(model.q0)
+        kscale = float(np.max(np.abs(np.diag(K0)))) if K0.size else 1.0
+        self.kc = contact_stiffness if contact_stiffness is not None else 1e3 * kscale
+        self.fscale = kscale * float(np.min(self.R))
+
+    def contact(self, X):
+        """Penalty force dPi_c/dX (3N,) and stiffness (3N, 3N)."""
+        N = X.shape[0]
+        f = np.zeros(3 * N)
+        K = np.zeros((3 * N, 3 * N))
+        if N < 2:
+            return f, K, False
+        i, j, g, d = _min_gap_pairs(X, self.R)
+        active = False
+        w = 0.5 * self.gap_floor   # smoothing width: the penalty stiffness ramps up over w
+        for a, b, gg, dd in zip(i, j, g, d):
+            if gg >= self.gap_floor:
+                continue
+            active = True
+            delta = self.gap_floor - gg
+            # C1 penalty: force kc d^2/(2w) for d < w, kc (d - w/2) beyond
+            pen = self.kc * (delta ** 2 / (2 * w) if delta < w else delta - w / 2)
+            kpen = self.kc * (delta / w if delta < w else 1.0)
+            e = (X[a] - X[b]) / dd
+            fa = -pen * e                                   # dPi/dX_a
+            Kb = kpen * np.outer(e, e) - pen / dd * (np.eye(3) - np.outer(e, e))
+            f[3 * a:3 * a + 3] += fa
+            f[3 * b:3 * b + 3] -= fa
+            for u, v, sg in ((a, a, 1), (b, b, 1), (a, b, -1), (b, a, -1)):
+                K[3 * u:3 * u + 3, 3 * v:3 * v + 3] += sg * Kb
+        return f, K, active
+
+    def evaluate(self, q, B, jac=True):
+        m = self.model
+        X = m.particle_positions(q)
+        F, T, KF = self.load(X, B, need_stiffness=jac)
+        fi, Ki = m.internal(q)
+        fc, Kc, active = self.contact(X)
+        P = m.particle_jacobian(q)
+        G = fi + P.T @ fc - m.generalized_load(q, F, T)
+        out = {"G": G, "X": X, "F": F, "contact": active}
+        if jac:
+            Gq = Ki + P.T @ Kc @ P - P.T @ KF @ P - m.load_geometric_stiffness(q, F)
+            GB = -P.T @ self.load.dF_dB(X, B, F).ravel()
+            out.update(Gq=Gq, GB=GB)
+        return out
+
+
+def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
+          contact_stiffness=None, ds0=None, ds_max=0.05, ds_min=1e-7, max_points=2000,
+          newton_tol=1e-9, max_newton=12, B_unload_to=0.0, progress=None, callback=None):
+    """Trace the equilibrium path from B = 0 to beyond ``B_max`` (T) and back to
+    ``B_unload_to`` on the loading/unloading extraction.  Returns :class:`EquilibriumPath`.
+
+    ``B_targets``: fields (T) where loading and unloading states are reported (default
+    26 points 0..B_max).  ``gap_floor``: contact distance, a length or ``"x R"``.
+    ``callback(point)`` is called for every traced point (incremental output).
+    """
+    from ..design.particles import parse_gap
+    from ..figures.common import progress as _progress
+
+    t_start = time.perf_counter()
+    B_max = float(B_max)
+    if not B_max > 0:
+        raise MagflexInputError(f"Input B_max must be a positive field in T; instead received {B_max!r}")
+    Rmin = float(np.min(model.particles.radii))
+    floor = parse_gap(gap_floor, Rmin) if isinstance(gap_floor, str) else float(gap_floor)
+    sysm = _System(model, load, floor, contact_stiffness)
+    ell, Bs = Rmin, B_max
+    targets = np.linspace(0.0, B_max, 26) if B_targets is None else np.asarray(B_targets, float)
+    ds0 = ds0 if ds0 is not None else min(ds_max, 1.0 / 25)
+    Fs = sysm.fscale
+
+    def scaled_jac(ev, t):
+        n = model.n
+        J = np.zeros((n + 1, n + 1))
+        J[:n, :n] = ev["Gq"] * ell
+        J[:n, n] = ev["GB"] * Bs
+        J[n, :] = t
+        return J
+
+    def tangent(ev, t_prev):
+        n = model.n
+        J = scaled_jac(ev, t_prev)
+        rhs = np.zeros(n + 1)
+        rhs[n] = 1.0
+        t = np.linalg.solve(J, rhs)
+        t /= np.linalg.norm(t)
+        return t if t @ t_prev >= 0 else -t
+
+    def stable_of(ev):
+        H = 0.5 * (ev["Gq"] + ev["Gq"].T)
+        return int(np.sum(np.linalg.eigvalsh(H) < -1e-10 * np.abs(H).max()))
+
+    def make_point(q, B, ev, s, tB, its, res, conv=True):
+        X = ev["X"]
+        _, _, g, _ = _min_gap_pairs(X, model.particles.radii) if X.shape[0] > 1 else (0, 0, np.array([np.inf]), 0)
+        nneg = stable_of(ev)
+        obs = dict(model.observables(q))
+        return PathPoint(B=B, q=q.copy(), positions=X.copy(), forces=ev["F"].copy(), stable=nneg == 0,
+                         min_gap=float(np.min(g)), s=s, tB=tB, iterations=its, residual=res,
+                         converged=conv, observables=obs), nneg
+
+    # start: zero field, reference state, tangent straight up in B
+    q = model.q0.copy()
+    B = 0.0
+    ev = sysm.evaluate(q, B)
+    n = model.n
+    t = np.zeros(n + 1)
+    t[n] = 1.0
+    t = tangent(ev, t)
+    pt, nneg = make_point(q, B, ev, 0.0, t[n], 0, 0.0)
+    points = [pt]
+    events = []
+    if callback:
+        callback(pt)
+    s, ds = 0.0, ds0
+    message, ok = "", True
+    contact_prev = False
+    bar = _progress(range(max_points), "continuation", enable=progress)
+    done_after_stable = False
+    for _ in bar:
+        y = np.concatenate([q / ell, [B / Bs]])
+        success = False
+        while ds >= ds_min:
+            yp = y + ds * t
+            z = yp.copy()
+            its, res = 0, np.inf
+            try:
+                for its in range(1, max_newton + 1):
+                    qz, Bz = z[:n] * ell, z[n] * Bs
+                    evz = sysm.evaluate(qz, Bz)
+                    Gs = evz["G"] / Fs
+                    cons = t @ (z - yp)
+                    r = np.concatenate([Gs, [cons]])
+                    J = scaled_jac(evz, t)
+                    J[:n] /= Fs
+                    dz = np.linalg.solve(J, -r)
+                    z = z + _limit(model, qz, dz, ell, sysm.R)
+                    res = float(np.linalg.norm(r))
+                    if np.linalg.norm(dz) < newton_tol and res < 1e3 * newton_tol:
+                        break
+                else:
+                    raise RuntimeError("corrector did not converge")
+                qz, Bz = z[:n] * ell, z[n] * Bs
+                evz = sysm.evaluate(qz, Bz)
+                res = float(np.linalg.norm(evz["G"]) / Fs)
+                if res > 1e-6 or Bz < -1e-12:
+                    raise RuntimeError("corrector converged to a poor residual")
+                success = True
+                break
+            except (RuntimeError, OverlapError, np.linalg.LinAlgError, ValueError):
+                ds *= 0.5
+        if not success:
+            ok = False
+            message = f"continuation stopped at B = {B:.6g} T: no convergence with step >= {ds_min:g}"
+            ev_nc = {"kind": "no_convergence", "B": B}
+            events.append(ev_nc)
+            points[-1].events.append(ev_nc)
+            break
+        t_new = tangent(evz, t)
+        s += ds
+        q, B, ev = qz, Bz, evz
+        pt, nneg_new = make_point(q, B, ev, s, t_new[n], its, res)
+        # events
+        if np.sign(t_new[n]) != np.sign(t[n]) and points[-1].tB != 0:
+            Bf = _fold_B(points[-2] if len(points) > 1 else points[-1], points[-1], pt)
+            e = {"kind": "limit_point", "B": Bf, "direction": "max" if t[n] > 0 else "min"}
+            events.append(e)
+            pt.events.append(e)
+        elif nneg_new != nneg:
+            e = {"kind": "stability_change", "B": B, "negative_eigenvalues": nneg_new}
+            events.append(e)
+            pt.events.append(e)
+        if ev["contact"] and not contact_prev:
+            e = {"kind": "contact", "B": B, "gap_floor_m": floor}
+            events.append(e)
+            pt.events.append(e)
+        contact_prev = ev["contact"]
+        for e in model.check(q):
+            if not any(x["kind"] == e["kind"] for x in events):
+                e = dict(e, B=B)
+                events.append(e)
+                pt.events.append(e)
+        nneg = nneg_new
+        points.append(pt)
+        if callback:
+            callback(pt)
+        t = t_new
+        ds = float(np.clip(ds * (2.0 if its <= 3 else 0.5 if its > 6 else 1.0), ds_min, ds_max))
+        if B > B_max * (1 + 1e-9) and pt.stable:
+            if done_after_stable:
+                break
+            done_after_stable = True
+        elif B < -1e-12:
+            break
+    else:
+        ok = False
+        message = f"stopped after max_points = {max_points} points at B = {B:.6g} T"
+    loading, unloading = _load_controlled(points, sysm, targets, newton_tol, max_newton)
+    hyst = _hysteresis(loading, unloading, ell)
+    for p in loading + unloading:
+        p.observables.update(model.observables(p.q))
+    if not message:
+        message = (f"traced {len(points)} states to B = {B:.4g} T; "
+                   f"{sum(e['kind'] == 'limit_point' for e in events)} limit point(s)")
+    return EquilibriumPath(points, loading, unloading, events, ok, message, hyst,
+                           info={"time_s": time.perf_counter() - t_start,
+                                 "magnetic_evaluations": load.evaluations,
+                                 "gap_floor_m": floor})
+
+
+def _limit(model, q, dz, ell, R):
+    """Damp a (scaled) Newton step so that no surface gap shrinks by more than half."""
+    n = model.n
+    X0 = model.particle_positions(q)
+    if X0.shape[0] < 2:
+        return dz
+    g0 = _min_gap_pairs(X0, R)[2]
+    lam = 1.0
+    for _ in range(30):
+        g1 = _min_gap_pairs(model.particle_positions(q + lam * dz[:n] * ell), R)[2]
+        if np.all(g1 > 0.5 * g0):
+            return lam * dz
+        lam *= 0.5
+    return lam * dz
+
+
+def _fold_B(p0, p1, p2):
+    """Extremum of B(s) through three points (quadratic), clamped to the bracket."""
+    s = np.array([p0.s, p1.s, p2.s])
+    b = np.array([p0.B, p1.B, p2.B])
+    if len({*s}) < 3:
+        return float(max(b) if p1.tB > 0 else min(b))
+    c = np.polyfit(s, b, 2)
+    if c[0] == 0:
+        return float(p1.B)
+    s_star = -c[1] / (2 * c[0])
+    s_star = np.clip(s_star, s.min(), s.max())
+    return float(np.polyval(c, s_star))
+
+
+def _correct_at_B(sysm, q, B, tol, max_newton):
+    model = sysm.model
+    for its in range(1, max_newton + 1):
+        ev = sysm.evaluate(q, B)
+        dq = np.linalg.solve(ev["Gq"], -ev["G"])
+        q = q + dq
+        if np.linalg.norm(dq) < tol * float(np.min(sysm.R)):
+            ev = sysm.evaluate(q, B)
+            res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
+            return q, ev, its, res, res < 1e-6
+    ev = sysm.evaluate(q, B)
+    return q, ev, max_newton, float(np.linalg.norm(ev["G"]) / sysm.fscale), False
+
+
+def _branch_states(points, targets, increasing):
+    """Stable points in path order while B is monotone (loading) and, for each target,
+    the bracketing pair on one stable segment (or None)."""
+    seq = points if increasing else points[::-1]
+    kept = []
+    cur = -np.inf if increasing else np.inf
+    for p in seq:
+        if not p.stable:
+            continue
+        if (increasing and p.B >= cur) or (not increasing and p.B <= cur):
+            kept.append(p)
+            cur = p.B
+    return kept
+
+
+def _load_controlled(points, sysm, targets, tol, max_newton):
+    model = sysm.model
+    results = []
+    for increasing in (True, False):
+        kept = _branch_states(points, targets, increasing)
+        idx = {id(p): k for k, p in enumerate(points)}
+        path = []
+        tg = targets if increasing else targets[::-1]
+        for Bt in tg:
+            best = None
+            for a, b in zip(kept[:-1], kept[1:]):
+                lo, hi = sorted((a.B, b.B))
+                adjacent = abs(idx[id(a)] - idx[id(b)]) == 1
+                if lo - 1e-15 <= Bt <= hi + 1e-15 and adjacent:
+                    w = 0.0 if hi == lo else (Bt - a.B) / (b.B - a.B)
+                    best = (1 - w) * a.q + w * b.q
+                    break
+            events = []
+            if best is None:
+                # the target lies in a jump (snap) or beyond the traced range: nearest kept state
+                near = min(kept, key=lambda p: abs(p.B - Bt))
+                best = near.q
+                if abs(near.B - Bt) > 1e-12:
+                    events.append({"kind": "snap", "B": Bt})
+            q, ev, its, res, conv = _correct_at_B(sysm, best.copy(), float(Bt), tol, max_newton)
+            X = ev["X"]
+            g = _min_gap_pairs(X, sysm.R)[2] if X.shape[0] > 1 else np.array([np.inf])
+            H = 0.5 * (ev["Gq"] + ev["Gq"].T)
+            stable = bool(np.all(np.linalg.eigvalsh(H) > -1e-10 * np.abs(H).max()))
+            if ev["contact"]:
+                events.append({"kind": "contact", "B": float(Bt)})
+            for e in model.check(q):
+                events.append(dict(e, B=float(Bt)))
+            if not conv:
+                events.append({"kind": "no_convergence", "B": float(Bt)})
+            path.append(PathPoint(B=float(Bt), q=q, positions=X.copy(), forces=ev["F"].copy(),
+                                  stable=stable, min_gap=float(np.min(g)), iterations=its,
+                                  residual=res, converged=conv, events=events))
+        results.append(path if increasing else path[::-1])
+    return results[0], results[1]
+
+
+def _hysteresis(loading, unloading, ell):
+    diff = [abs(a.B - b.B) < 1e-15 and np.linalg.norm(a.q - b.q) > 1e-6 * ell
+            for a, b in zip(loading, unloading)]
+    if not any(diff):
+        return None
+    Bs = [a.B for a, d in zip(loading, diff) if d]
+    return (min(Bs), max(Bs))
