@@ -54,7 +54,9 @@ class MagneticLoad:
         self.fd_step = fd_step * float(np.min(particles.radii))
         self.evaluations = 0
 
-    def __call__(self, X, B, need_stiffness=True):
+    def __call__(self, X, B, need_stiffness=True, columns=None):
+        """(F, T, K): forces, sphere torques, stiffness dF/dX (columns ``columns`` of the
+        flat 3N vector, or all)."""
         self.evaluations += 1
         if self.force_law is not None:
             return self.force_law(X, B)
@@ -67,20 +69,21 @@ class MagneticLoad:
         p = self.particles.moved(X)
         f = UniformField(B=B, direction=self.direction)
         if self.method == "multipole":
-            r = solve(p, f, method="multipole", stiffness=need_stiffness, **self.options)
+            stiff = (True if columns is None else list(columns)) if need_stiffness else False
+            r = solve(p, f, method="multipole", stiffness=stiff, **self.options)
             return r.forces, r.sphere_torques, r.stiffness
         r = solve(p, f, method=self.method, **self.options)
         K = None
         if need_stiffness:
             K = np.zeros((3 * N, 3 * N))
             h = self.fd_step
-            for k in range(N):
-                for c in range(3):
-                    e = np.zeros_like(X)
-                    e[k, c] = h
-                    Fp = solve(self.particles.moved(X + e), f, method=self.method, **self.options).forces
-                    Fm = solve(self.particles.moved(X - e), f, method=self.method, **self.options).forces
-                    K[:, 3 * k + c] = ((Fp - Fm) / (2 * h)).ravel()
+            for col in (range(3 * N) if columns is None else columns):
+                k, c = divmod(int(col), 3)
+                e = np.zeros_like(X)
+                e[k, c] = h
+                Fp = solve(self.particles.moved(X + e), f, method=self.method, **self.options).forces
+                Fm = solve(self.particles.moved(X - e), f, method=self.method, **self.options).forces
+                K[:, 3 * k + c] = ((Fp - Fm) / (2 * h)).ravel()
         return r.forces, r.sphere_torques, K
 
     def dF_dB(self, X, B, F):
@@ -149,7 +152,7 @@ class _System:
         self.gap_floor = gap_floor
         f0, K0 = model.internal(model.q0)
         kscale = float(np.max(np.abs(np.diag(K0)))) if K0.size else 1.0
-        self.kc = contact_stiffness if contact_stiffness is not None else 1e3 * kscale
+        self.kc = contact_stiffness if contact_stiffness is not None else 1e5 * kscale
         self.fscale = kscale * float(np.min(self.R))
 
     def contact(self, X):
@@ -182,10 +185,11 @@ class _System:
     def evaluate(self, q, B, jac=True):
         m = self.model
         X = m.particle_positions(q)
-        F, T, KF = self.load(X, B, need_stiffness=jac)
+        P = m.particle_jacobian(q)
+        cols = np.nonzero(np.any(P != 0, axis=1))[0]
+        F, T, KF = self.load(X, B, need_stiffness=jac, columns=cols)
         fi, Ki = m.internal(q)
         fc, Kc, active = self.contact(X)
-        P = m.particle_jacobian(q)
         G = fi + P.T @ fc - m.generalized_load(q, F, T)
         out = {"G": G, "X": X, "F": F, "contact": active}
         if jac:
@@ -282,18 +286,15 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
                     Gs = evz["G"] / Fs
                     cons = t @ (z - yp)
                     r = np.concatenate([Gs, [cons]])
+                    res = float(np.linalg.norm(r))
+                    if its > 1 and res < newton_tol and np.linalg.norm(dz) < 1e3 * newton_tol:
+                        break   # converged at the state just evaluated
                     J = scaled_jac(evz, t)
                     J[:n] /= Fs
                     dz = np.linalg.solve(J, -r)
                     z = z + _limit(model, qz, dz, ell, sysm.R)
-                    res = float(np.linalg.norm(r))
-                    if np.linalg.norm(dz) < newton_tol and res < 1e3 * newton_tol:
-                        break
                 else:
                     raise RuntimeError("corrector did not converge")
-                qz, Bz = z[:n] * ell, z[n] * Bs
-                evz = sysm.evaluate(qz, Bz)
-                res = float(np.linalg.norm(evz["G"]) / Fs)
                 if res > 1e-6 or Bz < -1e-12:
                     raise RuntimeError("corrector converged to a poor residual")
                 success = True
@@ -326,6 +327,15 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
             events.append(e)
             pt.events.append(e)
         contact_prev = ev["contact"]
+        if pt.min_gap < 0.25 * floor:
+            ok = False
+            message = (f"stopped at B = {B:.6g} T: the contact penalty gave way (gap "
+                       f"{pt.min_gap:.3g} m < floor/4); raise contact_stiffness")
+            e = {"kind": "contact_failure", "B": B}
+            events.append(e)
+            pt.events.append(e)
+            points.append(pt)
+            break
         for e in model.check(q):
             if not any(x["kind"] == e["kind"] for x in events):
                 e = dict(e, B=B)
@@ -347,7 +357,7 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
         ok = False
         message = f"stopped after max_points = {max_points} points at B = {B:.6g} T"
     loading, unloading = _load_controlled(points, sysm, targets, newton_tol, max_newton)
-    hyst = _hysteresis(loading, unloading, ell)
+    hyst = _hysteresis(events)
     for p in loading + unloading:
         p.observables.update(model.observables(p.q))
     if not message:
@@ -391,9 +401,14 @@ def _fold_B(p0, p1, p2):
 
 def _correct_at_B(sysm, q, B, tol, max_newton):
     model = sysm.model
+    ell = float(np.min(sysm.R))
     for its in range(1, max_newton + 1):
-        ev = sysm.evaluate(q, B)
-        dq = np.linalg.solve(ev["Gq"], -ev["G"])
+        try:
+            ev = sysm.evaluate(q, B)
+            dq = np.linalg.solve(ev["Gq"], -ev["G"])
+        except (np.linalg.LinAlgError, OverlapError, RuntimeError):
+            break
+        dq = _limit(model, q, np.concatenate([dq / ell, [0.0]]), ell, sysm.R)[:-1] * ell
         q = q + dq
         if np.linalg.norm(dq) < tol * float(np.min(sysm.R)):
             ev = sysm.evaluate(q, B)
@@ -460,10 +475,11 @@ def _load_controlled(points, sysm, targets, tol, max_newton):
     return results[0], results[1]
 
 
-def _hysteresis(loading, unloading, ell):
-    diff = [abs(a.B - b.B) < 1e-15 and np.linalg.norm(a.q - b.q) > 1e-6 * ell
-            for a, b in zip(loading, unloading)]
-    if not any(diff):
-        return None
-    Bs = [a.B for a, d in zip(loading, diff) if d]
-    return (min(Bs), max(Bs))
+def _hysteresis(events):
+    """(release field, pull-in field) of the first fold pair: the loading path snaps at
+    the maximum, the unloading path at the following minimum."""
+    folds = [e for e in events if e["kind"] == "limit_point"]
+    for a, b in zip(folds[:-1], folds[1:]):
+        if a["direction"] == "max" and b["direction"] == "min" and b["B"] < a["B"]:
+            return (float(b["B"]), float(a["B"]))
+    return None

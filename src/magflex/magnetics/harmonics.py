@@ -203,7 +203,7 @@ def translate_axial(c, d, Rs, Rt, flip=None):
     for mm in range(L1):
         cols = [L + mm] if mm == 0 else [L - mm, L + mm]
         blk = x[:, mm:, cols]                         # (P, L+1-mm, ncol)
-        out[:, mm:, cols] = np.einsum("kn,pnc->pkc", F[mm], blk)
+        out[:, mm:, cols] = F[mm] @ blk
     return out * s_in[:, :, None]
 
 
@@ -253,7 +253,7 @@ def _shift(c, dm):
     return out
 
 
-def forces_and_torques(a, A):
+def forces_and_torques(a, A, torques=True):
     """Cartesian force (P, 3) and torque about each centre (P, 3), dimensionless
     (times mu0 H^2 R^2 and mu0 H^2 R^3).
 
@@ -269,7 +269,33 @@ def forces_and_torques(a, A):
         ap = np.zeros_like(A)
         ap[..., :La + 1, LA - La:LA + La + 1] = a
         a = ap
-    L = LA
+    Wp, Wm, Wz, Vp, Vm, Vz = _force_weights(LA)
+    # conj(a) at degree n-1 aligned with A at degree n
+    ac = np.zeros_like(a)
+    ac[..., 1:, :] = np.conj(a[..., :-1, :])
+    s = "...nm,...nm->..."
+    Sp = np.einsum(s, Wp * A, _shift(ac, +1))   # pairs (n, m) with (n-1, m+1)
+    Sm = np.einsum(s, Wm * A, _shift(ac, -1))
+    Sz = np.einsum(s, Wz * A, ac)
+    F = np.empty(a.shape[:-2] + (3,))
+    F[..., 0] = -np.real(Sp + Sm) / 2
+    F[..., 1] = -np.real((Sp - Sm) / 2j)
+    F[..., 2] = -np.real(Sz)
+    if not torques:
+        return F, None
+    a_c = np.conj(a)
+    Tp = np.einsum(s, Vp * A, _shift(a_c, +1))
+    Tm = np.einsum(s, Vm * A, _shift(a_c, -1))
+    Tz = np.einsum(s, Vz * A, a_c)
+    T = np.empty_like(F)
+    T[..., 0] = -np.real(1j * (Tp + Tm) / 2)
+    T[..., 1] = -np.real((Tp - Tm) / 2)
+    T[..., 2] = -np.real(1j * Tz)
+    return F, T
+
+
+@lru_cache(maxsize=64)
+def _force_weights(L):
     n = np.arange(L + 1)[:, None].astype(float)
     m = np.arange(-L, L + 1)[None, :].astype(float)
     with np.errstate(invalid="ignore", divide="ignore"):
@@ -277,28 +303,10 @@ def forces_and_torques(a, A):
     p = f * np.sqrt(np.clip((n - m) * (n - m - 1), 0, None))
     q = -f * np.sqrt(np.clip((n + m) * (n + m - 1), 0, None))
     c = fz_coefficient(L)
-    # conj(a) at degree n-1 aligned with A at degree n
-    ac = np.zeros_like(a)
-    ac[..., 1:, :] = np.conj(a[..., :-1, :])
-    w = (2 * n - 1)
-    Sp = (w * p * A * _shift(ac, +1)).sum(axis=(-2, -1))   # pairs (n, m) with (n-1, m+1)
-    Sm = (w * q * A * _shift(ac, -1)).sum(axis=(-2, -1))
-    Sz = (w * c * A * ac).sum(axis=(-2, -1))
-    F = np.empty(a.shape[:-2] + (3,))
-    F[..., 0] = -np.real(Sp + Sm) / 2
-    F[..., 1] = -np.real((Sp - Sm) / 2j)
-    F[..., 2] = -np.real(Sz)
+    w = 2 * n - 1
     lp = np.sqrt(np.clip(n * (n + 1) - m * (m + 1), 0, None))
     lm = np.sqrt(np.clip(n * (n + 1) - m * (m - 1), 0, None))
-    a_c = np.conj(a)
-    Tp = ((2 * n + 1) * lp * A * _shift(a_c, +1)).sum(axis=(-2, -1))
-    Tm = ((2 * n + 1) * lm * A * _shift(a_c, -1)).sum(axis=(-2, -1))
-    Tz = ((2 * n + 1) * m * A * a_c).sum(axis=(-2, -1))
-    T = np.empty_like(F)
-    T[..., 0] = -np.real(1j * (Tp + Tm) / 2)
-    T[..., 1] = -np.real((Tp - Tm) / 2)
-    T[..., 2] = -np.real(1j * Tz)
-    return F, T
+    return w * p, w * q, w * c, (2 * n + 1) * lp, (2 * n + 1) * lm, (2 * n + 1) * m
 
 
 _TO_X = (0.0, -np.pi / 2, 0.0)          # D(Ry(pi/2))^H : frame with z' = x

@@ -237,7 +237,7 @@ def _pad_like(c, L):
     return _pad(c, L)
 
 
-def _stiffness(inter, a, A0, B, R, Hs, tol):
+def _stiffness(inter, a, A0, B, R, Hs, tol, columns=None):
     """Exact dF_i/dx_k (3N x 3N, frame coordinates, N/m) at frozen permeabilities.
 
     Moving sphere k by dx changes the local expansions explicitly (gradient ladders of
@@ -258,21 +258,22 @@ def _stiffness(inter, a, A0, B, R, Hs, tol):
     gA0 = gradient_ladders(A0p)
     K = np.zeros((3 * N, 3 * N))
     scale = MU0 * Hs ** 2 * R[:, None] ** 2
-    for k in range(N):
-        for c in range(3):
-            E = np.zeros((N, L + 2, 2 * L + 3), dtype=complex)
-            E[k] += gA0[c][k]
-            if N > 1:
-                t = inter.ii == k
-                E[k] += gC[c][t].sum(axis=0)
-                s_ = inter.jj == k
-                np.add.at(E, inter.ii[s_], -gC[c][s_])
-            E /= R[:, None, None]          # ladders are per unit scaled length of the target
-            da, _, _, _ = inter.solve(B, B[:, :, None] * _pad(E, L), tol)
-            dA = E + inter.total(da, L + 1)
-            f1, _ = hm.forces_and_torques(da, A1)
-            f2, _ = hm.forces_and_torques(a, dA)
-            K[:, 3 * k + c] = ((f1 + f2) * scale).ravel()
+    cols = range(3 * N) if columns is None else columns
+    for col in cols:
+        k, c = divmod(int(col), 3)
+        E = np.zeros((N, L + 2, 2 * L + 3), dtype=complex)
+        E[k] += gA0[c][k]
+        if N > 1:
+            t = inter.ii == k
+            E[k] += gC[c][t].sum(axis=0)
+            s_ = inter.jj == k
+            np.add.at(E, inter.ii[s_], -gC[c][s_])
+        E /= R[:, None, None]          # ladders are per unit scaled length of the target
+        da, _, _, _ = inter.solve(B, B[:, :, None] * _pad(E, L), tol)
+        dA = E + inter.total(da, L + 1)
+        f1, _ = hm.forces_and_torques(da, A1, torques=False)
+        f2, _ = hm.forces_and_torques(a, dA, torques=False)
+        K[:, 3 * k + c] = ((f1 + f2) * scale).ravel()
     return K
 
 
@@ -298,13 +299,14 @@ def initial_degree(pos, R, mu_max, rtol):
 # ---------------------------------------------------------------------------------------
 def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
           max_degree: int = 200, saturation_tol: float = 1e-6, max_saturation_iter: int = 100,
-          stiffness: bool = False):
+          stiffness=False):
     """Multipole solution; see the module docstring.  Returns a :class:`MagneticResult`.
 
     ``degree`` fixes L (no adaptivity).  ``rtol`` is the target relative change of the
     forces between successive degrees.  ``stiffness=True`` adds the exact magnetic
     stiffness dF_i/dx_k (3N x 3N, N/m, at frozen effective permeabilities) as
-    ``result.stiffness``.
+    ``result.stiffness``; a sequence of flat indices 3k + c computes only those columns
+    (the others are zero).
     """
     t0 = time.perf_counter()
     pos, R = particles.positions, particles.radii
@@ -419,11 +421,19 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     sphere_T = T
     torque, c = assembly_torque(pos, F, sphere_T)
     K = None
-    if stiffness:
-        Kf = _stiffness(inter, a, applied_coefficients(Hf, Gf, R, Hs, L + 2), response(mu, L), R, Hs,
-                        lin_tol)
+    if stiffness is not False and stiffness is not None:
         Q = np.kron(np.eye(N), Rm)
+        cols = None
+        if stiffness is not True:
+            # frame columns needed to rebuild the requested global columns
+            want = np.zeros(3 * N, bool)
+            want[np.asarray(stiffness, int)] = True
+            cols = np.nonzero(np.abs(Q[want]).sum(axis=0) > 0)[0] if want.any() else []
+        Kf = _stiffness(inter, a, applied_coefficients(Hf, Gf, R, Hs, L + 2), response(mu, L), R, Hs,
+                        lin_tol, columns=cols)
         K = Q @ Kf @ Q.T
+        if stiffness is not True:
+            K[:, ~want] = 0.0
     A0 = applied_coefficients(Hf, Gf, R, Hs, L)
     W = -0.5 * MU0 * Hs ** 2 * float(np.sum(R ** 3 * hm.interaction_sum(a, A0)))
     info = {"collinear": axis is not None, "degree_history": history,

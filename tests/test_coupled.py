@@ -1,0 +1,109 @@
+"""Coupled equilibrium and continuation on model problems with known answers."""
+import numpy as np
+import pytest
+
+import magflex as mf
+from magflex.coupled import MagneticLoad, trace
+from magflex.mechanics.spring import SpringModel
+from magflex.units import MU0
+
+from conftest import R
+
+C_LAW = 1e-9  # N m^4 / T^2: F = C B^2 / d^4 between the two particles
+
+
+def dipole_law(X, B):
+    """Attractive central force c B^2/d^4 with its exact stiffness (a model force law)."""
+    r = X[1] - X[0]
+    d = np.linalg.norm(r)
+    e = r / d
+    F1 = -C_LAW * B ** 2 / d ** 4 * e
+    K11 = C_LAW * B ** 2 * (4 / d ** 5 * np.outer(e, e) - (np.eye(3) - np.outer(e, e)) / d ** 5)
+    K = np.block([[K11, -K11], [-K11, K11]])
+    return np.array([-F1, F1]), np.zeros((2, 3)), K
+
+
+def spring_pair(k=50.0, gap="1.0 R"):
+    p = mf.Particles.row(2, gap, radius=R, material={"mu_r": 1000})
+    return p, SpringModel(p, k, fixed=[0], axes=[[1, 0, 0]])
+
+
+def test_pull_in_field_matches_closed_form():
+    k = 50.0
+    p, model = spring_pair(k)
+    d0 = 3 * R
+    # k (d0 - d) = c B^2/d^4 has its fold at d = 4 d0/5: B_pi^2 = 4^4 k d0^5 / (5^5 c)
+    B_pi = np.sqrt(4 ** 4 * k * d0 ** 5 / (5 ** 5 * C_LAW))
+    path = trace(model, MagneticLoad(p, force_law=dipole_law), B_max=1.5 * B_pi, gap_floor="0.05 R")
+    folds = [e for e in path.events if e["kind"] == "limit_point"]
+    assert path.converged
+    assert folds and folds[0]["direction"] == "max"
+    # fold located by quadratic interpolation over steps of ~1/25 of the range
+    assert np.isclose(folds[0]["B"], B_pi, rtol=1e-3)
+    # after the snap the pair sits on the contact branch; unloading releases lower: hysteresis
+    lo, hi = path.hysteresis
+    assert lo < hi and np.isclose(hi, B_pi, rtol=1e-3)
+    assert any(e["kind"] == "contact" for e in path.events)
+    loaded = [pt for pt in path.loading if pt.B > B_pi * 1.01]
+    unloaded = [pt for pt in path.unloading if lo * 1.01 < pt.B < B_pi * 0.99]
+    assert all(pt.min_gap < 0.05 * R for pt in loaded)        # snapped into contact
+    assert all(pt.min_gap < 0.05 * R for pt in unloaded)      # still in contact while unloading
+
+
+def test_stable_branch_matches_equilibrium_equation():
+    k = 50.0
+    p, model = spring_pair(k)
+    path = trace(model, MagneticLoad(p, force_law=dipole_law), B_max=3e-4, gap_floor="0.05 R")
+    assert path.hysteresis is None   # below pull-in: no fold, loading == unloading
+    for pt in path.loading[1:]:
+        d = np.linalg.norm(pt.positions[1] - pt.positions[0])
+        assert np.isclose(k * (3 * R - d), C_LAW * pt.B ** 2 / d ** 4, rtol=1e-8)
+    for a, b in zip(path.loading, path.unloading):
+        assert np.allclose(a.q, b.q, atol=1e-9 * R)
+
+
+def test_zero_field_gives_zero_deformation():
+    p, model = spring_pair()
+    path = trace(model, MagneticLoad(p), B_max=0.05, B_targets=[0.0], gap_floor="0.05 R")
+    assert np.allclose(path.loading[0].q, 0.0)
+    assert path.loading[0].converged
+
+
+def test_reversed_field_gives_same_deformation_with_real_magnetics():
+    # soft iron: F(-B) = F(B), so the equilibrium is the same for either field direction
+    p, model = spring_pair(k=200.0)
+    out = []
+    for d in ([1, 0, 0], [-1, 0, 0]):
+        path = trace(model, MagneticLoad(p, direction=d), B_max=0.1,
+                     B_targets=[0.05, 0.1], gap_floor="0.05 R")
+        out.append(np.array([pt.q for pt in path.loading]))
+    assert np.allclose(out[0], out[1], atol=1e-9 * R)
+    assert np.all(out[0][:, 0] < 0)  # particle 1 moves towards the fixed particle 0
+
+
+def test_multipole_pull_in_of_two_spheres_on_a_spring():
+    # the real multipole force on a spring: the traced fold must satisfy both
+    # G = 0 and dG/dd = 0, i.e. k = dF/dd at the fold (checked with the exact stiffness)
+    k = 20.0
+    p, model = spring_pair(k, gap="0.5 R")
+    load = MagneticLoad(p, options={"rtol": 1e-7})
+    path = trace(model, load, B_max=0.09, B_targets=[0.03, 0.06, 0.09], gap_floor="0.1 R")
+    folds = [e for e in path.events if e["kind"] == "limit_point" and e["direction"] == "max"]
+    assert folds, "a spring this soft must pull in below 0.09 T"
+    Bf = folds[0]["B"]
+    # independent check: maximise B^2(d) = k (d0 - d) / f(d), f = |F|/B^2 at 1 T (linear
+    # iron: F ~ B^2), by a bounded scalar search over the centre distance d
+    from scipy.optimize import minimize_scalar
+    d0 = 2.5 * R
+
+    def negB2(d):
+        r = mf.solve_magnetics(mf.Particles([[0, 0, 0], [d, 0, 0]], radius=R, material={"mu_r": 1000}),
+                               mf.UniformField("1 T"), rtol=1e-9)
+        return -k * (d0 - d) / (-r.forces[1, 0])
+    opt = minimize_scalar(negB2, bounds=(2.05 * R, d0 - 1e-3 * R), method="bounded",
+                          options={"xatol": 1e-5 * R})
+    assert 2.05 * R < opt.x < d0
+    # the fold is located by quadratic interpolation between continuation steps
+    assert np.isclose(Bf, np.sqrt(-opt.fun), rtol=2e-3)
+    # and the load-controlled loading path snaps into contact there
+    assert path.hysteresis is not None and np.isclose(path.hysteresis[1], Bf)
