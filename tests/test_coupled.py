@@ -87,9 +87,9 @@ def test_multipole_pull_in_of_two_spheres_on_a_spring():
     k = 20.0
     p, model = spring_pair(k, gap="0.5 R")
     load = MagneticLoad(p, options={"rtol": 1e-7})
-    path = trace(model, load, B_max=0.09, B_targets=[0.03, 0.06, 0.09], gap_floor="0.1 R")
+    path = trace(model, load, B_max=0.075, B_targets=[0.03, 0.06, 0.075], gap_floor="0.1 R")
     folds = [e for e in path.events if e["kind"] == "limit_point" and e["direction"] == "max"]
-    assert folds, "a spring this soft must pull in below 0.09 T"
+    assert folds, "a spring this soft must pull in below 0.075 T"
     Bf = folds[0]["B"]
     # independent check: maximise B^2(d) = k (d0 - d) / f(d), f = |F|/B^2 at 1 T (linear
     # iron: F ~ B^2), by a bounded scalar search over the centre distance d

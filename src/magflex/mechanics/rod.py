@@ -1,0 +1,322 @@
+"""Geometrically exact planar rod (extensible elastica) for slender strips.
+
+The strip lies along x (0..length) in the x-y plane, its centreline at y = 0; bending is
+in-plane (about z), as when an in-plane field bends a flat strip.  Discretisation: nodes
+r_i, edges e_i = r_(i+1) - r_i of reference length h;
+    stretching  E_s = sum 1/2 EA h (|e_i|/h - 1)^2
+    bending     E_b = sum 1/2 EI phi_i^2 / v_i,   phi_i = turning angle at node i,
+with v_i the Voronoi length.  A clamped end adds a fixed ghost edge along x and a
+half-length Voronoi cell at the end node.  This converges to the extensible elastica at
+O(h^2) (checked against the exact circle under an end moment) and is exact for
+rotations of any size.
+
+Material: small local strains with E = 2 G (1 + nu) from the Mooney-Rivlin initial
+shear modulus; EA = E w t, EI = E t w^3 / 12 (w: in-plane width, t: thickness).
+Particles sit at (s_p, e_p): arclength s_p = x of the centre, offset e_p = y of the
+centre across the strip; their centres move with the rod's cross-section.  The rod is
+made rigid over each particle's diameter (the iron does not deform).  Magnetic forces
+and particle torques act on the nodes through the exact kinematics, including the
+geometric stiffness of the offset.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..design.materials import matrix_material
+from ..errors import MagflexInputError
+from ..units import to_si
+from ..validate import fail
+from .base import MechanicsModel
+from .fit import stable_range
+
+BCS = ("clamped", "free", "clamped-both", "sliding")
+_RIGID = 1e4  # stiffness multiplier over particles: iron is ~1e7 stiffer; 1e4 keeps conditioning
+
+
+def _perp(v):
+    return np.stack([-v[..., 1], v[..., 0]], axis=-1)
+
+
+class RodModel(MechanicsModel):
+    """Planar rod model of a strip with embedded particles.
+
+    ``bc``: ``clamped`` (x = 0 end clamped), ``clamped-both``, ``sliding`` (x = 0 clamped,
+    x = length end free to slide along x, y fixed), ``free`` (node 0 pinned and the first
+    edge's direction held: removes rigid-body modes; a net magnetic torque is then reacted
+    there like a clamp).
+    """
+
+    def __init__(self, particles, length, width, thickness, material="silicone", bc="clamped",
+                 n_elements=80, rigid_particles=True):
+        self.particles = particles
+        self.L = float(to_si(length, "length", "length"))
+        self.w = float(to_si(width, "length", "width"))
+        self.t = float(to_si(thickness, "length", "thickness"))
+        for nm, v in (("length", self.L), ("width", self.w), ("thickness", self.t)):
+            if not v > 0:
+                fail(nm, "a positive length", v)
+        if bc not in BCS:
+            fail("bc", f"one of {', '.join(BCS)}", bc)
+        self.bc = bc
+        self.mat = matrix_material(material)
+        E = 2.0 * self.mat.G * (1.0 + self.mat.nu)
+        self.E = E
+        n = int(n_elements)
+        if n < 4:
+            fail("n_elements", "an integer >= 4", n_elements)
+        self.ne = n
+        self.h = self.L / n
+        X = particles.positions
+        R = particles.radii
+        if np.any(np.abs(X[:, 2]) > 1e-12 * self.L):
+            fail("particle positions", "in the strip's mid-plane z = 0 for the planar rod model",
+                 X[:, 2].tolist())
+        for i, (x, y, _) in enumerate(X):
+            if not (R[i] <= x <= self.L - R[i]) or abs(y) + R[i] > self.w / 2 * (1 + 1e-12):
+                raise MagflexInputError(
+                    f"particle {i} at ({x:.4g}, {y:.4g}) m (radius {R[i]:.4g} m) is not inside the strip "
+                    f"0..{self.L:.4g} m long and {self.w:.4g} m wide (centreline y = 0)")
+        # element stiffnesses, rigid over particles
+        s_mid = (np.arange(n) + 0.5) * self.h
+        EA = np.full(n, E * self.w * self.t)
+        EI_e = np.full(n, E * self.t * self.w ** 3 / 12.0)
+        if rigid_particles:
+            for (x, _, _), r in zip(X, R):
+                cover = np.abs(s_mid - x) < r
+                EA[cover] *= _RIGID
+                EI_e[cover] *= _RIGID
+        self.EA, self.EI_edge = EA, EI_e
+        self.EI0 = E * self.t * self.w ** 3 / 12.0
+        # particle attachment: edge index and fraction
+        self.k_p = np.clip((X[:, 0] // self.h).astype(int), 0, n - 1)
+        self.xi_p = X[:, 0] / self.h - self.k_p
+        self.e_p = X[:, 1].copy()
+        # DOFs: node coordinates not fixed by the supports
+        nodes = np.stack([np.linspace(0, self.L, n + 1), np.zeros(n + 1)], axis=1)
+        self.nodes0 = nodes
+        fixed = np.zeros((n + 1, 2), bool)
+        fixed[0] = True
+        if bc == "free":
+            fixed[1, 1] = True
+        if bc == "clamped-both":
+            fixed[n] = True
+        if bc == "sliding":
+            fixed[n, 1] = True
+        self.free = np.nonzero(~fixed.ravel())[0]
+        self.n = self.free.size
+        self.q0 = np.zeros(self.n)
+        self.ghost_start = bc in ("clamped", "clamped-both", "sliding")
+        self.ghost_end = bc == "clamped-both"
+        self._lc = stable_range(self.mat.C10, self.mat.C01)[0]
+
+    # -- kinematics -----------------------------------------------------------------------
+    def nodes(self, q):
+        r = self.nodes0.ravel().copy()
+        r[self.free] += q
+        return r.reshape(-1, 2)
+
+    def _edges(self, r):
+        e = np.diff(r, axis=0)
+        if self.ghost_start:
+            e = np.vstack([[self.h, 0.0], e])
+        if self.ghost_end:
+            e = np.vstack([e, [self.h, 0.0]])
+        return e
+
+    def particle_positions(self, q):
+        r = self.nodes(q)
+        k, xi = self.k_p, self.xi_p
+        e = r[k + 1] - r[k]
+        nh = _perp(e / np.linalg.norm(e, axis=1)[:, None])
+        X2 = r[k] + xi[:, None] * e + self.e_p[:, None] * nh
+        return np.column_stack([X2, np.zeros(len(k))])
+
+    def particle_jacobian(self, q):
+        r = self.nodes(q)
+        N = len(self.k_p)
+        J = np.zeros((3 * N, 2 * r.shape[0]))
+        for p, (k, xi, ep) in enumerate(zip(self.k_p, self.xi_p, self.e_p)):
+            e = r[k + 1] - r[k]
+            le = np.linalg.norm(e)
+            eh = e / le
+            dn = np.array([[0.0, -1.0], [1.0, 0.0]]) @ (np.eye(2) - np.outer(eh, eh)) / le  # dn/de
+            J[3 * p:3 * p + 2, 2 * k:2 * k + 2] = (1 - xi) * np.eye(2) - ep * dn
+            J[3 * p:3 * p + 2, 2 * k + 2:2 * k + 4] = xi * np.eye(2) + ep * dn
+        return J[:, self.free]
+
+    def _angle_jacobian(self, q):
+        """d theta_k / dq for the edge of each particle (for particle torques)."""
+        r = self.nodes(q)
+        N = len(self.k_p)
+        J = np.zeros((N, 2 * r.shape[0]))
+        for p, k in enumerate(self.k_p):
+            e = r[k + 1] - r[k]
+            g = _perp(e) / (e @ e)
+            J[p, 2 * k:2 * k + 2] = -g
+            J[p, 2 * k + 2:2 * k + 4] = g
+        return J[:, self.free]
+
+    def generalized_load(self, q, F, T):
+        return self.particle_jacobian(q).T @ F.ravel() + self._angle_jacobian(q).T @ T[:, 2]
+
+    def load_geometric_stiffness(self, q, F):
+        # d(P^T F)/dq at fixed F by central differences of the exact P (cheap: a few nodes)
+        K = np.zeros((self.n, self.n))
+        cols = np.nonzero(np.any(self.particle_jacobian(q) != 0, axis=0))[0]
+        h = 1e-7 * self.L
+        for c in cols:
+            dq = np.zeros(self.n)
+            dq[c] = h
+            K[:, c] = (self.particle_jacobian(q + dq).T @ F.ravel()
+                       - self.particle_jacobian(q - dq).T @ F.ravel()) / (2 * h)
+        return K
+
+    # -- energy ---------------------------------------------------------------------------
+    def _gradient_full(self, r):
+        """dE/dr (n+1, 2) for node coordinates r."""
+        e = np.diff(r, axis=0)
+        le = np.linalg.norm(e, axis=1)
+        g = np.zeros_like(r)
+        fs = (self.EA * (le / self.h - 1.0) / le)[:, None] * e   # dE_s/de
+        g[:-1] -= fs
+        g[1:] += fs
+        E = self._edges(r)
+        a, b = E[:-1], E[1:]
+        phi = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
+        EI = self._EI_nodes()
+        m = EI * phi / self._vor()                # dE_b/dphi
+        # phi = theta_b - theta_a, d theta/de = perp(e)/|e|^2
+        gE = np.zeros_like(E)
+        gE[:-1] -= m[:, None] * _perp(a) / np.sum(a * a, axis=1)[:, None]
+        gE[1:] += m[:, None] * _perp(b) / np.sum(b * b, axis=1)[:, None]
+        # edges -> nodes (ghost edges are fixed)
+        off = 1 if self.ghost_start else 0
+        ge = gE[off:off + self.ne]
+        g[:-1] -= ge
+        g[1:] += ge
+        return g
+
+    def _EI_nodes(self):
+        """Bending stiffness at each turning-angle node (harmonic mean of its edges)."""
+        EIe = self.EI_edge
+        if self.ghost_start:
+            EIe = np.concatenate([[EIe[0]], EIe])
+        if self.ghost_end:
+            EIe = np.concatenate([EIe, [EIe[-1]]])
+        return 2.0 / (1.0 / EIe[:-1] + 1.0 / EIe[1:])
+
+    def energy(self, q):
+        r = self.nodes(q)
+        e = np.diff(r, axis=0)
+        le = np.linalg.norm(e, axis=1)
+        Es = 0.5 * np.sum(self.EA * self.h * (le / self.h - 1.0) ** 2)
+        E = self._edges(r)
+        a, b = E[:-1], E[1:]
+        phi = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
+        return Es + 0.5 * np.sum(self._EI_nodes() * phi ** 2 / self._vor())
+
+    def _vor(self):
+        """Voronoi length of each turning-angle node: h inside, h/2 at a clamp (the ghost
+        edge stands for the clamped tangent at the end point itself)."""
+        n_ang = self.ne - 1 + int(self.ghost_start) + int(self.ghost_end)
+        v = np.full(n_ang, self.h)
+        if self.ghost_start:
+            v[0] = self.h / 2
+        if self.ghost_end:
+            v[-1] = self.h / 2
+        return v
+
+    def internal(self, q):
+        f = self._gradient_full(self.nodes(q)).ravel()[self.free]
+        # Hessian by central differences of the exact gradient (vectorised, O(n) each)
+        K = np.zeros((self.n, self.n))
+        h = 1e-7 * self.L
+        for c in range(self.n):
+            dq = np.zeros(self.n)
+            dq[c] = h
+            K[:, c] = (self._gradient_full(self.nodes(q + dq)).ravel()[self.free]
+                       - self._gradient_full(self.nodes(q - dq)).ravel()[self.free]) / (2 * h)
+        return f, 0.5 * (K + K.T)
+
+    # -- outputs --------------------------------------------------------------------------
+    def end_angle(self, q):
+        """Tangent angle at s = length (deg, ccw +): the last two edge angles (at
+        s = L - h/2 and L - 3h/2) extrapolated linearly to the end, O(h^2)."""
+        r = self.nodes(q)
+        e1, e2 = r[-1] - r[-2], r[-2] - r[-3]
+        t1 = np.arctan2(e1[1], e1[0])
+        t2 = t1 - np.arctan2(e2[0] * e1[1] - e2[1] * e1[0], e2 @ e1)
+        if self.ghost_end:
+            return 0.0
+        return float(np.degrees(t1 + 0.5 * (t1 - t2)))
+
+    def curvature(self, q):
+        E = self._edges(self.nodes(q))
+        a, b = E[:-1], E[1:]
+        return np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1)) / self.h
+
+    def min_stretch(self, q):
+        """Smallest fibre stretch: axial stretch times (1 - |kappa| w/2), outside particles."""
+        r = self.nodes(q)
+        lam = np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h
+        soft = self.EA < 2 * self.E * self.w * self.t
+        kap = np.abs(self.curvature(q))
+        off = 1 if self.ghost_start else 0
+        kap_e = np.maximum(kap[off:off + self.ne], kap[off + 1:off + 1 + self.ne]) \
+            if kap.size >= off + 1 + self.ne else np.zeros(self.ne)
+        fib = lam * (1.0 - kap_e * self.w / 2)
+        return float(np.min(fib[soft])) if np.any(soft) else 1.0
+
+    def observables(self, q):
+        r = self.nodes(q)
+        return {"length_change": float(r[-1, 0] - r[0, 0] - self.L),
+                "bending_angle": self.end_angle(q),
+                "tip_deflection": float(r[-1, 1]),
+                "min_stretch": self.min_stretch(q)}
+
+    def check(self, q):
+        ms = self.min_stretch(q)
+        if self._lc is not None and ms < self._lc:
+            return [{"kind": "stretch_instability", "min_stretch": ms, "limit": self._lc}]
+        return []
+
+    def outline(self, q):
+        """Deformed strip outline (closed polygon, (M, 2) m) for pictures."""
+        r = self.nodes(q)
+        e = np.diff(r, axis=0)
+        t = np.vstack([e[0], (e[:-1] + e[1:]) / 2, e[-1]])
+        nrm = _perp(t / np.linalg.norm(t, axis=1)[:, None])
+        top = r + nrm * self.w / 2
+        bot = r - nrm * self.w / 2
+        return np.vstack([bot, top[::-1], bot[:1]])
+
+    # -- direct static solve (validation) -------------------------------------------------
+    def solve(self, load_fn, q=None, tol=1e-9, max_iter=50):
+        """Newton for f_int(q) = load_fn(q) (a generalized external force, no stiffness)."""
+        q = self.q0.copy() if q is None else q.copy()
+        for it in range(max_iter):
+            f, K = self.internal(q)
+            r = f - load_fn(q)
+            h = 1e-7 * self.L
+            Kl = np.zeros_like(K)
+            for c in range(self.n):
+                dq = np.zeros(self.n)
+                dq[c] = h
+                Kl[:, c] = (load_fn(q + dq) - load_fn(q - dq)) / (2 * h)
+            dq = np.linalg.solve(K - Kl, -r)
+            q += dq
+            if np.linalg.norm(dq) < tol * self.L:
+                return q, it + 1
+        raise RuntimeError(f"rod Newton did not converge in {max_iter} iterations")
+
+    def end_moment_load(self, M):
+        """Generalized load of a moment M (N m, counterclockwise) at the x = length end."""
+        def load(q):
+            r = self.nodes(q)
+            e = r[-1] - r[-2]
+            g = _perp(e) / (e @ e)
+            full = np.zeros_like(r)
+            full[-2] -= M * g
+            full[-1] += M * g
+            return full.ravel()[self.free]
+        return load
