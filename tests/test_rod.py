@@ -8,7 +8,7 @@ from magflex.mechanics.rod import RodModel
 from conftest import R
 
 
-def one_particle(x=1.5e-3):
+def one_particle(x=0.0):
     return mf.Particles([[x, 0, 0]], radius=R)
 
 
@@ -21,7 +21,7 @@ def test_cantilever_end_moment_is_a_circle(angle_deg):
     q = None
     for frac in np.linspace(0, 1, 6)[1:]:   # load steps: Newton from a straight rod fails past ~120 deg
         q, _ = m.solve(m.end_moment_load(frac * k * m.EI0), q=q)
-    tip = m.nodes(q)[-1]
+    tip = m.nodes(q)[-1] + [m.L / 2, 0]
     exact = np.array([np.sin(k * m.L), 1 - np.cos(k * m.L)]) / k
     # O(h^2) with h = L/80, plus the axial strain of the extensible rod (~ (w/L)^2 k^2 ...)
     assert np.isclose(m.end_angle(q), angle_deg, rtol=1e-6)
@@ -35,14 +35,14 @@ def test_elastica_converges_at_second_order():
                      rigid_particles=False)
         k = np.radians(60) / m.L
         q, _ = m.solve(m.end_moment_load(k * m.EI0))
-        errs.append(np.linalg.norm(m.nodes(q)[-1] - np.array([np.sin(k * m.L), 1 - np.cos(k * m.L)]) / k))
+        errs.append(np.linalg.norm(m.nodes(q)[-1] + [m.L / 2, 0] - np.array([np.sin(k * m.L), 1 - np.cos(k * m.L)]) / k))
     rates = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(rates > 1.8)  # second order (a first-order clamp would give ~1)
 
 
 @pytest.mark.parametrize("bc", ["clamped", "free", "clamped-both", "sliding"])
 def test_internal_force_is_energy_gradient_and_tangent_symmetric(bc):
-    p = mf.Particles([[1e-3, 0, 0], [1.5e-3, 0.1e-3, 0]], radius=R)
+    p = mf.Particles([[-0.5e-3, 0, 0], [0.0, 0.1e-3, 0]], radius=R)
     m = RodModel(p, "3 mm", "0.7 mm", "0.2 mm", bc=bc, n_elements=30)
     q = np.random.default_rng(0).normal(size=m.n) * 1e-5
     f, K = m.internal(q)
@@ -53,7 +53,7 @@ def test_internal_force_is_energy_gradient_and_tangent_symmetric(bc):
 
 
 def test_particle_jacobian_matches_finite_differences():
-    p = mf.Particles([[1e-3, 0.15e-3, 0], [2e-3, -0.1e-3, 0]], radius=R)
+    p = mf.Particles([[-0.5e-3, 0.15e-3, 0], [0.5e-3, -0.1e-3, 0]], radius=R)
     m = RodModel(p, "3 mm", "0.8 mm", "0.2 mm", bc="clamped", n_elements=30)
     q = np.random.default_rng(1).normal(size=m.n) * 2e-5
     J = m.particle_jacobian(q)
@@ -65,6 +65,6 @@ def test_particle_jacobian_matches_finite_differences():
 
 def test_particle_outside_strip_is_rejected():
     with pytest.raises(ValueError, match="not inside the strip"):
-        RodModel(mf.Particles([[1e-3, 0.3e-3, 0]], radius=R), "3 mm", "0.5 mm", "0.2 mm")
+        RodModel(mf.Particles([[0.0, 0.3e-3, 0]], radius=R), "3 mm", "0.5 mm", "0.2 mm")
     with pytest.raises(ValueError, match="bc must be one of"):
         RodModel(one_particle(), "3 mm", "0.5 mm", "0.2 mm", bc="glued")

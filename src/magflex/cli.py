@@ -6,6 +6,7 @@ import json
 import sys
 
 import numpy as np
+from pathlib import Path
 
 from .errors import MagflexInputError
 
@@ -58,6 +59,74 @@ def cmd_forces(args):
     return 0 if res.converged else 3
 
 
+def cmd_deform(args):
+    from . import deform
+    from .design.designfile import load_design
+    from .units import parse_sweep
+
+    d = load_design(args.design)
+    sweep = parse_sweep(args.field or d.deform.get("field", "0:250 mT:26"))
+    path, summary = deform.run(d, sweep, out=args.out, model=args.model, method=args.method,
+                               gap_floor=args.gap_floor, resume=not args.restart,
+                               progress=None if not args.json else False)
+    if args.json:
+        json.dump(summary, sys.stdout, indent=1, default=float)
+        sys.stdout.write("\n")
+    else:
+        print(f"design: {d.path}  model: {summary['model']}  magnetics: {summary['method']}")
+        print(f"{'B (mT)':>8} {'dL (um)':>10} {'angle (deg)':>12} {'max |du| (um)':>14} "
+              f"{'min gap (um)':>13} {'conv':>5}  events")
+        for st in summary["steps"]:
+            print(f"{st['B'] * 1e3:8.1f} {st['length_change'] * 1e6:10.3f} {st['bending_angle']:12.4f} "
+                  f"{st['max_particle_displacement'] * 1e6:14.3f} {st['min_gap'] * 1e6:13.3f} "
+                  f"{str(st['converged']):>5}  {','.join(e['kind'] for e in st['events'])}")
+        if summary["hysteresis_T"]:
+            lo, hi = summary["hysteresis_T"]
+            print(f"hysteresis: snaps at {hi * 1e3:.2f} mT on loading, releases at {lo * 1e3:.2f} mT")
+        print(f"{summary['message']}  ({summary['time_s']:.1f} s); results in "
+              f"{Path(args.out) / (d.name or 'design')}/")
+    return 0 if summary["converged"] else 3
+
+
+def cmd_fit(args):
+    from .mechanics import fit
+
+    if args.law == "mooney-rivlin":
+        lam, P = fit.read_uniaxial_csv(args.data, stress_unit=args.stress_unit)
+        r = fit.fit_mooney_rivlin(lam, P)
+        out = r.to_dict()
+        if args.json:
+            json.dump(out, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        else:
+            lo, hi = r.stable_stretch
+            print(f"C10 = {r.C10 / 1e6:.5g} MPa, C01 = {r.C01 / 1e6:.5g} MPa, G = 2(C10 + C01) = "
+                  f"{r.G / 1e6:.5g} MPa  (R^2 = {r.r2:.5f}, rms residual {r.rms_residual:.3g} Pa)")
+            print(f"data stretch range: {r.data_stretch_range[0]:.4g} .. {r.data_stretch_range[1]:.4g}")
+            print("stable uniaxial stretch range (dP/dlambda > 0): "
+                  f"{'0' if lo is None else f'{lo:.4g}'} .. {'inf' if hi is None else f'{hi:.4g}'}"
+                  + (f"; nominal stress returns to zero at {r.zero_stress_stretch:.4g}"
+                     if r.zero_stress_stretch and r.zero_stress_stretch < 1 else ""))
+        return 0
+    if args.law == "bh":
+        import csv as _csv
+
+        with open(args.data, newline="") as fh:
+            rows = list(_csv.DictReader(fh))
+        if not rows or not {"H", "B"} <= set(rows[0]):
+            raise MagflexInputError(f"Input data file {args.data} must have columns H (A/m) and B (T)")
+        r = fit.fit_frohlich_kennelly([float(x["H"]) for x in rows], [float(x["B"]) for x in rows])
+        out = r.to_dict()
+        if args.json:
+            json.dump(out, sys.stdout, indent=2)
+            sys.stdout.write("\n")
+        else:
+            print(f"Froehlich-Kennelly: chi0 = {r.chi0:.5g}, Ms = {r.Ms / 1e6:.5g} MA/m "
+                  f"(mu0 Ms = {out['mu0_Ms_T']:.4g} T), rms residual {r.rms_residual_T:.3g} T")
+        return 0
+    raise MagflexInputError(f"unknown law {args.law!r}")
+
+
 def cmd_figures(args):
     if args.which == "magnetics":
         from .figures.magnetics import make_all
@@ -81,6 +150,24 @@ def build_parser():
     f.add_argument("--method", choices=["multipole", "dipole", "fem"])
     f.add_argument("--json", action="store_true", help="print one JSON object (SI units)")
     f.set_defaults(func=cmd_forces)
+
+    d = sub.add_parser("deform", help="magneto-elastic deformation over a field sweep")
+    d.add_argument("design", help="TOML design file with a [matrix] section")
+    d.add_argument("--field", help="sweep 'start:stop unit:count', e.g. '0:250 mT:26'")
+    d.add_argument("--model", choices=["rod", "fem", "fem3d"], help="mechanics model (default: the file's)")
+    d.add_argument("--method", choices=["multipole", "dipole", "fem"], help="magnetic solver")
+    d.add_argument("--gap-floor", help="contact distance, e.g. '0.05 R' or '5 um'")
+    d.add_argument("--out", default="out", help="output folder (results go to OUT/<design name>/)")
+    d.add_argument("--restart", action="store_true", help="ignore a previous partial run")
+    d.add_argument("--json", action="store_true", help="print one JSON object with a `steps` list")
+    d.set_defaults(func=cmd_deform)
+
+    ft = sub.add_parser("fit", help="fit material laws to measured data")
+    ft.add_argument("law", choices=["mooney-rivlin", "bh"])
+    ft.add_argument("data", help="CSV: strain|stretch + stress columns, or H, B columns")
+    ft.add_argument("--stress-unit", default=None, help="unit of a plain 'stress' column (default Pa)")
+    ft.add_argument("--json", action="store_true")
+    ft.set_defaults(func=cmd_fit)
 
     g = sub.add_parser("figures", help="reproduce the paper's figures")
     g.add_argument("which", choices=["magnetics"], help="figure set (magnetics: Figs. 9-12)")

@@ -86,3 +86,27 @@ def _check_finite(x, name):
 def B_to_H(B):
     """Applied flux density in a non-magnetic medium (T) to field strength (A/m)."""
     return np.asarray(B) / MU0
+
+
+def parse_sweep(text: str, dimension: str = "magnetic_flux_density", name: str = "field sweep"):
+    """``"start:stop unit:count"`` (e.g. ``"0:250 mT:26"``) or a single value -> SI array."""
+    parts = [p.strip() for p in str(text).split(":")]
+    if len(parts) == 1:
+        return np.array([to_si(parts[0], dimension, name)])
+    if len(parts) != 3:
+        raise MagflexInputError(f"Input {name} must look like 'start:stop unit:count' (e.g. '0:250 mT:26'); "
+                                f"instead received {text!r}")
+    start, stop_unit, count = parts
+    toks = stop_unit.split(None, 1)
+    unit = toks[1] if len(toks) == 2 else ""
+    try:
+        n = int(count)
+    except ValueError:
+        n = -1
+    if n < 2:
+        raise MagflexInputError(f"Input {name} must end with a point count >= 2; instead received {count!r}")
+    lo = to_si(f"{start} {unit}".strip(), dimension, name)
+    hi = to_si(stop_unit, dimension, name)
+    if hi < lo:
+        raise MagflexInputError(f"Input {name} must increase (start <= stop); instead received {text!r}")
+    return np.linspace(lo, hi, n)

@@ -154,6 +154,9 @@ class _System:
         kscale = float(np.max(np.abs(np.diag(K0)))) if K0.size else 1.0
         self.kc = contact_stiffness if contact_stiffness is not None else 100.0 * kscale
         self.fscale = kscale * float(np.min(self.R))
+        # round-off floor of |G|: positions carry eps * extent, amplified by the stiffest DOF
+        extent = float(np.max(np.abs(model.particle_positions(model.q0)))) + float(np.max(self.R))
+        self.noise = 100.0 * np.finfo(float).eps * kscale * extent
 
     def contact(self, X):
         """Contact barrier force dPi_c/dX (3N,) and stiffness (3N, 3N) for gaps below the
@@ -204,14 +207,17 @@ class _System:
 
 
 def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
-          contact_stiffness=None, ds0=None, ds_max=0.05, ds_min=1e-7, max_points=2000,
-          newton_rtol=1e-5, max_newton=12, B_unload_to=0.0, progress=None, callback=None):
+          contact_stiffness=None, ds0=None, ds_max=0.2, ds_min=1e-7, max_points=2000,
+          newton_rtol=1e-5, max_newton=12, B_unload_to=0.0, progress=None, callback=None,
+          resume=None):
     """Trace the equilibrium path from B = 0 to beyond ``B_max`` (T) and back to
     ``B_unload_to`` on the loading/unloading extraction.  Returns :class:`EquilibriumPath`.
 
     ``B_targets``: fields (T) where loading and unloading states are reported (default
     26 points 0..B_max).  ``gap_floor``: contact distance, a length or ``"x R"``.
-    ``callback(point)`` is called for every traced point (incremental output).
+    ``callback(point, tangent)`` is called for every traced point (incremental output);
+    ``resume``: a list of (PathPoint, tangent) already traced (from that output): the
+    trace continues from the last one.
     ``newton_rtol``: a state is converged when |G| <= newton_rtol * max(|f_int|, |f_mag|)
     (plus 1e-12 of the elastic force scale); keep it above the magnetic solver's rtol,
     whose force error sets the floor of the residual.
@@ -226,7 +232,8 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
     Rmin = float(np.min(model.particles.radii))
     floor = parse_gap(gap_floor, Rmin) if isinstance(gap_floor, str) else float(gap_floor)
     sysm = _System(model, load, floor, contact_stiffness)
-    ell, Bs = Rmin, B_max
+    # arclength scale of q: RMS displacement in particle radii (so long rods take few steps)
+    ell, Bs = Rmin * np.sqrt(max(model.n, 1)), B_max
     targets = np.linspace(0.0, B_max, 26) if B_targets is None else np.asarray(B_targets, float)
     ds0 = ds0 if ds0 is not None else min(ds_max, 1.0 / 25)
     Fs = sysm.fscale
@@ -263,20 +270,31 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
         pt._Gq = ev["Gq"]
         return pt, nneg
 
-    # start: zero field, reference state, tangent straight up in B
-    q = model.q0.copy()
-    B = 0.0
-    ev = sysm.evaluate(q, B)
     n = model.n
-    t = np.zeros(n + 1)
-    t[n] = 1.0
-    t = tangent(ev, t)
-    pt, nneg = make_point(q, B, ev, 0.0, t[n], 0, 0.0)
-    points = [pt]
     events = []
-    if callback:
-        callback(pt)
-    s, ds = 0.0, ds0
+    if resume:
+        points = [p for p, _ in resume]
+        for p in points:
+            events.extend(e for e in p.events if e not in events)
+        last, t = resume[-1][0], np.asarray(resume[-1][1], float)
+        q, B = last.q.copy(), last.B
+        ev = sysm.evaluate(q, B)
+        t = tangent(ev, t)
+        nneg = stable_of(ev)
+        s, ds = last.s, ds0
+    else:
+        # start: zero field, reference state, tangent straight up in B
+        q = model.q0.copy()
+        B = 0.0
+        ev = sysm.evaluate(q, B)
+        t = np.zeros(n + 1)
+        t[n] = 1.0
+        t = tangent(ev, t)
+        pt, nneg = make_point(q, B, ev, 0.0, t[n], 0, 0.0)
+        points = [pt]
+        if callback:
+            callback(pt, t)
+        s, ds = 0.0, ds0
     message, ok = "", True
     contact_prev = False
     bar = _progress(range(max_points), "continuation", enable=progress)
@@ -299,7 +317,7 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
                     evz = sysm.evaluate(qz, Bz, jac=False)
                     r = np.concatenate([evz["G"] / Fs, [t @ (z - yp)]])
                     res = float(np.linalg.norm(r))
-                    if _converged(evz, newton_rtol, Fs) and abs(r[-1]) < 1e-9:
+                    if _converged(evz, newton_rtol, sysm.noise) and abs(r[-1]) < 1e-9:
                         break
                     if res > 0.5 * prev_res and refreshed < 3:
                         evj = sysm.evaluate(qz, Bz)
@@ -352,9 +370,11 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
         nneg = nneg_new
         points.append(pt)
         if callback:
-            callback(pt)
+            callback(pt, t_new)
         t = t_new
-        ds = float(np.clip(ds * (2.0 if its <= 3 else 0.5 if its > 8 else 1.0), ds_min, ds_max))
+        # chord Newton converges linearly: up to ~6 iterations is a healthy step
+        ds = float(np.clip(ds * (2.0 if its <= 4 else 1.4 if its <= 6 else 0.5 if its > 10 else 1.0),
+                           ds_min, ds_max))
         if B > B_max * (1 + 1e-9) and pt.stable:
             if done_after_stable:
                 break
@@ -416,7 +436,7 @@ def _correct_at_B(sysm, q, B, tol, max_newton, Gq):
         try:
             ev = sysm.evaluate(q, B, jac=False)
             res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
-            if _converged(ev, tol, sysm.fscale):
+            if _converged(ev, tol, sysm.noise):
                 return q, ev, its, res, True
             dq = np.linalg.solve(Gq, -ev["G"])
         except (np.linalg.LinAlgError, OverlapError, RuntimeError):
@@ -426,12 +446,11 @@ def _correct_at_B(sysm, q, B, tol, max_newton, Gq):
     if ev is None:
         ev = sysm.evaluate(q, B, jac=False)
     res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
-    return q, ev, its, res, _converged(ev, tol, sysm.fscale)
+    return q, ev, its, res, _converged(ev, tol, sysm.noise)
 
 
-def _converged(ev, rtol, Fs):
-    scale = max(ev["scale"], 1e-12 * Fs)
-    return float(np.linalg.norm(ev["G"])) <= rtol * scale
+def _converged(ev, rtol, noise):
+    return float(np.linalg.norm(ev["G"])) <= rtol * ev["scale"] + noise
 
 
 def _branch_states(points, targets, increasing):
@@ -451,6 +470,9 @@ def _branch_states(points, targets, increasing):
 
 def _load_controlled(points, sysm, targets, tol, max_newton):
     model = sysm.model
+    for p in points:   # states read back from a resumed run carry no Jacobian yet
+        if getattr(p, "_Gq", None) is None:
+            p._Gq = sysm.evaluate(p.q, p.B)["Gq"]
     results = []
     for increasing in (True, False):
         kept = _branch_states(points, targets, increasing)

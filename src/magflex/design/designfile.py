@@ -19,8 +19,18 @@ Minimal form::
     method = "multipole"                 # multipole | dipole | fem
     rtol = 1e-6
 
-    [matrix]                             # optional here; used by the mechanics
+    [matrix]                             # optional here; used by `magflex deform`
     material = "silicone"                # or { C10 = "0.0308 MPa", C01 = "-0.0201 MPa", nu = 0.49 }
+    shape = "strip"                      # centred: x in [-length/2, length/2], y = 0 centreline, z = 0 mid-plane
+    length = "3 mm"
+    width = "0.6 mm"                     # in-plane, across the strip (y)
+    thickness = "0.5 mm"                 # out of plane (z)
+    bc = "clamped"                       # free | clamped | clamped-both | sliding
+    model = "rod"                        # rod | fem (2D plane stress) | fem3d
+
+    [deform]                             # optional: the default sweep of `magflex deform`
+    field = "0:250 mT:26"
+    gap_floor = "0.05 R"
 """
 from __future__ import annotations
 
@@ -33,12 +43,14 @@ from ..fields import AppliedField, GradientField, UniformField
 from .materials import MooneyRivlin, matrix_material
 from .particles import Particles
 
-TOP_KEYS = {"name", "particles", "field", "solver", "matrix"}
+TOP_KEYS = {"name", "description", "particles", "field", "solver", "matrix", "deform"}
 PARTICLE_KEYS = {"radius", "material", "unit", "positions", "layout", "csv"}
 LAYOUT_KEYS = {"kind", "count", "gap", "direction", "center"}
 FIELD_KEYS = {"B", "H", "direction", "gradient", "origin"}
 SOLVER_KEYS = {"method", "rtol", "degree", "max_degree", "order", "maxh", "tol"}
-MATRIX_KEYS = {"material"}
+MATRIX_KEYS = {"material", "shape", "length", "width", "thickness", "bc", "model", "n_elements",
+               "maxh", "order", "outline", "unit"}
+DEFORM_KEYS = {"field", "gap_floor", "method", "rtol"}
 
 
 @dataclass
@@ -49,6 +61,8 @@ class Design:
     field: AppliedField
     solver: dict = field(default_factory=dict)
     matrix_material: MooneyRivlin | None = None
+    matrix: dict = field(default_factory=dict)      # geometry/bc/model of the matrix, SI
+    deform: dict = field(default_factory=dict)
     name: str = ""
     path: Path | None = None
     raw: dict = field(default_factory=dict)
@@ -99,14 +113,44 @@ def design_from_dict(raw: dict, base: Path | None = None, path: Path | None = No
     fld = _field(raw["field"])
     solver = raw.get("solver", {})
     _check_keys(solver, SOLVER_KEYS, "solver")
-    mat = None
+    mat, matrix = None, {}
     if "matrix" in raw:
         _check_keys(raw["matrix"], MATRIX_KEYS, "matrix")
-        if "material" in raw["matrix"]:
-            with _wrap("matrix.material"):
-                mat = matrix_material(raw["matrix"]["material"])
-    return Design(particles, fld, dict(solver), mat, str(raw.get("name", path.stem if path else "")),
-                  path, raw)
+        matrix = _matrix(raw["matrix"])
+        mat = matrix["material"]
+    deform = raw.get("deform", {})
+    _check_keys(deform, DEFORM_KEYS, "deform")
+    return Design(particles, fld, dict(solver), mat, matrix, dict(deform),
+                  str(raw.get("name", path.stem if path else "")), path, raw)
+
+
+def _matrix(d) -> dict:
+    from ..units import to_si
+
+    out = {"material": None, "shape": d.get("shape", "strip"), "bc": d.get("bc", "clamped"),
+           "model": d.get("model", "rod")}
+    with _wrap("matrix.material"):
+        out["material"] = matrix_material(d.get("material", "silicone"))
+    if out["shape"] not in ("strip", "outline"):
+        raise DesignFileError("matrix.shape", f"must be 'strip' or 'outline'; found {out['shape']!r}")
+    if out["model"] not in ("rod", "fem", "fem3d"):
+        raise DesignFileError("matrix.model", f"must be 'rod', 'fem' or 'fem3d'; found {out['model']!r}")
+    for k in ("length", "width", "thickness", "maxh"):
+        if k in d:
+            with _wrap(f"matrix.{k}"):
+                out[k] = float(to_si(d[k], "length", k))
+    for k in ("n_elements", "order"):
+        if k in d:
+            out[k] = int(d[k])
+    if "outline" in d:
+        with _wrap("matrix.unit"):
+            scale = to_si(f"1 {d.get('unit', 'm')}", "length", "unit")
+        out["outline"] = [[float(x) * scale, float(y) * scale] for x, y in d["outline"]]
+    if out["shape"] == "strip":
+        for k in ("length", "width", "thickness"):
+            if k not in out:
+                raise DesignFileError(f"matrix.{k}", "missing (a strip needs length, width and thickness)")
+    return out
 
 
 def _particles(d, base) -> Particles:
@@ -125,15 +169,18 @@ def _particles(d, base) -> Particles:
     if "layout" in d:
         lay = d["layout"]
         _check_keys(lay, LAYOUT_KEYS, "particles.layout")
-        if lay.get("kind", "row") != "row":
+        if lay.get("kind", "row") != "row":  # centre of the row in `unit`
             raise DesignFileError("particles.layout.kind", f"must be 'row'; found {lay.get('kind')!r}")
         for k in ("count", "gap"):
             if k not in lay:
                 raise DesignFileError(f"particles.layout.{k}", "missing")
         with _wrap("particles.layout"):
+            from ..units import to_si
+            scale = to_si(f"1 {d.get('unit', 'm')}", "length", "unit")
+            center = [float(c) * scale for c in lay.get("center", (0, 0, 0))]
             return Particles.row(lay["count"], lay["gap"], radius=radius,
                                  direction=lay.get("direction", (1, 0, 0)),
-                                 center=lay.get("center", (0, 0, 0)), material=material)
+                                 center=center, material=material)
     unit = d.get("unit", "m")
     if "csv" in d:
         with _wrap("particles.csv"):

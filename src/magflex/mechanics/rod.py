@@ -1,6 +1,7 @@
 """Geometrically exact planar rod (extensible elastica) for slender strips.
 
-The strip lies along x (0..length) in the x-y plane, its centreline at y = 0; bending is
+The strip lies along x (-length/2..length/2, centred on the origin like ``Particles.row``
+and the FEM ``Strip``) in the x-y plane, its centreline at y = 0; bending is
 in-plane (about z), as when an in-plane field bends a flat strip.  Discretisation: nodes
 r_i, edges e_i = r_(i+1) - r_i of reference length h;
     stretching  E_s = sum 1/2 EA h (|e_i|/h - 1)^2
@@ -30,7 +31,8 @@ from .base import MechanicsModel
 from .fit import stable_range
 
 BCS = ("clamped", "free", "clamped-both", "sliding")
-_RIGID = 1e4  # stiffness multiplier over particles: iron is ~1e7 stiffer; 1e4 keeps conditioning
+_RIGID = 1e3  # stiffness multiplier over particles: iron is ~1e7 stiffer; 1e3 keeps conditioning
+#              (the particle segments then add 0.1% compliance)
 
 
 def _perp(v):
@@ -40,7 +42,7 @@ def _perp(v):
 class RodModel(MechanicsModel):
     """Planar rod model of a strip with embedded particles.
 
-    ``bc``: ``clamped`` (x = 0 end clamped), ``clamped-both``, ``sliding`` (x = 0 clamped,
+    ``bc``: ``clamped`` (x = -length/2 end clamped), ``clamped-both``, ``sliding`` (x = 0 clamped,
     x = length end free to slide along x, y fixed), ``free`` (node 0 pinned and the first
     edge's direction held: removes rigid-body modes; a net magnetic torque is then reacted
     there like a clamp).
@@ -72,27 +74,28 @@ class RodModel(MechanicsModel):
             fail("particle positions", "in the strip's mid-plane z = 0 for the planar rod model",
                  X[:, 2].tolist())
         for i, (x, y, _) in enumerate(X):
-            if not (R[i] <= x <= self.L - R[i]) or abs(y) + R[i] > self.w / 2 * (1 + 1e-12):
+            if not (R[i] - self.L / 2 <= x <= self.L / 2 - R[i]) or abs(y) + R[i] > self.w / 2 * (1 + 1e-12):
                 raise MagflexInputError(
                     f"particle {i} at ({x:.4g}, {y:.4g}) m (radius {R[i]:.4g} m) is not inside the strip "
-                    f"0..{self.L:.4g} m long and {self.w:.4g} m wide (centreline y = 0)")
+                    f"x in [{-self.L / 2:.4g}, {self.L / 2:.4g}] m, |y| <= {self.w / 2:.4g} m")
         # element stiffnesses, rigid over particles
         s_mid = (np.arange(n) + 0.5) * self.h
+        sp = X[:, 0] + self.L / 2          # arclength of each particle centre
         EA = np.full(n, E * self.w * self.t)
         EI_e = np.full(n, E * self.t * self.w ** 3 / 12.0)
         if rigid_particles:
-            for (x, _, _), r in zip(X, R):
+            for x, r in zip(sp, R):
                 cover = np.abs(s_mid - x) < r
                 EA[cover] *= _RIGID
                 EI_e[cover] *= _RIGID
         self.EA, self.EI_edge = EA, EI_e
         self.EI0 = E * self.t * self.w ** 3 / 12.0
         # particle attachment: edge index and fraction
-        self.k_p = np.clip((X[:, 0] // self.h).astype(int), 0, n - 1)
-        self.xi_p = X[:, 0] / self.h - self.k_p
+        self.k_p = np.clip((sp // self.h).astype(int), 0, n - 1)
+        self.xi_p = sp / self.h - self.k_p
         self.e_p = X[:, 1].copy()
         # DOFs: node coordinates not fixed by the supports
-        nodes = np.stack([np.linspace(0, self.L, n + 1), np.zeros(n + 1)], axis=1)
+        nodes = np.stack([np.linspace(-self.L / 2, self.L / 2, n + 1), np.zeros(n + 1)], axis=1)
         self.nodes0 = nodes
         fixed = np.zeros((n + 1, 2), bool)
         fixed[0] = True
