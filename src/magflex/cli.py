@@ -136,6 +136,13 @@ def cmd_figures(args):
             print(f"{name}: {paths['png']}  {paths['csv']}")
         print(f"summary: {args.out.rstrip('/')}/magnetics_summary.json")
         return 0
+    if args.which == "deformation":
+        from .figures.deformation import make_all
+
+        make_all(args.out, quick=args.quick)
+        print(f"Figs. 3b, 6-8: PNG, CSV and VTU in {args.out}; summary: "
+              f"{args.out.rstrip('/')}/deformation_summary.json")
+        return 0
     raise MagflexInputError(f"unknown figure set {args.which!r}")
 
 
@@ -170,7 +177,9 @@ def build_parser():
     ft.set_defaults(func=cmd_fit)
 
     g = sub.add_parser("figures", help="reproduce the paper's figures")
-    g.add_argument("which", choices=["magnetics"], help="figure set (magnetics: Figs. 9-12)")
+    g.add_argument("which", choices=["magnetics", "deformation"],
+                   help="figure set (magnetics: Figs. 9-12; deformation: Figs. 3b, 6-8)")
+    g.add_argument("--quick", action="store_true", help="deformation: coarse and design-only (smoke run)")
     g.add_argument("--out", default="out", help="output folder (created)")
     g.add_argument("--points", type=int, default=19, help="points per curve")
     g.set_defaults(func=cmd_figures)

@@ -399,7 +399,8 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
             scale = max(np.max(np.linalg.norm(F, axis=1)), 1e-300)
             err = float(np.max(np.linalg.norm(F - prev[0], axis=1)) / scale)
             if np.max(np.linalg.norm(F, axis=1)) == 0:  # symmetric: forces vanish, use moments
-                err = float(np.max(np.linalg.norm(m - prev[2], axis=1)) / np.max(np.linalg.norm(m, axis=1)))
+                mscale = max(float(np.max(np.linalg.norm(m, axis=1))), 1e-300)
+                err = float(np.max(np.linalg.norm(m - prev[2], axis=1)) / mscale)
         history.append((L, err))
         if degree is not None:
             converged = ok and sat_ok

@@ -1,0 +1,165 @@
+"""Analogues of the paper's deformation figures (Figs. 3b, 6-8) with the rod model.
+
+* Fig. 3(b): uniaxial Mooney-Rivlin nominal stress from the paper's constants, with the
+  stable range (tangent > 0) and the zero-stress stretch marked.
+* Figs. 6-8 (a): length change / bending angle of the example designs
+  (``examples/compression.toml``, ``bending.toml``, ``compressive_bending.toml``) versus
+  field; (b): the same for other gaps (6, 7) or strip widths (8: the paper's "thickness"
+  of the polymer matrix is, for in-plane bending, the strip's in-plane width);
+  (c): the deformed strip at the largest field, coloured by displacement (PNG + VTU).
+
+The rod model is the fast reduced model; ``magflex deform --model fem`` runs the same
+designs with the FEM matrix.
+"""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+
+import numpy as np
+
+from ..design.designfile import design_from_dict, load_design
+from ..design.materials import MATRIX_PRESETS
+from ..mechanics.fit import stable_range
+from .common import outdir, progress, pyplot, write_csv, write_json
+
+EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
+
+
+def fig3b(out):
+    mr = MATRIX_PRESETS["silicone"]()
+    lam = np.linspace(0.6, 2.0, 141)
+    P = mr.uniaxial_nominal_stress(lam)
+    lo, hi = stable_range(mr.C10, mr.C01)
+    rows = [{"stretch": l, "strain": l - 1, "nominal_stress_Pa": p, "stable": bool((lo is None or l > lo) and (hi is None or l < hi))}
+            for l, p in zip(lam, P)]
+    write_csv(out / "fig03b_mooney_rivlin.csv", rows)
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4.2))
+    ax.plot(lam - 1, P / 1e3, "k-", label="P = 2(l - l^-2)(C10 + C01/l)")
+    if lo is not None:
+        ax.axvspan(lam[0] - 1, lo - 1, color="r", alpha=0.12, label=f"unstable: l < {lo:.3f}")
+    l0 = -mr.C01 / mr.C10
+    ax.axvline(l0 - 1, color="r", ls=":", lw=1, label=f"P = 0 again at l = {l0:.3f}")
+    ax.axhline(0, color="gray", lw=0.5)
+    ax.set(xlabel="engineering strain", ylabel="nominal stress (kPa)",
+           title="Fig. 3(b): silicone, C10 = 0.0308 MPa, C01 = -0.0201 MPa")
+    ax.legend(fontsize=8)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(out / "fig03b_mooney_rivlin.png", dpi=130)
+    plt.close(fig)
+    return {"stable_stretch_min": lo, "zero_stress_stretch": l0, "G_Pa": mr.G}
+
+
+def _variant(design_path, **changes):
+    from ..design.designfile import load_design
+
+    d0 = load_design(design_path)
+    raw = copy.deepcopy(d0.raw)
+    for key, val in changes.items():
+        sec, k = key.split(".", 1)
+        if "." in k:
+            k1, k2 = k.split(".")
+            raw[sec][k1] = dict(raw[sec][k1], **{k2: val})
+        else:
+            raw[sec][k] = val
+    return design_from_dict(raw, base=Path(design_path).parent, path=Path(design_path))
+
+
+def _sweep(design, Bs, quick):
+    from ..coupled import MagneticLoad, trace
+    from ..deform import build_model
+
+    if quick:
+        design.matrix["n_elements"] = 30
+    mech = build_model(design)
+    load = MagneticLoad(design.particles, direction=design.field.direction, options={"rtol": 1e-5})
+    path = trace(mech, load, B_max=float(Bs.max()), B_targets=Bs, gap_floor="0.05 R", newton_rtol=1e-4)
+    return mech, path
+
+
+def _picture(mech, q, png, vtu, title):
+    from ..deform import _strip_points, export_vtu
+
+    plt = pyplot()
+    from matplotlib.collections import PolyCollection
+
+    P0, P = _strip_points(mech, mech.q0), _strip_points(mech, q)
+    n = P.shape[0] // 2
+    u = np.linalg.norm(P - P0, axis=1) * 1e6
+    quads = [[P[i], P[i + 1], P[n + i + 1], P[n + i]] for i in range(n - 1)]
+    val = [(u[i] + u[i + 1] + u[n + i] + u[n + i + 1]) / 4 for i in range(n - 1)]
+    fig, ax = plt.subplots(figsize=(7, 3.2))
+    pc = PolyCollection(np.array(quads) * 1e3, array=np.array(val), cmap="viridis", edgecolor="none")
+    ax.add_collection(pc)
+    o0 = mech.outline(mech.q0) * 1e3
+    ax.plot(o0[:, 0], o0[:, 1], "k--", lw=0.6, label="reference")
+    X = mech.particle_positions(q) * 1e3
+    for x, r in zip(X, mech.particles.radii * 1e3):
+        ax.add_patch(plt.Circle((x[0], x[1]), r, fill=False, color="w", lw=0.8))
+    ax.autoscale()
+    ax.set_aspect("equal")
+    fig.colorbar(pc, ax=ax, label="|displacement| (um)")
+    ax.set(xlabel="x (mm)", ylabel="y (mm)", title=title)
+    fig.tight_layout()
+    fig.savefig(png, dpi=130)
+    plt.close(fig)
+    export_vtu(mech, q, vtu)
+
+
+def make_all(out, quick=False, progress_bar=None):
+    out = outdir(out)
+    summary = {"fig03b": fig3b(out)}
+    Bmax = {"compression": 0.25, "bending": 0.1, "compressive_bending": 0.25}
+    npts = 6 if quick else 26
+    specs = [
+        ("fig06", "compression", "length_change", 1e6, "length change (um)",
+         [("particles.layout.gap", g) for g in ("0.5 R", "1.0 R", "2.0 R")]),
+        ("fig07", "bending", "bending_angle", 1.0, "bending angle (deg, ccw +)",
+         [("particles.layout.gap", g) for g in ("0.5 R", "1.0 R", "2.0 R")]),
+        ("fig08", "compressive_bending", "bending_angle", 1.0, "bending angle (deg, ccw +)",
+         [("matrix.width", w) for w in ("0.7 mm", "0.8 mm", "1.0 mm")]),
+    ]
+    jobs = [(s, v) for s in specs for v in ([None] + ([] if quick else s[5]))]
+    results = {}
+    for spec, var in progress(jobs, "Figs. 6-8", enable=progress_bar):
+        fig, name, key, scale, ylabel, _ = spec
+        path_toml = EXAMPLES / f"{name}.toml"
+        design = load_design(path_toml) if var is None else _variant(path_toml, **{var[0]: var[1]})
+        Bs = np.linspace(0.0, Bmax[name], npts)
+        mech, path = _sweep(design, Bs, quick)
+        label = "design" if var is None else f"{var[0].split('.')[-1]} = {var[1]}"
+        results[(fig, label)] = (mech, path)
+    plt = pyplot()
+    for fig, name, key, scale, ylabel, _ in specs:
+        rows = []
+        f, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+        for (fg, label), (mech, path) in results.items():
+            if fg != fig:
+                continue
+            for br, ls in (("loading", "-"), ("unloading", "--")):
+                pts = getattr(path, br)
+                B = np.array([p.B for p in pts]) * 1e3
+                y = np.array([p.observables[key] for p in pts]) * scale
+                ax = axes[0] if label == "design" else axes[1]
+                ax.plot(B, y, ls, marker="o" if br == "loading" else None, ms=3, label=f"{label} ({br})")
+                for p in pts:
+                    rows.append({"variant": label, "branch": br, "B_T": p.B, key: p.observables[key],
+                                 "min_gap_m": p.min_gap, "converged": p.converged,
+                                 "events": ";".join(e["kind"] for e in p.events)})
+            summary[f"{fig}:{label}"] = {"events": path.events, "hysteresis_T": path.hysteresis,
+                                         "converged": path.converged, "message": path.message}
+            if label == "design":
+                _picture(mech, path.loading[-1].q, out / f"{fig}c_deformed.png", out / f"{fig}c_deformed.vtu",
+                         f"{name} at {path.loading[-1].B * 1e3:.0f} mT (rod model)")
+        for ax, t in zip(axes, (f"{fig}(a): {name}", f"{fig}(b): variants")):
+            ax.set(xlabel="B (mT)", ylabel=ylabel, title=t)
+            ax.grid(alpha=0.3)
+            ax.legend(fontsize=7)
+        f.tight_layout()
+        f.savefig(out / f"{fig}_{name}.png", dpi=130)
+        plt.close(f)
+        write_csv(out / f"{fig}_{name}.csv", rows)
+    write_json(out / "deformation_summary.json", summary)
+    return summary

@@ -1,0 +1,94 @@
+"""`magflex deform` and `magflex fit`: outputs, JSON keys, resume, bad input."""
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from magflex.cli import main
+from magflex.design.materials import MATRIX_PRESETS
+from magflex.mechanics import fit
+
+EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+
+
+def test_deform_json_steps_and_files(tmp_path, capsys):
+    rc = main(["deform", str(EXAMPLES / "compression.toml"), "--field", "0:100 mT:3",
+               "--out", str(tmp_path), "--json"])
+    assert rc == 0
+    out = json.loads(capsys.readouterr().out)
+    steps = out["steps"]
+    assert [round(s["B"], 6) for s in steps] == [0.0, 0.05, 0.1]
+    for k in ("B", "length_change", "bending_angle", "particle_positions", "converged", "events"):
+        assert k in steps[0]
+    assert steps[0]["length_change"] == pytest.approx(0.0, abs=1e-15)   # zero field: no deformation
+    assert steps[2]["length_change"] < steps[1]["length_change"] < 0     # attraction compresses
+    assert abs(steps[2]["bending_angle"]) < 1e-6                        # symmetric row: no bending
+    folder = tmp_path / "compression"
+    for f in ("trace.jsonl", "steps.json", "steps.csv", "deformation.png"):
+        assert (folder / f).stat().st_size > 0
+    assert list(folder.glob("deformed_*.vtu"))
+    # a second run with the same signature resumes from the stored trace
+    rc = main(["deform", str(EXAMPLES / "compression.toml"), "--field", "0:100 mT:3",
+               "--out", str(tmp_path), "--json"])
+    again = json.loads(capsys.readouterr().out)
+    assert rc == 0 and again["resumed_from_points"] > 2
+    assert np.allclose([s["length_change"] for s in again["steps"]],
+                       [s["length_change"] for s in steps], rtol=1e-6, atol=1e-12)
+
+
+def test_deform_rejects_a_bad_sweep(capsys):
+    assert main(["deform", str(EXAMPLES / "compression.toml"), "--field", "0:100 mm:3"]) == 2
+    assert "field sweep" in capsys.readouterr().err
+
+
+def test_deform_needs_a_matrix(capsys):
+    assert main(["deform", str(EXAMPLES / "pair.toml"), "--field", "0:10 mT:2"]) == 2
+    assert "[matrix]" in capsys.readouterr().err
+
+
+def test_fit_mooney_rivlin_recovers_paper_constants(tmp_path, capsys):
+    mr = MATRIX_PRESETS["silicone"]()
+    lam = np.linspace(1.0, 1.9, 12)
+    P = mr.uniaxial_nominal_stress(lam)
+    f = tmp_path / "tensile.csv"
+    f.write_text("strain,stress_MPa\n" + "\n".join(f"{l - 1:.6f},{p / 1e6:.9f}" for l, p in zip(lam, P)))
+    assert main(["fit", "mooney-rivlin", str(f), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    # exact data: least squares recovers the constants to the CSV's 9 printed digits
+    assert r["C10_Pa"] == pytest.approx(30800, rel=1e-5)
+    assert r["C01_Pa"] == pytest.approx(-20100, rel=1e-5)
+    assert r["G_Pa"] == pytest.approx(21400, rel=1e-4)        # 2 (C10 + C01), not the paper's 0.0107 MPa
+    # uniaxial compression loses monotonicity at the root of C10 l^4 + 2 C10 l + 3 C01 = 0
+    l_c, c10, c01 = r["stable_stretch_min"], r["C10_Pa"], r["C01_Pa"]
+    assert c10 * l_c ** 4 + 2 * c10 * l_c + 3 * c01 == pytest.approx(0, abs=1e-9 * c10)
+    assert l_c == pytest.approx(0.787, abs=1e-3)
+    assert r["zero_stress_stretch"] == pytest.approx(20100 / 30800, rel=1e-5)
+
+
+def test_fit_bh_recovers_saturation_law(tmp_path, capsys):
+    from magflex.design.materials import FrohlichKennelly
+    from magflex.units import MU0
+
+    m = FrohlichKennelly(800.0, 1.6e6)
+    H = np.geomspace(10, 5e6, 40)
+    f = tmp_path / "bh.csv"
+    f.write_text("H,B\n" + "\n".join(f"{h:.9g},{b:.12g}" for h, b in zip(H, m.B(H))))
+    assert main(["fit", "bh", str(f), "--json"]) == 0
+    r = json.loads(capsys.readouterr().out)
+    assert r["chi0"] == pytest.approx(800, rel=1e-4) and r["Ms_A_per_m"] == pytest.approx(1.6e6, rel=1e-5)
+
+
+def test_fig3b_curve_matches_closed_form_and_marks_stable_range(tmp_path):
+    from magflex.figures.deformation import fig3b
+
+    s = fig3b(tmp_path)
+    import csv
+    rows = list(csv.DictReader((tmp_path / "fig03b_mooney_rivlin.csv").open()))
+    lam = np.array([float(r["stretch"]) for r in rows])
+    P = np.array([float(r["nominal_stress_Pa"]) for r in rows])
+    assert np.allclose(P, 2 * (lam - lam ** -2) * (30800 - 20100 / lam), rtol=1e-12)
+    assert s["G_Pa"] == pytest.approx(21400)
+    stable = np.array([r["stable"] == "True" for r in rows])
+    assert not stable[lam < 0.78].any() and stable[lam > 0.8].all()
+    assert (tmp_path / "fig03b_mooney_rivlin.png").stat().st_size > 10_000
