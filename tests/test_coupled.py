@@ -38,11 +38,11 @@ def test_pull_in_field_matches_closed_form():
     folds = [e for e in path.events if e["kind"] == "limit_point"]
     assert path.converged
     assert folds and folds[0]["direction"] == "max"
-    # fold located by quadratic interpolation over steps of ~1/25 of the range
-    assert np.isclose(folds[0]["B"], B_pi, rtol=1e-3)
+    # fold located by a secant search for t_B = 0 within the step (Newton rtol 1e-5)
+    assert np.isclose(folds[0]["B"], B_pi, rtol=1e-4)
     # after the snap the pair sits on the contact branch; unloading releases lower: hysteresis
     lo, hi = path.hysteresis
-    assert lo < hi and np.isclose(hi, B_pi, rtol=1e-3)
+    assert lo < hi and np.isclose(hi, B_pi, rtol=1e-4)
     assert any(e["kind"] == "contact" for e in path.events)
     loaded = [pt for pt in path.loading if pt.B > B_pi * 1.01]
     unloaded = [pt for pt in path.unloading if lo * 1.01 < pt.B < B_pi * 0.99]
@@ -103,7 +103,7 @@ def test_multipole_pull_in_of_two_spheres_on_a_spring():
     opt = minimize_scalar(negB2, bounds=(2.05 * R, d0 - 1e-3 * R), method="bounded",
                           options={"xatol": 1e-5 * R})
     assert 2.05 * R < opt.x < d0
-    # the fold is located by quadratic interpolation between continuation steps
-    assert np.isclose(Bf, np.sqrt(-opt.fun), rtol=2e-3)
+    # the fold is located by a secant search within the step; multipole rtol 1e-7
+    assert np.isclose(Bf, np.sqrt(-opt.fun), rtol=2e-4)
     # and the load-controlled loading path snaps into contact there
     assert path.hysteresis is not None and np.isclose(path.hysteresis[1], Bf)

@@ -270,6 +270,57 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
         pt._Gq = ev["Gq"]
         return pt, nneg
 
+    def correct(y, t, ev0, ds):
+        """Predict ds along t from y, correct by chord Newton on G = 0, t.(z - yp) = 0."""
+        n = model.n
+        yp = y + ds * t
+        z = yp.copy()
+        # chord Newton: the Jacobian of the last accepted state, refreshed at the
+        # current iterate when the residual stops falling fast
+        Jc = scaled_jac(ev0, t)
+        Jc[:n] /= Fs
+        refreshed, prev_res, res = 0, np.inf, np.inf
+        for its in range(1, max_newton + 1):
+            qz, Bz = z[:n] * ell, z[n] * Bs
+            evz = sysm.evaluate(qz, Bz, jac=False)
+            r = np.concatenate([evz["G"] / Fs, [t @ (z - yp)]])
+            res = float(np.linalg.norm(r))
+            if _converged(evz, newton_rtol, sysm.noise) and abs(r[-1]) < 1e-9:
+                break
+            if res > 0.5 * prev_res and refreshed < 3:
+                Jc = scaled_jac(sysm.evaluate(qz, Bz), t)
+                Jc[:n] /= Fs
+                refreshed += 1
+            prev_res = res
+            dz = np.linalg.solve(Jc, -r)
+            z = z + _limit(model, qz, dz, ell, sysm.R)
+        else:
+            raise RuntimeError("corrector did not converge")
+        if Bz < -1e-12:
+            raise RuntimeError("corrector left the physical range B >= 0")
+        return qz, Bz, sysm.evaluate(qz, Bz), its, res   # Jacobian there: tangent, stability
+
+    def locate_fold(y0, t0, ev0, ds1, tB1):
+        """Secant search in the step length for t_B = 0 between the last two states."""
+        a, fa, b, fb = 0.0, t0[model.n], ds1, tB1
+        Bf = None
+        for _ in range(8):
+            if fb == fa:
+                break
+            c = b - fb * (b - a) / (fb - fa)
+            if not (0.0 < c < ds1):
+                c = 0.5 * (a + b)
+            try:
+                qc, Bc, evc, _, _ = correct(y0, t0, ev0, c)
+            except (RuntimeError, OverlapError, np.linalg.LinAlgError, ValueError):
+                break
+            fc = tangent(evc, t0)[model.n]
+            Bf = Bc
+            if abs(fc) < 1e-8:
+                break
+            a, fa, b, fb = b, fb, c, fc
+        return Bf
+
     n = model.n
     events = []
     if resume:
@@ -303,35 +354,8 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
         y = np.concatenate([q / ell, [B / Bs]])
         success = False
         while ds >= ds_min:
-            yp = y + ds * t
-            z = yp.copy()
-            its, res = 0, np.inf
             try:
-                # chord Newton: the Jacobian of the last accepted state, refreshed at the
-                # current iterate when the residual stops falling fast
-                Jc = scaled_jac(ev, t)
-                Jc[:n] /= Fs
-                refreshed, prev_res = 0, np.inf
-                for its in range(1, max_newton + 1):
-                    qz, Bz = z[:n] * ell, z[n] * Bs
-                    evz = sysm.evaluate(qz, Bz, jac=False)
-                    r = np.concatenate([evz["G"] / Fs, [t @ (z - yp)]])
-                    res = float(np.linalg.norm(r))
-                    if _converged(evz, newton_rtol, sysm.noise) and abs(r[-1]) < 1e-9:
-                        break
-                    if res > 0.5 * prev_res and refreshed < 3:
-                        evj = sysm.evaluate(qz, Bz)
-                        Jc = scaled_jac(evj, t)
-                        Jc[:n] /= Fs
-                        refreshed += 1
-                    prev_res = res
-                    dz = np.linalg.solve(Jc, -r)
-                    z = z + _limit(model, qz, dz, ell, sysm.R)
-                else:
-                    raise RuntimeError("corrector did not converge")
-                if Bz < -1e-12:
-                    raise RuntimeError("corrector left the physical range B >= 0")
-                evz = sysm.evaluate(qz, Bz)   # Jacobian at the new state: tangent, stability
+                qz, Bz, evz, its, res = correct(y, t, ev, ds)
                 success = True
                 break
             except (RuntimeError, OverlapError, np.linalg.LinAlgError, ValueError):
@@ -344,12 +368,15 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
             points[-1].events.append(ev_nc)
             break
         t_new = tangent(evz, t)
+        y_prev, t_prev, ev_prev = y, t, ev
         s += ds
         q, B, ev = qz, Bz, evz
         pt, nneg_new = make_point(q, B, ev, s, t_new[n], its, res)
         # events
         if np.sign(t_new[n]) != np.sign(t[n]) and points[-1].tB != 0:
-            Bf = _fold_B(points[-2] if len(points) > 1 else points[-1], points[-1], pt)
+            Bf = locate_fold(y_prev, t_prev, ev_prev, ds, t_new[n])
+            if Bf is None:
+                Bf = _fold_B(points[-2] if len(points) > 1 else points[-1], points[-1], pt)
             e = {"kind": "limit_point", "B": Bf, "direction": "max" if t[n] > 0 else "min"}
             events.append(e)
             pt.events.append(e)
