@@ -28,6 +28,9 @@ def cmd_forces(args):
 
     d = load_design(args.design)
     field = d.field
+    if (args.field is not None or args.direction is not None) and not getattr(field, "uniform", False):
+        raise MagflexInputError("Input --field/--direction override a uniform field; the design's "
+                                f"field is {field!r}: edit the design file instead")
     if args.field is not None or args.direction is not None:
         direction = args.direction if args.direction is not None else getattr(field, "direction", [1, 0, 0])
         B = args.field if args.field is not None else getattr(field, "B0", None)

@@ -295,14 +295,23 @@ def forces_and_torques(a, A, torques=True):
 
 
 @lru_cache(maxsize=64)
-def _force_weights(L):
+def ladder_coefficients(L):
+    """(p, q, c) on the (n, m) grid: d+ (r^n Y_nm) = p r^(n-1) Y_(n-1,m+1),
+    d- (r^n Y_nm) = q r^(n-1) Y_(n-1,m-1), d_z (r^n Y_nm) = c r^(n-1) Y_(n-1,m)."""
     n = np.arange(L + 1)[:, None].astype(float)
     m = np.arange(-L, L + 1)[None, :].astype(float)
     with np.errstate(invalid="ignore", divide="ignore"):
         f = np.nan_to_num(np.sqrt(np.where(n >= 1, (2 * n + 1) / (2 * n - 1), 0.0)))
     p = f * np.sqrt(np.clip((n - m) * (n - m - 1), 0, None))
     q = -f * np.sqrt(np.clip((n + m) * (n + m - 1), 0, None))
-    c = fz_coefficient(L)
+    return p, q, fz_coefficient(L)
+
+
+@lru_cache(maxsize=64)
+def _force_weights(L):
+    n = np.arange(L + 1)[:, None].astype(float)
+    m = np.arange(-L, L + 1)[None, :].astype(float)
+    p, q, c = ladder_coefficients(L)
     w = 2 * n - 1
     lp = np.sqrt(np.clip(n * (n + 1) - m * (m + 1), 0, None))
     lm = np.sqrt(np.clip(n * (n + 1) - m * (m - 1), 0, None))

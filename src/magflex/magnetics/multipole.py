@@ -216,13 +216,7 @@ def gradient_ladders(A):
     Uses d+- (r^n Y_nm) = p, q ladders and d_z (r^n Y_nm) = c r^(n-1) Y_(n-1,m).
     """
     L = A.shape[-2] - 1
-    n = np.arange(L + 1)[:, None].astype(float)
-    m = np.arange(-L, L + 1)[None, :].astype(float)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        f = np.nan_to_num(np.sqrt(np.where(n >= 1, (2 * n + 1) / (2 * n - 1), 0.0)))
-    p = f * np.sqrt(np.clip((n - m) * (n - m - 1), 0, None))
-    q = -f * np.sqrt(np.clip((n + m) * (n + m - 1), 0, None))
-    c = hm.fz_coefficient(L)
+    p, q, c = hm.ladder_coefficients(L)
     Dp = np.zeros_like(A)   # d+ : (n, m) -> (n-1, m+1)
     Dm = np.zeros_like(A)   # d- : (n, m) -> (n-1, m-1)
     Dz = np.zeros_like(A)
@@ -230,11 +224,7 @@ def gradient_ladders(A):
     Dm[..., :-1, :-1] = (q * A)[..., 1:, 1:]
     Dz[..., :-1, :] = (c * A)[..., 1:, :]
     Dx, Dy = (Dp + Dm) / 2, (Dp - Dm) / 2j
-    return [_pad_like(D, L - 1) for D in (Dx, Dy, Dz)]
-
-
-def _pad_like(c, L):
-    return _pad(c, L)
+    return [_pad(D, L - 1) for D in (Dx, Dy, Dz)]
 
 
 def _stiffness(inter, a, A0, B, R, Hs, tol, columns=None):
