@@ -471,7 +471,13 @@ def _correct_at_B(sysm, q, B, tol, max_newton, Gq):
         dq = _limit(model, q, np.concatenate([dq / ell, [0.0]]), ell, sysm.R)[:-1] * ell
         q = q + dq
     if ev is None:
-        ev = sysm.evaluate(q, B, jac=False)
+        try:
+            ev = sysm.evaluate(q, B, jac=False)
+        except (OverlapError, RuntimeError, np.linalg.LinAlgError):
+            X = model.particle_positions(q)
+            ev = {"G": np.full(model.n, np.nan), "X": X, "F": np.full_like(X, np.nan),
+                  "contact": False, "scale": 0.0}
+            return q, ev, its, float("nan"), False
     res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
     return q, ev, its, res, _converged(ev, tol, sysm.noise)
 

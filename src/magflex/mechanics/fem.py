@@ -943,6 +943,34 @@ class FEMMechanics(MechanicsModel):
             self._ensure(np.zeros(self.n))
             self._vec()[:] = self._last[1]
         t0 = time.perf_counter()
+        its, first = self._march(qn)
+        if its is None and self._cache:
+            # a long jump from the last state failed: restart from the nearest solved state
+            near = min(self._cache.values(), key=lambda e: float(np.max(np.abs(e["qn"] - qn))))
+            self._vec()[:] = near["u"]
+            self._last = (near["qn"].copy(), near["u"].copy(), self._condense(near["qn"])[2])
+            its, first2 = self._march(qn)
+            first = first or first2
+        if its is None:
+            raise MechanicsConvergenceError(
+                f"matrix equilibrium not found at q = {np.array2string(q, precision=4)} "
+                f"(also with substeps from the last and the nearest converged states): {first}")
+        f, K, Z = self._condense(qn)
+        self._last = (qn.copy(), self._vec().copy(), Z)
+        s = self._scale
+        E = self.G * self.ell ** 3
+        ent = {"u": self._vec().copy(), "f": E * f / s, "K": E * K / np.outer(s, s), "qn": qn.copy()}
+        self._cache[key] = ent
+        if len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        dt = time.perf_counter() - t0
+        self.stats.update(solves=self.stats["solves"] + 1, last_newton=its, last_time_s=dt)
+        self.stats["newton_iterations"] += its
+        return ent
+
+    def _march(self, qn):
+        """Newton from the last converged state to qn in 1, 2, 4, 8 x substeps.
+        Returns (iterations or None, first error)."""
         q_last = self._last[0] if self._last is not None else qn
         span = float(np.max(np.abs(qn - q_last))) if self.n else 0.0
         n0 = max(1, int(math.ceil(span / self.max_increment)))
@@ -963,22 +991,7 @@ class FEMMechanics(MechanicsModel):
                 first = first or exc
                 self._last = last0
                 self._vec()[:] = u0 if last0 is None else last0[1]
-        if its is None:
-            raise MechanicsConvergenceError(
-                f"matrix equilibrium not found at q = {np.array2string(q, precision=4)} "
-                f"(also with {8 * n0} substeps from the last converged state): {first}")
-        f, K, Z = self._condense(qn)
-        self._last = (qn.copy(), self._vec().copy(), Z)
-        s = self._scale
-        E = self.G * self.ell ** 3
-        ent = {"u": self._vec().copy(), "f": E * f / s, "K": E * K / np.outer(s, s)}
-        self._cache[key] = ent
-        if len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
-        dt = time.perf_counter() - t0
-        self.stats.update(solves=self.stats["solves"] + 1, last_newton=its, last_time_s=dt)
-        self.stats["newton_iterations"] += its
-        return ent
+        return its, first
 
     # -- MechanicsModel interface ----------------------------------------------------------
     def internal(self, q):
