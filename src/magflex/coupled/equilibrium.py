@@ -413,8 +413,6 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
         message = f"stopped after max_points = {max_points} points at B = {B:.6g} T"
     loading, unloading = _load_controlled(points, sysm, targets, newton_rtol, max_newton)
     hyst = _hysteresis(events)
-    for p in loading + unloading:
-        p.observables.update(model.observables(p.q))
     if not message:
         message = (f"traced {len(points)} states to B = {B:.4g} T; "
                    f"{sum(e['kind'] == 'limit_point' for e in events)} limit point(s)")
@@ -530,18 +528,26 @@ def _load_controlled(points, sysm, targets, tol, max_newton):
                 if abs(near.B - Bt) > 1e-12:
                     events.append({"kind": "snap", "B": Bt})
             q, ev, its, res, conv = _correct_at_B(sysm, best.copy(), float(Bt), tol, max_newton, Gq)
+            obs = None
+            if conv:
+                try:
+                    events.extend(dict(e, B=float(Bt)) for e in model.check(q))
+                    obs = dict(model.observables(q))
+                except (RuntimeError, np.linalg.LinAlgError):
+                    conv = False
+            if not conv:
+                # report the nearest traced equilibrium (the last good state), flagged
+                near = min(kept, key=lambda p: abs(p.B - Bt))
+                q, obs = near.q.copy(), dict(near.observables)
+                ev = {"X": near.positions, "F": near.forces, "contact": False}
+                events.append({"kind": "no_convergence", "B": float(Bt), "reported_state_B": near.B})
             X = ev["X"]
             g = _min_gap_pairs(X, sysm.R)[2] if X.shape[0] > 1 else np.array([np.inf])
-            stable = True   # corrected from a stable traced segment
             if ev["contact"]:
                 events.append({"kind": "contact", "B": float(Bt)})
-            for e in model.check(q):
-                events.append(dict(e, B=float(Bt)))
-            if not conv:
-                events.append({"kind": "no_convergence", "B": float(Bt)})
-            path.append(PathPoint(B=float(Bt), q=q, positions=X.copy(), forces=ev["F"].copy(),
-                                  stable=stable, min_gap=float(np.min(g)), iterations=its,
-                                  residual=res, converged=conv, events=events))
+            path.append(PathPoint(B=float(Bt), q=q, positions=np.array(X).copy(), forces=np.array(ev["F"]).copy(),
+                                  stable=True, min_gap=float(np.min(g)), iterations=its,
+                                  residual=res, converged=conv, events=events, observables=obs))
         results.append(path if increasing else path[::-1])
     return results[0], results[1]
 
