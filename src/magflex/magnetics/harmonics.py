@@ -180,6 +180,17 @@ def axial_factors(L: int):
     return tuple(out)
 
 
+@lru_cache(maxsize=16)
+def _axial_dense(L):
+    """axial_factors(L) laid out per order m = -L..L as (2L+1, L+1, L+1), zero-padded."""
+    F = axial_factors(L)
+    out = np.zeros((2 * L + 1, L + 1, L + 1))
+    for mm in range(L + 1):
+        out[L + mm, mm:, mm:] = F[mm]
+        out[L - mm, mm:, mm:] = F[mm]
+    return out
+
+
 def translate_axial(c, d, Rs, Rt, flip=None):
     """Translate outgoing coefficients c (P, L+1, 2L+1) along +z by distances d (P,).
 
@@ -199,6 +210,9 @@ def translate_axial(c, d, Rs, Rt, flip=None):
         s_out = s_out * sgn
         s_in = s_in * sgn
     x = c * s_out[:, :, None]
+    if L <= 60:  # one batched matmul over orders: F_all (2L+1, L+1, L+1) @ x (2L+1, L+1, P)
+        out = np.matmul(_axial_dense(L), np.transpose(x, (2, 1, 0)))
+        return np.transpose(out, (2, 1, 0)) * s_in[:, :, None]
     out = np.zeros_like(c)
     for mm in range(L1):
         cols = [L + mm] if mm == 0 else [L - mm, L + mm]

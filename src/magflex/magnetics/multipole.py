@@ -106,15 +106,38 @@ class _Interactions:
         else:
             self.alpha, self.beta = hm.rotation_to(u)
         self._lu = {}
+        self._D = {}
+
+    def _rotations(self, n):
+        """Per-pair Wigner matrices of degree n, built once per geometry: forward
+        D(R^-1) (global -> pair frame) and back D(R), each (P, 2n+1, 2n+1)."""
+        if n not in self._D:
+            lam, V = hm.jy_eigen(n)
+            m = np.arange(-n, n + 1)
+            ph_b = np.exp(1j * np.outer(self.beta, lam))          # d(-beta) eigen-phases
+            Df = np.matmul(V[None, :, :] * ph_b[:, None, :], V.conj().T[None]) \
+                * np.exp(1j * np.outer(self.alpha, m))[:, None, :]
+            Db = np.conj(np.transpose(Df, (0, 2, 1)))               # unitary: D(R) = D(R^-1)^H
+            self._D[n] = (Df, Db)
+        return self._D[n]
+
+    def _rotate_pairs(self, c, back):
+        L = c.shape[1] - 1
+        out = np.zeros_like(c)
+        for n in range(L + 1):
+            D = self._rotations(n)[1 if back else 0]
+            sl = slice(L - n, L + n + 1)
+            out[:, n, sl] = np.matmul(D, c[:, n, sl, None])[..., 0]
+        return out
 
     def pairs(self, a, Lout):
         """T_ij a_j for every ordered pair (i = ii[p], j = jj[p]), to degree Lout."""
         c = _pad(a[self.jj], Lout)
         if self.collinear:
             return hm.translate_axial(c, self.d, self.Rs, self.Rt, flip=self.flip)
-        c = hm.rotate(c, 0.0, -self.beta, -self.alpha)
+        c = self._rotate_pairs(c, back=False)
         c = hm.translate_axial(c, self.d, self.Rs, self.Rt)
-        return hm.rotate(c, self.alpha, self.beta, 0.0)
+        return self._rotate_pairs(c, back=True)
 
     def total(self, a, Lout):
         """sum_j T_ij a_j for every i, to degree Lout."""
