@@ -148,6 +148,9 @@ class _System:
 
     def __init__(self, model, load, gap_floor, contact_stiffness):
         self.model, self.load = model, load
+        import inspect
+        # models whose internal() can skip the tangent (the chord iterations don't need it)
+        self._lazy = "tangent" in inspect.signature(model.internal).parameters
         self.R = model.particles.radii
         self.gap_floor = gap_floor
         f0, K0 = model.internal(model.q0)
@@ -193,7 +196,7 @@ class _System:
         P = m.particle_jacobian(q)
         cols = np.nonzero(np.any(P != 0, axis=1))[0]
         F, T, KF = self.load(X, B, need_stiffness=jac, columns=cols)
-        fi, Ki = m.internal(q)
+        fi, Ki = m.internal(q, tangent=False) if (self._lazy and not jac) else m.internal(q)
         fc, Kc, active = self.contact(X)
         fm = m.generalized_load(q, F, T)
         G = fi + P.T @ fc - fm

@@ -229,16 +229,27 @@ class RodModel(MechanicsModel):
             v[-1] = self.h / 2
         return v
 
-    def internal(self, q):
+    def internal(self, q, tangent=True):
+        """(f_int, K).  K by central differences of the exact gradient, with the band
+        structure used: node i's gradient depends on nodes i-2..i+2 only, so DOFs whose
+        nodes are 5 apart are perturbed together (10 gradient pairs instead of 2n)."""
         f = self._gradient_full(self.nodes(q)).ravel()[self.free]
-        # Hessian by central differences of the exact gradient (vectorised, O(n) each)
+        if not tangent:
+            return f, None
+        node = self.free // 2
         K = np.zeros((self.n, self.n))
         h = 1e-7 * self.L
-        for c in range(self.n):
+        for color in range(10):
+            sel = np.nonzero((node % 5) * 2 + self.free % 2 == color)[0]
+            if sel.size == 0:
+                continue
             dq = np.zeros(self.n)
-            dq[c] = h
-            K[:, c] = (self._gradient_full(self.nodes(q + dq)).ravel()[self.free]
-                       - self._gradient_full(self.nodes(q - dq)).ravel()[self.free]) / (2 * h)
+            dq[sel] = h
+            df = (self._gradient_full(self.nodes(q + dq)).ravel()[self.free]
+                  - self._gradient_full(self.nodes(q - dq)).ravel()[self.free]) / (2 * h)
+            for c in sel:   # rows of column c: DOFs on nodes within 2 of its node
+                rows = np.nonzero(np.abs(node - node[c]) <= 2)[0]
+                K[rows, c] = df[rows]
         return f, 0.5 * (K + K.T)
 
     # -- outputs --------------------------------------------------------------------------
