@@ -46,55 +46,48 @@ def _forces_towards_origin(res, p):
     return out
 
 
-def fig9(n=19, progress_bar=None):
+def _scan(desc, gaps, thetas_from_x, fields, kind, progress_bar):
+    """Solve every (material, method, gap, angle, field) combination: one row each.
+
+    ``kind`` "forces" records F3, F4 (positive towards the origin); "torque" the z torque.
+    """
     rows = []
-    gaps = np.linspace(0.2, 2.0, n)
-    cases = [(m, meth, g) for m in MATERIALS for meth in METHODS for g in gaps]
-    for mat, meth, g in progress(cases, "Fig. 9", enable=progress_bar):
-        p = _row(g, material=mat)
-        r = solve(p, UniformField("100 mT", [1, 0, 0]), method=meth)
-        F3, F4 = _forces_towards_origin(r, p)
-        rows.append({"D_over_R": g, "material": mat, "method": meth, "B_T": 0.1,
-                     "F3_N": F3, "F4_N": F4, "converged": r.converged})
+    cases = [(m, meth, g, t, B) for m in MATERIALS for meth in METHODS
+             for g in gaps for t in thetas_from_x for B in fields]
+    for mat, meth, g, t, B in progress(cases, desc, enable=progress_bar):
+        p = _row(g, np.radians(t), material=mat)
+        r = solve(p, UniformField(B, [1, 0, 0]), method=meth)
+        row = {"material": mat, "method": meth, "D_over_R": g, "B_T": B, "theta_from_x_deg": t}
+        if kind == "forces":
+            row["F3_N"], row["F4_N"] = _forces_towards_origin(r, p)
+        else:
+            row["torque_z_Nm"] = float(r.torque[2])
+        row["converged"] = r.converged
+        rows.append(row)
     return rows
+
+
+def fig9(n=19, progress_bar=None):
+    return _scan("Fig. 9", np.linspace(0.2, 2.0, n), [0.0], [0.1], "forces", progress_bar)
 
 
 def fig10(n=21, progress_bar=None):
-    rows = []
-    Bs = np.linspace(0.0, 0.2, n)
-    cases = [(m, meth, B) for m in MATERIALS for meth in METHODS for B in Bs]
-    for mat, meth, B in progress(cases, "Fig. 10", enable=progress_bar):
-        p = _row(1.0, material=mat)
-        r = solve(p, UniformField(B, [1, 0, 0]), method=meth)
-        F3, F4 = _forces_towards_origin(r, p)
-        rows.append({"B_T": B, "material": mat, "method": meth, "D_over_R": 1.0,
-                     "F3_N": F3, "F4_N": F4, "converged": r.converged})
-    return rows
+    return _scan("Fig. 10", [1.0], [0.0], np.linspace(0.0, 0.2, n), "forces", progress_bar)
 
 
 def fig11(n=19, progress_bar=None):
-    rows = []
-    thetas = np.linspace(0.0, 90.0, n)
-    cases = [(m, meth, g, t) for m in MATERIALS for meth in METHODS
-             for g in (0.25, 0.5, 0.75, 1.0) for t in thetas]
-    for mat, meth, g, t in progress(cases, "Fig. 11", enable=progress_bar):
-        p = _row(g, np.radians(t), material=mat)
-        r = solve(p, UniformField("50 mT", [1, 0, 0]), method=meth)
-        rows.append({"theta_deg": t, "D_over_R": g, "material": mat, "method": meth,
-                     "B_T": 0.05, "torque_z_Nm": float(r.torque[2]), "converged": r.converged})
+    rows = _scan("Fig. 11", (0.25, 0.5, 0.75, 1.0), np.linspace(0.0, 90.0, n), [0.05], "torque",
+                 progress_bar)
+    for r in rows:
+        r["theta_deg"] = r["theta_from_x_deg"]          # angle of the row to the field
     return rows
 
 
 def fig12(n=19, progress_bar=None):
-    rows = []
-    thetas = np.linspace(0.0, 90.0, n)
-    cases = [(m, meth, B, t) for m in MATERIALS for meth in METHODS
-             for B in (0.025, 0.05, 0.075, 0.1) for t in thetas]
-    for mat, meth, B, t in progress(cases, "Fig. 12", enable=progress_bar):
-        p = _row(1.0, np.radians(90.0 - t), material=mat)  # theta measured from the y axis
-        r = solve(p, UniformField(B, [1, 0, 0]), method=meth)
-        rows.append({"theta_deg": t, "B_T": B, "material": mat, "method": meth,
-                     "D_over_R": 1.0, "torque_z_Nm": float(r.torque[2]), "converged": r.converged})
+    rows = _scan("Fig. 12", [1.0], 90.0 - np.linspace(0.0, 90.0, n), (0.025, 0.05, 0.075, 0.1),
+                 "torque", progress_bar)
+    for r in rows:
+        r["theta_deg"] = 90.0 - r["theta_from_x_deg"]   # the paper measures it from the y axis
     return rows
 
 
