@@ -92,3 +92,17 @@ def test_fig3b_curve_matches_closed_form_and_marks_stable_range(tmp_path):
     stable = np.array([r["stable"] == "True" for r in rows])
     assert not stable[lam < 0.78].any() and stable[lam > 0.8].all()
     assert (tmp_path / "fig03b_mooney_rivlin.png").stat().st_size > 10_000
+
+
+def test_deform_with_the_fem_matrix(tmp_path, capsys):
+    rc = main(["deform", str(EXAMPLES / "compression.toml"), "--model", "fem", "--field", "0:60 mT:3",
+               "--out", str(tmp_path), "--json"])
+    assert rc == 0
+    s = json.loads(capsys.readouterr().out)["steps"]
+    assert s[0]["length_change"] == pytest.approx(0.0, abs=1e-15)
+    # small fields: forces ~ B^2 on a nearly fixed geometry and a nearly linear matrix, so the
+    # length change quadruples from 30 to 60 mT (strains ~1%: a few % of nonlinearity)
+    assert s[2]["length_change"] / s[1]["length_change"] == pytest.approx(4.0, rel=0.05)
+    assert s[2]["length_change"] < 0 and abs(s[2]["bending_angle"]) < 1e-2
+    vtu = sorted((tmp_path / "compression").glob("deformed_*.vtu"))
+    assert vtu and b"UnstructuredGrid" in vtu[-1].read_bytes()[:400]
