@@ -211,10 +211,10 @@ class _System:
 
 def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
           contact_stiffness=None, ds0=None, ds_max=0.2, ds_min=1e-7, max_points=2000,
-          newton_rtol=1e-5, max_newton=12, B_unload_to=0.0, progress=None, callback=None,
+          newton_rtol=1e-5, max_newton=12, progress=None, callback=None,
           resume=None):
-    """Trace the equilibrium path from B = 0 to beyond ``B_max`` (T) and back to
-    ``B_unload_to`` on the loading/unloading extraction.  Returns :class:`EquilibriumPath`.
+    """Trace the equilibrium path from B = 0 to beyond ``B_max`` (T); the unloading path
+    is extracted from the same trace back to B = 0.  Returns :class:`EquilibriumPath`.
 
     ``B_targets``: fields (T) where loading and unloading states are reported (default
     26 points 0..B_max).  ``gap_floor``: contact distance, a length or ``"x R"``.
