@@ -46,25 +46,6 @@ def cloud(n, seed=0, min_gap=0.05):
     return pts
 
 
-def dense_reference(pos, mu, H):
-    from magflex.units import MU0
-    N = len(pos)
-    r = pos[:, None, :] - pos[None, :, :]
-    d = np.linalg.norm(r, axis=2)
-    np.fill_diagonal(d, np.inf)
-    T = (3 * r[..., :, None] * r[..., None, :] / d[..., None, None] ** 5
-         - np.eye(3) / d[..., None, None] ** 3) / (4 * np.pi)
-    T = T.transpose(0, 2, 1, 3).reshape(3 * N, 3 * N)
-    a = 4 * np.pi * R ** 3 * (mu - 1) / (mu + 2)
-    m = np.linalg.solve(np.eye(3 * N) - a * T, a * H.ravel()).reshape(N, 3)
-    ri = np.einsum("ija,ia->ij", r, m)
-    rj = np.einsum("ija,ja->ij", r, m)
-    f = 3 * MU0 / (4 * np.pi) * ((1 / d ** 5)[..., None] * (ri[..., None] * m[None] + rj[..., None] * m[:, None]
-                                                          + (m @ m.T)[..., None] * r)
-                                 - 5 * (ri * rj / d ** 7)[..., None] * r)
-    return m, f.sum(axis=1)
-
-
 def run_case(n, precision):
     from magflex.design.particles import Particles
     from magflex.fields import UniformField
@@ -82,7 +63,8 @@ def run_case(n, precision):
                its=res.iterations, converged=res.converged, setup=res.info["setup_s"],
                krylov=res.info["solve_s"], obs=res.info["observables_s"], err_m=None, err_F=None)
     if n <= 1000:
-        m_ref, F_ref = dense_reference(pos, 1000.0, f.H(pos))
+        from magflex.magnetics.dipole import solve_dense
+        m_ref, F_ref = solve_dense(pos, np.full(len(pos), R), np.full(len(pos), 1000.0), f.H(pos))
         out["err_m"] = float(np.abs(res.moments - m_ref).max() / np.abs(m_ref).max())
         out["err_F"] = float(np.abs(res.forces - F_ref).max() / np.abs(F_ref).max())
     print(json.dumps(out))

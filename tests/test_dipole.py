@@ -49,26 +49,7 @@ def cloud(n, phi=0.08, min_gap=0.1, seed=0, r=R):
 
 
 def dense_reference(pos, radii, mu, H, G=None):
-    """Dense float64 dipole model: full 3N x 3N tensor, direct solve, pair forces."""
-    N = len(pos)
-    r = pos[:, None, :] - pos[None, :, :]
-    d = np.linalg.norm(r, axis=2)
-    np.fill_diagonal(d, np.inf)
-    T = (3 * r[..., :, None] * r[..., None, :] / d[..., None, None] ** 5
-         - np.eye(3) / d[..., None, None] ** 3) / (4 * np.pi)
-    T = T.transpose(0, 2, 1, 3).reshape(3 * N, 3 * N)
-    a = np.repeat(alpha(mu, radii), 3)
-    m = np.linalg.solve(np.eye(3 * N) - a[:, None] * T, a * H.ravel()).reshape(N, 3)
-    ri = np.einsum("ija,ia->ij", r, m)
-    rj = np.einsum("ija,ja->ij", r, m)
-    mm = m @ m.T
-    f = 3 * MU0 / (4 * np.pi) * ((1 / d ** 5)[..., None] * (ri[..., None] * m[None] + rj[..., None] * m[:, None]
-                                                          + mm[..., None] * r)
-                                 - 5 * (ri * rj / d ** 7)[..., None] * r)
-    F = f.sum(axis=1)
-    if G is not None:
-        F = F + MU0 * np.einsum("nij,nj->ni", G, m)
-    return m, F
+    return dipole.solve_dense(pos, radii, mu, H, G)
 
 
 def rel(a, b):

@@ -292,7 +292,7 @@ def _mesh_3d(pos, R, L, hsurf, w, pairs, hgap_fac, grading=0.3):
 
     box = Box(Pnt(-L, -L, -L), Pnt(L, L, L))
     box.faces.name = "outer"
-    spheres, shells, solids = [], [], []
+    spheres, shells = [], []
     for i, (c, r) in enumerate(zip(pos, R)):
         s = Sphere(Pnt(*c), r)
         s.faces.name = f"sphere{i}_"
@@ -303,16 +303,8 @@ def _mesh_3d(pos, R, L, hsurf, w, pairs, hgap_fac, grading=0.3):
         sh.faces.maxh = SHELL_H * hsurf[i]
         spheres.append(s)
         shells.append(sh)
-    for i in range(len(R)):
-        ring = shells[i] - spheres[i]
-        ring.solids.name = f"shell{i}_"
-        solids.append(ring)
-    allsh = shells[0]
-    for s in shells[1:]:
-        allsh = allsh + s
-    air = box - allsh
-    air.solids.name = "air"
-    geo = OCCGeometry(Glue([air] + solids + spheres))
+    air, rings = _air_and_shells(box, spheres, shells, "solids")
+    geo = OCCGeometry(Glue([air] + rings + spheres))
     mp = MeshingParameters(maxh=L / 3.0, grading=grading)
     for i, j, g in pairs:
         u = (pos[j] - pos[i]) / np.linalg.norm(pos[j] - pos[i])
@@ -320,6 +312,22 @@ def _mesh_3d(pos, R, L, hsurf, w, pairs, hgap_fac, grading=0.3):
         h = min(hsurf[i], hsurf[j], hgap_fac * g)
         mp.RestrictHLine(MPnt(*a), MPnt(*b), h)
     return geo.GenerateMesh(mp=mp)
+
+
+def _air_and_shells(domain, cores, shells, kind):
+    """Named force-shell regions (shell minus particle) and the air (domain minus all
+    shells); ``kind`` is "solids" (3D) or "faces" (axisymmetric)."""
+    rings = []
+    for i, (sh, core) in enumerate(zip(shells, cores)):
+        ring = sh - core
+        getattr(ring, kind).name = f"shell{i}_"
+        rings.append(ring)
+    allsh = shells[0]
+    for sh in shells[1:]:
+        allsh = allsh + sh
+    air = domain - allsh
+    getattr(air, kind).name = "air"
+    return air, rings
 
 
 def _mesh_axi(z, R, L, hsurf, w, pairs, hgap_fac, grading=0.25):
@@ -340,16 +348,7 @@ def _mesh_axi(z, R, L, hsurf, w, pairs, hgap_fac, grading=0.25):
         s.edges.maxh = 1.5 * hsurf[i]
         disks.append(d)
         shells.append(s)
-    rings = []
-    for i in range(len(R)):
-        ring = shells[i] - disks[i]
-        ring.faces.name = f"shell{i}_"
-        rings.append(ring)
-    allsh = shells[0]
-    for s in shells[1:]:
-        allsh = allsh + s
-    air = rect - allsh
-    air.faces.name = "air"
+    air, rings = _air_and_shells(rect, disks, shells, "faces")
     geo = OCCGeometry(Glue([air] + rings + disks), dim=2)
     mp = MeshingParameters(maxh=L / 4.0, grading=grading)
     for i, j, g in pairs:
