@@ -53,6 +53,33 @@ class MagneticLoad:
         self.linear = all(m.linear for m in particles.materials)
         self.fd_step = fd_step * float(np.min(particles.radii))
         self.evaluations = 0
+        self._frozen = None     # (degree, smallest gap at which it was chosen)
+        self._mu = None         # effective permeabilities of the last solve (warm start)
+
+    def _multipole_options(self, X):
+        """Degree and saturation warm start for the next multipole solve.
+
+        Along a path the states change little from one call to the next, so the degree
+        the adaptive solver chose (forces changed by < rtol from the previous degree) is
+        kept while the smallest surface gap stays above 90% of the gap it was chosen at
+        (the degree needed grows as the gap closes), and re-chosen adaptively otherwise.
+        The saturation fixed point starts from the last effective permeabilities.  Both
+        change the work, not the answer (to the solver's rtol).
+        """
+        opts = dict(self.options)
+        if "degree" not in opts and self._frozen is not None and X.shape[0] > 1:
+            g = float(np.min(_min_gap_pairs(X, self.particles.radii)[2]))
+            if g >= 0.9 * self._frozen[1]:
+                opts["degree"] = self._frozen[0]
+        if self._mu is not None and not self.linear:
+            opts["mu_guess"] = self._mu
+        return opts
+
+    def _remember(self, X, r, opts):
+        if not self.linear:
+            self._mu = np.asarray(r.info["mu_effective"], float)
+        if "degree" not in opts and X.shape[0] > 1 and r.converged:
+            self._frozen = (int(r.degree), float(np.min(_min_gap_pairs(X, self.particles.radii)[2])))
 
     def __call__(self, X, B, need_stiffness=True, columns=None):
         """(F, T, K): forces, sphere torques, stiffness dF/dX (columns ``columns`` of the
@@ -70,7 +97,9 @@ class MagneticLoad:
         f = UniformField(B=B, direction=self.direction)
         if self.method == "multipole":
             stiff = (True if columns is None else list(columns)) if need_stiffness else False
-            r = solve(p, f, method="multipole", stiffness=stiff, **self.options)
+            opts = self._multipole_options(X)
+            r = solve(p, f, method="multipole", stiffness=stiff, **opts)
+            self._remember(X, r, opts)
             return r.forces, r.sphere_torques, r.stiffness
         r = solve(p, f, method=self.method, **self.options)
         K = None
@@ -190,12 +219,20 @@ class _System:
                 K[3 * u:3 * u + 3, 3 * v:3 * v + 3] += sg * Kb
         return f, K, active
 
-    def evaluate(self, q, B, jac=True):
+    def evaluate(self, q, B, jac=True, frozen=None):
+        """Residual G at (q, B) and, with ``jac``, its Jacobian (Gq, GB).
+
+        ``frozen``: an earlier full evaluation whose magnetic stiffness dF/dX (and dF/dB
+        for saturating materials) is reused; the mechanical tangent, the contact terms and
+        the load geometry are always those at q.  This *modified Newton* keeps the
+        quadratic convergence of the (strongly geometrically nonlinear) elastic part and
+        spends the expensive magnetic stiffness only where the iteration slows down.
+        """
         m = self.model
         X = m.particle_positions(q)
         P = m.particle_jacobian(q)
         cols = np.nonzero(np.any(P != 0, axis=1))[0]
-        F, T, KF = self.load(X, B, need_stiffness=jac, columns=cols)
+        F, T, KF = self.load(X, B, need_stiffness=jac and frozen is None, columns=cols)
         fi, Ki = m.internal(q, tangent=False) if (self._lazy and not jac) else m.internal(q)
         fc, Kc, active = self.contact(X)
         fm = m.generalized_load(q, F, T)
@@ -203,9 +240,15 @@ class _System:
         out = {"G": G, "X": X, "F": F, "contact": active,
                "scale": max(float(np.linalg.norm(fi)), float(np.linalg.norm(fm)))}
         if jac:
+            if frozen is not None:
+                KF = frozen["KF"]
+                dFdB = (self.load.dF_dB(X, B, F) if (self.load.linear or self.load.force_law is not None)
+                        else frozen["dFdB"])
+            else:
+                dFdB = self.load.dF_dB(X, B, F)
             Gq = Ki + P.T @ Kc @ P - P.T @ KF @ P - m.load_geometric_stiffness(q, F)
-            GB = -P.T @ self.load.dF_dB(X, B, F).ravel()
-            out.update(Gq=Gq, GB=GB)
+            GB = -P.T @ dFdB.ravel()
+            out.update(Gq=Gq, GB=GB, KF=KF, dFdB=dFdB)
         return out
 
 
@@ -225,6 +268,17 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
     (plus 1e-12 of the elastic force scale); keep it above the magnetic solver's rtol,
     whose force error sets the floor of the residual.
     """
+    from threadpoolctl import threadpool_limits
+
+    # the dense algebra here is small (n ~ 10..300): BLAS threads only add overhead
+    # (measured 2.5x slower with 2 threads on the rod sweeps)
+    with threadpool_limits(1, user_api="blas"):
+        return _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_max,
+                      ds_min, max_points, newton_rtol, max_newton, progress, callback, resume)
+
+
+def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_max, ds_min,
+           max_points, newton_rtol, max_newton, progress, callback, resume):
     from ..design.particles import parse_gap
     from ..figures.common import progress as _progress
 
@@ -270,32 +324,36 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
         pt = PathPoint(B=B, q=q.copy(), positions=X.copy(), forces=ev["F"].copy(), stable=nneg == 0,
                        min_gap=float(np.min(g)), s=s, tB=tB, iterations=its, residual=res,
                        converged=conv, observables=obs)
-        pt._Gq = ev["Gq"]
+        pt._ev = ev
         return pt, nneg
 
     def correct(y, t, ev0, ds):
-        """Predict ds along t from y, correct by chord Newton on G = 0, t.(z - yp) = 0."""
+        """Predict ds along t from y, correct by modified Newton on G = 0, t.(z - yp) = 0:
+        the mechanical tangent at every iterate, the magnetic stiffness of the last full
+        evaluation (refreshed at the current iterate when the residual stops falling fast)."""
         n = model.n
         yp = y + ds * t
         z = yp.copy()
-        # chord Newton: the Jacobian of the last accepted state, refreshed at the
-        # current iterate when the residual stops falling fast
-        Jc = scaled_jac(ev0, t)
-        Jc[:n] /= Fs
+        frozen = ev0
         refreshed, prev_res, res = 0, np.inf, np.inf
         for its in range(1, max_newton + 1):
             qz, Bz = z[:n] * ell, z[n] * Bs
-            evz = sysm.evaluate(qz, Bz, jac=False)
+            evz = sysm.evaluate(qz, Bz, frozen=frozen)
             r = np.concatenate([evz["G"] / Fs, [t @ (z - yp)]])
             res = float(np.linalg.norm(r))
-            if _converged(evz, newton_rtol, sysm.noise) and abs(r[-1]) < 1e-9:
-                break
-            if res > 0.5 * prev_res and refreshed < 3:
-                Jc = scaled_jac(sysm.evaluate(qz, Bz), t)
-                Jc[:n] /= Fs
+            if res > 0.25 * prev_res and refreshed < 3 and its > 1:
+                evz = sysm.evaluate(qz, Bz)
+                frozen = evz
                 refreshed += 1
             prev_res = res
+            Jc = scaled_jac(evz, t)
+            Jc[:n] /= Fs
             dz = np.linalg.solve(Jc, -r)
+            # converged: small residual and (as a residual alone can hide an error in the
+            # soft modes of a stiff structure) a small next Newton step
+            if (_converged(evz, newton_rtol, sysm.noise) and abs(r[-1]) < 1e-9
+                    and _small_step(dz, z, newton_rtol)):
+                break
             z = z + _limit(model, qz, dz, ell, sysm.R)
         else:
             raise RuntimeError("corrector did not converge")
@@ -328,6 +386,8 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
     events = []
     if resume:
         points = [p for p, _ in resume]
+        for p, tp in resume:
+            p._t = np.asarray(tp, float)
         for p in points:
             events.extend(e for e in p.events if e not in events)
         last, t = resume[-1][0], np.asarray(resume[-1][1], float)
@@ -345,6 +405,7 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
         t[n] = 1.0
         t = tangent(ev, t)
         pt, nneg = make_point(q, B, ev, 0.0, t[n], 0, 0.0)
+        pt._t = t
         points = [pt]
         if callback:
             callback(pt, t)
@@ -359,10 +420,20 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
         while ds >= ds_min:
             try:
                 qz, Bz, evz, its, res = correct(y, t, ev, ds)
-                success = True
-                break
+                t_new = tangent(evz, t)
             except (RuntimeError, OverlapError, np.linalg.LinAlgError, ValueError):
                 ds *= 0.5
+                continue
+            # a step may only be taken where the path is resolved: the tangent turns by
+            # less than ~25 deg and the chord follows it (else the corrector may have
+            # jumped over a fold onto another branch)
+            chord = np.concatenate([qz / ell, [Bz / Bs]]) - y
+            cos_chord = float(chord @ t) / max(float(np.linalg.norm(chord)), 1e-300)
+            if (t_new @ t < 0.9 or cos_chord < 0.9) and ds > 16 * ds_min:
+                ds *= 0.5
+                continue
+            success = True
+            break
         if not success:
             ok = False
             message = f"continuation stopped at B = {B:.6g} T: no convergence with step >= {ds_min:g}"
@@ -370,11 +441,11 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
             events.append(ev_nc)
             points[-1].events.append(ev_nc)
             break
-        t_new = tangent(evz, t)
         y_prev, t_prev, ev_prev = y, t, ev
         s += ds
         q, B, ev = qz, Bz, evz
         pt, nneg_new = make_point(q, B, ev, s, t_new[n], its, res)
+        pt._t = t_new
         # events
         if np.sign(t_new[n]) != np.sign(t[n]) and points[-1].tB != 0:
             Bf = locate_fold(y_prev, t_prev, ev_prev, ds, t_new[n])
@@ -414,7 +485,7 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
     else:
         ok = False
         message = f"stopped after max_points = {max_points} points at B = {B:.6g} T"
-    loading, unloading = _load_controlled(points, sysm, targets, newton_rtol, max_newton)
+    loading, unloading = _load_controlled(points, sysm, targets, newton_rtol, max_newton, (ell, Bs))
     hyst = _hysteresis(events)
     if not message:
         message = (f"traced {len(points)} states to B = {B:.4g} T; "
@@ -455,18 +526,25 @@ def _fold_B(p0, p1, p2):
     return float(np.polyval(c, s_star))
 
 
-def _correct_at_B(sysm, q, B, tol, max_newton, Gq):
-    """Chord Newton at fixed B from q with the Jacobian Gq of a nearby traced state."""
+def _correct_at_B(sysm, q, B, tol, max_newton, frozen):
+    """Modified Newton at fixed B from q, with the magnetic stiffness of ``frozen`` (a full
+    evaluation at a nearby traced state) until the iteration slows down."""
     model = sysm.model
     ell = float(np.min(sysm.R))
     ev = None
+    prev = np.inf
+    refreshed = 0
     for its in range(1, 3 * max_newton + 1):
         try:
-            ev = sysm.evaluate(q, B, jac=False)
+            ev = sysm.evaluate(q, B, frozen=frozen)
             res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
-            if _converged(ev, tol, sysm.noise):
+            if res > 0.25 * prev and refreshed < 3 and its > 1:
+                ev = frozen = sysm.evaluate(q, B)
+                refreshed += 1
+            prev = res
+            dq = np.linalg.solve(ev["Gq"], -ev["G"])
+            if _converged(ev, tol, sysm.noise) and _small_step(dq / ell, q / ell, tol):
                 return q, ev, its, res, True
-            dq = np.linalg.solve(Gq, -ev["G"])
         except (np.linalg.LinAlgError, OverlapError, RuntimeError):
             break
         dq = _limit(model, q, np.concatenate([dq / ell, [0.0]]), ell, sysm.R)[:-1] * ell
@@ -481,6 +559,11 @@ def _correct_at_B(sysm, q, B, tol, max_newton, Gq):
             return q, ev, its, float("nan"), False
     res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
     return q, ev, its, res, _converged(ev, tol, sysm.noise)
+
+
+def _small_step(dz, z, rtol):
+    """Newton step (scaled units) below rtol of the scaled state (at least of 1)."""
+    return float(np.max(np.abs(dz))) <= rtol * max(1.0, float(np.max(np.abs(z))))
 
 
 def _converged(ev, rtol, noise):
@@ -502,13 +585,44 @@ def _branch_states(points, targets, increasing):
     return kept
 
 
-def _load_controlled(points, sysm, targets, tol, max_newton):
+def _hermite_at_B(a, b, Bt, scales):
+    """q where the cubic Hermite curve through traced states a, b (with their unit
+    tangents, in the scaled (q / l, B / Bs) space of the trace) reaches B = Bt."""
+    ell, Bs = scales
+    ya = np.concatenate([a.q / ell, [a.B / Bs]])
+    yb = np.concatenate([b.q / ell, [b.B / Bs]])
+    D = float(np.linalg.norm(yb - ya))
+
+    def y(u):
+        h00, h10 = 2 * u ** 3 - 3 * u ** 2 + 1, u ** 3 - 2 * u ** 2 + u
+        h01, h11 = -2 * u ** 3 + 3 * u ** 2, u ** 3 - u ** 2
+        return h00 * ya + h10 * D * a._t + h01 * yb + h11 * D * b._t
+
+    lo, hi = 0.0, 1.0
+    sign = 1.0 if b.B >= a.B else -1.0
+    for _ in range(60):   # bisection: B(u) is monotone on a stable segment between targets
+        u = 0.5 * (lo + hi)
+        if sign * (y(u)[-1] * Bs - Bt) < 0:
+            lo = u
+        else:
+            hi = u
+    u = 0.5 * (lo + hi)
+    return y(u)[:-1] * ell, u
+
+
+def _load_controlled(points, sysm, targets, tol, max_newton, scales):
     model = sysm.model
     for p in points:   # states read back from a resumed run carry no Jacobian yet
-        if getattr(p, "_Gq", None) is None:
-            p._Gq = sysm.evaluate(p.q, p.B)["Gq"]
+        if getattr(p, "_ev", None) is None:
+            p._ev = sysm.evaluate(p.q, p.B)
     results = []
+    same = [id(p) for p in _branch_states(points, targets, True)] == \
+        [id(p) for p in _branch_states(points, targets, False)][::-1]
     for increasing in (True, False):
+        if not increasing and same:
+            # one monotone stable branch: unloading retraces loading, state for state
+            results.append(list(results[0]))
+            break
         kept = _branch_states(points, targets, increasing)
         idx = {id(p): k for k, p in enumerate(points)}
         path = []
@@ -519,15 +633,20 @@ def _load_controlled(points, sysm, targets, tol, max_newton):
                 lo, hi = sorted((a.B, b.B))
                 adjacent = abs(idx[id(a)] - idx[id(b)]) == 1
                 if lo - 1e-15 <= Bt <= hi + 1e-15 and adjacent:
-                    w = 0.0 if hi == lo else (Bt - a.B) / (b.B - a.B)
-                    best = (1 - w) * a.q + w * b.q
-                    Gq = a._Gq if w < 0.5 else b._Gq
+                    if hi == lo:
+                        best, u = a.q, 0.0
+                    else:
+                        # the curve runs in path order (the tangents point that way)
+                        first, second = (a, b) if idx[id(a)] < idx[id(b)] else (b, a)
+                        best, u = _hermite_at_B(first, second, Bt, scales)
+                        a, b = first, second
+                    Gq = a._ev if u < 0.5 else b._ev
                     break
             events = []
             if best is None:
                 # the target lies in a jump (snap) or beyond the traced range: nearest kept state
                 near = min(kept, key=lambda p: abs(p.B - Bt))
-                best, Gq = near.q, near._Gq
+                best, Gq = near.q, near._ev
                 if abs(near.B - Bt) > 1e-12:
                     events.append({"kind": "snap", "B": Bt})
             q, ev, its, res, conv = _correct_at_B(sysm, best.copy(), float(Bt), tol, max_newton, Gq)

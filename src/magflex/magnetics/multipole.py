@@ -312,7 +312,7 @@ def initial_degree(pos, R, mu_max, rtol):
 # ---------------------------------------------------------------------------------------
 def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
           max_degree: int = 200, saturation_tol: float = 1e-6, max_saturation_iter: int = 100,
-          stiffness=False):
+          stiffness=False, mu_guess=None):
     """Multipole solution; see the module docstring.  Returns a :class:`MagneticResult`.
 
     ``degree`` fixes L (no adaptivity).  ``rtol`` is the target relative change of the
@@ -320,6 +320,9 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     stiffness dF_i/dx_k (3N x 3N, N/m, at frozen effective permeabilities) as
     ``result.stiffness``; a sequence of flat indices 3k + c computes only those columns
     (the others are zero).
+    ``mu_guess`` (N,) starts the saturation fixed point from these effective relative
+    permeabilities (e.g. those of a nearby state, ``result.info["mu_effective"]``)
+    instead of the isolated-sphere estimate; it changes the work, not the answer.
     """
     t0 = time.perf_counter()
     pos, R = particles.positions, particles.radii
@@ -338,6 +341,13 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     mu0_guess = np.array([m.mu_r_initial if m.linear else
                           float(m.mu_secant(3.0 * np.linalg.norm(H[i]) / (m.mu_r_initial + 2.0)))
                           for i, m in enumerate(mats)])
+
+    if mu_guess is not None and not linear:
+        g = np.asarray(mu_guess, dtype=float)
+        if g.shape != (N,) or not np.all(np.isfinite(g)) or np.any(g < 1.0):
+            raise MagflexInputError(f"Input mu_guess must be {N} relative permeabilities >= 1; "
+                                    f"instead received {mu_guess!r}")
+        mu0_guess = g.copy()
 
     axis = _collinear_axis(pos)
     if axis is not None:
