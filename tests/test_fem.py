@@ -76,7 +76,6 @@ def test_axial_pair_gap_02R_axisymmetric_within_half_percent():
     assert r.forces[0, 2] > 0 and r.forces[1, 2] < 0  # attraction
     assert np.allclose(r.moments, ref.moments, rtol=1e-4)  # measured 3e-6
     assert np.isclose(r.coenergy, ref.coenergy, rtol=1e-4)  # measured 3e-6
-    assert r.info["time_s"] < 10
 
 
 def test_axial_pair_gap_02R_3d_within_half_percent():

@@ -369,8 +369,12 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
         return a, A, res, its, ok
 
     def solve_mu(L, mu, a_prev=None):
-        """Linear solve, or the effective-permeability fixed point for saturating spheres."""
+        """Linear solve, or the effective-permeability fixed point for saturating spheres,
+        mu = g(mu) (g: secant permeability of the mean internal field), accelerated by
+        Anderson mixing over the last 3 iterates (the plain iteration contracts only by
+        ~0.5 per step near saturation)."""
         its_sat = 0
+        hist_x, hist_f = [], []
         while True:
             a, A, res, its, ok = solve_at(L, mu, a_prev)
             if linear:
@@ -381,9 +385,23 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
                                for m, h in zip(mats, Hin)], dtype=float)
             its_sat += 1
             change = float(np.max(np.abs(mu_new - mu) / mu))
-            mu = mu_new
             if change < saturation_tol:
+                mu = mu_new
                 return a, A, res, its, ok, mu, its_sat, True
+            # Anderson step on log(mu) (keeps mu > 0 and the scales even)
+            x, fx = np.log(mu), np.log(mu_new) - np.log(mu)
+            hist_x.append(x)
+            hist_f.append(fx)
+            hist_x, hist_f = hist_x[-4:], hist_f[-4:]
+            nxt = x + fx
+            if len(hist_f) > 1:
+                dF = np.array([hist_f[k + 1] - hist_f[k] for k in range(len(hist_f) - 1)]).T
+                dX = np.array([hist_x[k + 1] - hist_x[k] for k in range(len(hist_x) - 1)]).T
+                gam = np.linalg.lstsq(dF, fx, rcond=None)[0]
+                cand = x + fx - (dX + dF) @ gam
+                if np.all(np.isfinite(cand)):
+                    nxt = cand
+            mu = np.maximum(np.exp(nxt), 1.0)
             if its_sat >= max_saturation_iter:
                 return a, A, res, its, ok, mu, its_sat, False
             a_prev = a

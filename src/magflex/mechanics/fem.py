@@ -128,7 +128,12 @@ BCS = ("free", "clamped", "clamped-both", "sliding", "clamped-all")
 LAWS = ("mooney-rivlin", "neo-hookean")
 PLANE_STRESS = ("sigma33", "incompressible")
 FORMULATIONS = ("mixed", "displacement")
-SOLVERS = ("sparsecholesky", "umfpack")
+SOLVERS = ("auto", "sparsecholesky", "umfpack")
+# "auto": UMFPACK below this many factorised unknowns, NGSolve's sparse Cholesky above.
+# Measured (2D strip, one core busy elsewhere): sparsecholesky has a ~40 ms floor per
+# factorisation (1.3e3 unknowns: umfpack 7 ms, sparsecholesky 45 ms; 7e3: 80 vs 60 ms;
+# 2.2e4: 0.84 s vs 0.13 s); in 3D (2e4 unknowns, Taylor-Hood) umfpack is 20x slower.
+UMFPACK_MAX_DOFS = 4000
 # NGSolve's TaskManager costs ~50 ms to enter: use threads only for big systems, and enter
 # it once per public call (solve + condensation), never per assembly
 THREAD_MIN_DOFS = 30000
@@ -380,7 +385,7 @@ class FEMMechanics(MechanicsModel):
 
     def __init__(self, geometry, particles=None, material="silicone", dim=2, bc="clamped",
                  law="mooney-rivlin", maxh=None, h_particle=None, order=2, fixed=None,
-                 plane_stress="sigma33", formulation="mixed", solver="sparsecholesky",
+                 plane_stress="sigma33", formulation="mixed", solver="auto",
                  newton_tol=1e-10, max_newton=15, grading=0.3, cache=64, max_increment=None):
         t0 = time.perf_counter()
         try:
@@ -478,8 +483,9 @@ class FEMMechanics(MechanicsModel):
         self._cache = OrderedDict()
         self._cache_size = int(cache)
         self._last = None  # (q, u vector, Z) of the last converged solve
-        self.stats = {"solves": 0, "newton_iterations": 0, "last_newton": 0,
-                      "last_time_s": 0.0, "factorizations": 0}
+        self.stats = {"solves": 0, "newton_iterations": 0, "chord_steps": 0, "last_newton": 0,
+                      "last_time_s": 0.0, "time_s": 0.0, "factorizations": 0, "failures": 0,
+                      "cache_hits": 0}
         self._outer_F = None
         self.info = {"ndof": int(self.fes.ndof), "n_elements": int(self.mesh.ne),
                      "mesh_time_s": self._mesh_time, "setup_time_s": time.perf_counter() - t0,
@@ -643,6 +649,23 @@ class FEMMechanics(MechanicsModel):
         free = np.array([freedofs[i] for i in range(nd)], dtype=bool)
         self._free = free
         self._dir = ~free
+        # static condensation of the element-local dofs (2D: the discontinuous lambda3
+        # field, ~40% of the unknowns): the sparse factorisation only sees the coupling
+        # dofs; the local ones follow element by element (exact, same discrete solution)
+        local = np.array([fes.CouplingType(i) == ngs.COUPLING_TYPE.LOCAL_DOF for i in range(nd)],
+                         dtype=bool)
+        self._condensed = bool(local.any())
+        self._local = local
+        self._cfree = free & ~local              # dofs of the factorised system
+        cfree = ngs.BitArray(freedofs)
+        for i in np.nonzero(local)[0]:
+            cfree.Clear(int(i))
+        self._cfree_ba = cfree
+        nfact = int(self._cfree.sum())
+        if self.solver == "auto":
+            self._solver_kind = "umfpack" if nfact <= UMFPACK_MAX_DOFS else "sparsecholesky"
+        else:
+            self._solver_kind = self.solver
         # energy
         k = self.K_bulk / self.G
         c10, c01 = self.C10 / self.G, self.C01 / self.G
@@ -653,14 +676,16 @@ class FEMMechanics(MechanicsModel):
             e = None
         W = _energy_density(ngs, ngs.Grad(u), e, c10, c01, k, dim, self.variant)
         tn = self.geometry.thickness / self.ell if dim == 2 else 1.0
-        a = ngs.BilinearForm(fes, symmetric=False)
+        a = ngs.BilinearForm(fes, symmetric=False, condense=self._condensed)
         a += ngs.Variation((tn * W).Compile() * ngs.dx)  # Compile: ~2.5x faster assembly
         self.a = a
         self._tn = tn
         self._res = self.gf.vec.CreateVector()
         self._tmp = self.gf.vec.CreateVector()
         self._tmp2 = self.gf.vec.CreateVector()
+        self._tmp3 = self.gf.vec.CreateVector()
         self._inv = None
+        self._inv_at = None   # u vector at which the factorised tangent was assembled
         # Dirichlet index sets and affine basis vectors (values of X_j e_a, e_a on a region)
         self._pidx, self._pbasis = [], []
         for i in range(self.N):
@@ -802,7 +827,6 @@ class FEMMechanics(MechanicsModel):
         return self.gf.vec.FV().NumPy()
 
     def _residual(self, uvec=None):
-        ngs = self._ngs
         if uvec is not None:
             self._tmp.FV().NumPy()[:] = uvec
             src = self._tmp
@@ -812,21 +836,39 @@ class FEMMechanics(MechanicsModel):
         return self._res.FV().NumPy().copy()
 
     def _factor(self):
-        ngs = self._ngs
+        """Assemble the tangent at the current gf and factorise it (the condensed system
+        of the coupling dofs when there are element-local dofs)."""
         self.a.AssembleLinearization(self.gf.vec)
-        self._inv = self.a.mat.Inverse(self.freedofs, inverse=self.solver)
+        self._inv = self.a.mat.Inverse(self._cfree_ba, inverse=self._solver_kind)
+        self._inv_at = self._vec().copy()
         self.stats["factorizations"] += 1
 
     def _solve_free(self, rhs):
-        """x with x_free = A_ff^-1 rhs_free, zero on Dirichlet dofs."""
-        self._tmp.FV().NumPy()[:] = np.where(self._free, rhs, 0.0)
-        self._tmp2.data = self._inv * self._tmp
-        x = self._tmp2.FV().NumPy().copy()
-        x[~self._free] = 0.0
-        return x
+        """x with x_free = A_ff^-1 rhs_free (A the full tangent, also when the local dofs
+        are condensed), zero on the Dirichlet dofs."""
+        t, x = self._tmp, self._tmp2
+        t.FV().NumPy()[:] = np.where(self._free, rhs, 0.0)
+        if self._condensed:
+            t.data += self.a.harmonic_extension_trans * t
+        x.data = self._inv * t
+        if self._condensed:
+            x.data += self.a.harmonic_extension * x
+            x.data += self.a.inner_solve * t
+        out = x.FV().NumPy().copy()
+        out[~self._free] = 0.0
+        return out
 
     def _newton(self):
-        """Newton on the free dofs from the current gf; returns iterations or raises."""
+        """Newton on the free dofs from the current gf; returns iterations or raises.
+
+        Chord first: the factorised tangent left by the previous solve (the tangent at
+        its solution, which also gave K there) is reused while it contracts the error by
+        at least 4x per step; a step that contracts slowly or does not decrease the
+        residual refreshes the tangent at the current iterate (a plain Newton step, with
+        backtracking).  Converged when the max-norm of the step is < newton_tol, or when
+        the observed contraction predicts the next step below it.  The caller then
+        refactorises at the solution for the condensed stiffness (:meth:`_finish`).
+        """
         free = self._free
         u = self._vec()
         r = self._residual()
@@ -834,11 +876,21 @@ class FEMMechanics(MechanicsModel):
         if not np.isfinite(rn):
             raise MechanicsConvergenceError("the initial guess has a non-finite residual "
                                             "(an inverted element)")
-        damped, prev = 0, None
-        for it in range(1, self.max_newton + 1):
-            self._factor()
+        need = self._inv is None
+        damped, prev, fresh_steps = 0, None, 0
+        step = float("nan")
+        for it in range(1, 3 * self.max_newton + 1):
+            if need:
+                self._factor()
+                fresh_steps += 1
+                if fresh_steps > self.max_newton:
+                    break
+            fresh, need = need, False
             du = self._solve_free(r)
             if not np.all(np.isfinite(du)):
+                if not fresh:
+                    need = True
+                    continue
                 raise MechanicsConvergenceError(f"Newton step {it}: singular tangent matrix")
             step = float(np.max(np.abs(du[free]))) if free.any() else 0.0
             alpha = 1.0
@@ -849,28 +901,34 @@ class FEMMechanics(MechanicsModel):
                 rn_new = float(np.linalg.norm(r_new[free]))
                 if np.isfinite(rn_new) and (rn_new < rn or step * alpha < 10 * self.newton_tol):
                     break
+                if not fresh:
+                    break
                 alpha *= 0.5
                 if alpha < 1.0 / 256:
                     raise MechanicsConvergenceError(
                         f"Newton step {it}: no decrease of the residual along the step "
                         f"(|du| = {step:.3g} R, residual {rn:.3g})")
+            if not fresh and not (np.isfinite(rn_new) and
+                                  (rn_new < rn or step < 10 * self.newton_tol)):
+                need, prev = True, None   # stale tangent: refresh it here and redo the step
+                continue
             u[:] = trial
-            r, rn = r_new, rn_new
+            if not fresh:
+                self.stats["chord_steps"] += 1
             if alpha == 1.0 and step < self.newton_tol:
                 return it
-            # quadratic range: the next step would be ~ c step^2 with c = step / prev^2; stop
-            # when that is below the tolerance (saves the confirming factorization; the last
-            # tangent, used for K, is then off by ~step relative)
-            if alpha == 1.0 and prev is not None and step < 1e-2 * prev and \
-                    step ** 3 / prev ** 2 < self.newton_tol:
+            rho = step / prev if (alpha == 1.0 and prev) else (rn_new / rn if rn > 0 else 0.0)
+            r, rn = r_new, rn_new
+            if alpha == 1.0 and prev is not None and rho < 0.1 and rho * step < self.newton_tol:
                 return it
             prev = step if alpha == 1.0 else None
+            need = rho > 0.25 or alpha < 1.0
             damped = damped + 1 if alpha < 1.0 else 0
             if damped >= 3:  # far from the quadratic range: substeps are cheaper
                 raise MechanicsConvergenceError(f"Newton step {it}: three damped steps in a row "
                                                 f"(|du| = {step:.3g} R)")
-        raise MechanicsConvergenceError(f"Newton did not converge in {self.max_newton} iterations "
-                                        f"(last step {step:.3g} R)")
+        raise MechanicsConvergenceError(f"Newton did not converge in {self.max_newton} tangent "
+                                        f"updates (last step {step:.3g} R)")
 
     def _solve_at(self, qn):
         """Equilibrium at q (non-dimensional), warm-started; returns Newton iterations."""
@@ -883,24 +941,45 @@ class FEMMechanics(MechanicsModel):
         u[D] = vals[D]
         return self._newton()
 
+    def _finish(self, qn):
+        """(f, K, Z) at the converged state in gf, with the tangent refactorised there
+        (unless the factorised one is within 1e-6 ell of it: K then off by ~1e-6)."""
+        if self._inv is None or float(np.max(np.abs(self._vec() - self._inv_at))) > 1e-6:
+            self._factor()
+        return self._condense(qn)
+
+    def _force(self, qn):
+        """f (n,) at the converged state in gf (virtual work of the residual)."""
+        Gm, _ = self._modes(qn)
+        return Gm.T @ self._residual()
+
     def _condense(self, qn):
-        """f (n,), K (n, n), Z (ndof, n) at the converged state in gf (non-dimensional)."""
-        ngs = self._ngs
+        """f (n,), K (n, n), Z (ndof, n) at the converged state in gf (non-dimensional),
+        with the factorised tangent (assembled at that state by :meth:`_finish`)."""
         r = self._residual()
         Gm, second = self._modes(qn)
         n = self.n
         f = Gm.T @ r
         Z = np.zeros_like(Gm)
         AZ = np.zeros_like(Gm)
+        t, x, y = self._tmp, self._tmp2, self._tmp3
+        A, cf = self.a.mat, self._cfree
         for k in range(n):
-            self._tmp.FV().NumPy()[:] = Gm[:, k]
-            self._tmp2.data = self.a.mat * self._tmp
-            Ag = self._tmp2.FV().NumPy().copy()
-            w = -self._solve_free(Ag)
-            Z[:, k] = Gm[:, k] + w
-            self._tmp.FV().NumPy()[:] = Z[:, k]
-            self._tmp2.data = self.a.mat * self._tmp
-            AZ[:, k] = self._tmp2.FV().NumPy()
+            # z_k = g_k - A_ff^-1 A_f. g_k (when condensed: A is the Schur complement S on the
+            # coupling dofs, and the local dofs of z_k are its element-wise extension)
+            t.FV().NumPy()[:] = Gm[:, k]
+            x.data = A * t
+            xv = x.FV().NumPy()
+            xv[~cf] = 0.0
+            y.data = self._inv * x
+            z = Gm[:, k] - np.where(cf, y.FV().NumPy(), 0.0)
+            t.FV().NumPy()[:] = z
+            x.data = A * t
+            AZ[:, k] = x.FV().NumPy()
+            if self._condensed:
+                y.data = self.a.harmonic_extension * t
+                z = z + np.where(self._local, y.FV().NumPy(), 0.0)
+            Z[:, k] = z
         K = Gm.T @ AZ
         for blocks in second:
             for kk, ll, vec, idx in blocks:
@@ -926,14 +1005,30 @@ class FEMMechanics(MechanicsModel):
     def _key(self, q):
         return np.asarray(q, float).tobytes()
 
-    def _ensure(self, q):
-        """Solve at q (SI) unless cached; leaves gf at the solution; returns the cache entry."""
+    def _store(self, key, qn, f, K):
+        s = self._scale
+        E = self.G * self.ell ** 3
+        ent = {"u": self._vec().copy(), "f": E * f / s,
+               "K": None if K is None else E * K / np.outer(s, s), "qn": qn.copy()}
+        self._cache[key] = ent
+        if len(self._cache) > self._cache_size:
+            self._cache.popitem(last=False)
+        return ent
+
+    def _ensure(self, q, tangent=True):
+        """Solve at q (SI) unless cached; leaves gf at the solution; returns the cache entry
+        (with K unless ``tangent`` is False)."""
         q = self._check_q(q)
         key = self._key(q)
         if key in self._cache:
             ent = self._cache[key]
             self._cache.move_to_end(key)
             self._vec()[:] = ent["u"]
+            self.stats["cache_hits"] += 1
+            if tangent and ent["K"] is None:
+                f, K, Z = self._finish(ent["qn"])
+                self._last = (ent["qn"].copy(), self._vec().copy(), Z)
+                ent = self._store(key, ent["qn"], f, K)
             return ent
         qn = q / self._scale
         if self._last is None and np.any(qn != 0.0):
@@ -946,26 +1041,27 @@ class FEMMechanics(MechanicsModel):
         its, first = self._march(qn)
         if its is None and self._cache:
             # a long jump from the last state failed: restart from the nearest solved state
+            # (its tangent refactorised there: the predictor Z must belong to that state)
             near = min(self._cache.values(), key=lambda e: float(np.max(np.abs(e["qn"] - qn))))
             self._vec()[:] = near["u"]
-            self._last = (near["qn"].copy(), near["u"].copy(), self._condense(near["qn"])[2])
+            self._last = (near["qn"].copy(), near["u"].copy(), self._finish(near["qn"])[2])
             its, first2 = self._march(qn)
             first = first or first2
         if its is None:
             raise MechanicsConvergenceError(
                 f"matrix equilibrium not found at q = {np.array2string(q, precision=4)} "
                 f"(also with substeps from the last and the nearest converged states): {first}")
-        f, K, Z = self._condense(qn)
+        if tangent:
+            f, K, Z = self._finish(qn)
+        else:
+            f, K = self._force(qn), None
+            Z = self._last[2] if self._last is not None else None   # approximate predictor
         self._last = (qn.copy(), self._vec().copy(), Z)
-        s = self._scale
-        E = self.G * self.ell ** 3
-        ent = {"u": self._vec().copy(), "f": E * f / s, "K": E * K / np.outer(s, s), "qn": qn.copy()}
-        self._cache[key] = ent
-        if len(self._cache) > self._cache_size:
-            self._cache.popitem(last=False)
+        ent = self._store(key, qn, f, K)
         dt = time.perf_counter() - t0
         self.stats.update(solves=self.stats["solves"] + 1, last_newton=its, last_time_s=dt)
         self.stats["newton_iterations"] += its
+        self.stats["time_s"] += dt
         return ent
 
     def _march(self, qn):
@@ -983,7 +1079,7 @@ class FEMMechanics(MechanicsModel):
                     qs = q_last + (qn - q_last) * k / nsub
                     total += self._solve_at(qs)
                     if k < nsub:
-                        Zs = self._condense(qs)[2]
+                        Zs = self._finish(qs)[2]
                         self._last = (qs.copy(), self._vec().copy(), Zs)
                 its = total
                 break
@@ -991,14 +1087,17 @@ class FEMMechanics(MechanicsModel):
                 first = first or exc
                 self._last = last0
                 self._vec()[:] = u0 if last0 is None else last0[1]
+                self.stats["failures"] += 1
         return its, first
 
     # -- MechanicsModel interface ----------------------------------------------------------
-    def internal(self, q):
-        """(f_int (n,), K (n, n)) in SI (N, N m; N/m, N, N m/rad) at q."""
+    def internal(self, q, tangent=True):
+        """(f_int (n,), K (n, n)) in SI (N, N m; N/m, N, N m/rad) at q.  With
+        ``tangent=False`` K is None and the solve skips the condensation (and the
+        factorisation at the solution)."""
         with self._threads():
-            ent = self._ensure(q)
-        return ent["f"].copy(), ent["K"].copy()
+            ent = self._ensure(q, tangent=tangent)
+        return ent["f"].copy(), (ent["K"].copy() if ent["K"] is not None else None)
 
     def particle_positions(self, q):
         q = self._check_q(q)

@@ -1,0 +1,153 @@
+"""Staggered (segregated) coupled solve against the continuation solver and closed forms."""
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+import magflex as mf
+from magflex.coupled import MagneticLoad, trace
+from magflex.coupled.staggered import staggered
+from magflex.errors import MagflexInputError
+from magflex.mechanics.spring import SpringModel
+
+from conftest import R
+
+C_LAW = 1e-9          # N m^4 / T^2: attraction C B^2 / d^4 between the two particles
+K_SPRING = 50.0       # N/m
+D0 = 3 * R            # centre distance at gap R
+B_PI = np.sqrt(4 ** 4 * K_SPRING * D0 ** 5 / (5 ** 5 * C_LAW))   # pull-in field
+
+
+def dipole_law(X, B):
+    r = X[1] - X[0]
+    d = np.linalg.norm(r)
+    e = r / d
+    F1 = -C_LAW * B ** 2 / d ** 4 * e
+    return np.array([-F1, F1]), np.zeros((2, 3)), None
+
+
+def spring_pair(k=K_SPRING, gap="1.0 R"):
+    p = mf.Particles.row(2, gap, radius=R, material={"mu_r": 1000})
+    return p, SpringModel(p, k, fixed=[0], axes=[[1, 0, 0]])
+
+
+def exact_distance(B):
+    """Stable root of k (d0 - d) = C B^2 / d^4 (d in (4 d0 / 5, d0])."""
+    if B == 0:
+        return D0
+    return brentq(lambda d: K_SPRING * (D0 - d) - C_LAW * B ** 2 / d ** 4, 0.8 * D0, D0, xtol=1e-16)
+
+
+def test_matches_closed_form_below_pull_in():
+    p, model = spring_pair()
+    Bs = np.array([0.0, 0.3, 0.6, 0.9]) * B_PI
+    res = staggered(model, MagneticLoad(p, force_law=dipole_law), Bs, rtol=1e-8)
+    assert res.converged and all(res.converged_flags)
+    for st, B in zip(res.states, Bs):
+        d = np.linalg.norm(st.positions[1] - st.positions[0])
+        # positions converged to 1e-8 of the displacement: the equilibrium to ~1e-8 too
+        assert abs(d - exact_distance(B)) <= 1e-7 * max(D0 - d, 1e-30) + 1e-15
+    # the fixed-point iteration slows down towards the fold (rate K^-1 K_mag grows)
+    assert res.states[3].iterations > res.states[1].iterations
+    assert res.info["magnetic_solves"] == sum(res.iterations) - 1   # B = 0 needs no solve
+
+
+def test_zero_field_gives_zero_displacement():
+    p, model = spring_pair()
+    res = staggered(model, MagneticLoad(p, force_law=dipole_law), [0.0])
+    st = res.states[0]
+    assert st.converged and st.iterations == 1
+    assert np.array_equal(st.q, model.q0)
+    assert np.allclose(st.forces, 0.0) and res.info["magnetic_solves"] == 0
+
+
+def test_agrees_with_trace_using_the_multipole_forces():
+    # real magnetics (multipole, mu_r 1000) on a spring pair: the segregated iteration and
+    # the monolithic continuation solve the same equations, so they must agree to their
+    # tolerances (positions rtol 1e-7 here, Newton rtol 1e-8 there)
+    p, model = spring_pair(k=200.0, gap="0.5 R")
+    Bs = [0.0, 0.04, 0.08]
+    path = trace(model, MagneticLoad(p, options={"rtol": 1e-9}), B_max=0.08, B_targets=Bs,
+                 gap_floor="0.05 R", newton_rtol=1e-8)
+    assert path.converged and path.hysteresis is None
+    res = staggered(model, MagneticLoad(p, method="multipole", options={"rtol": 1e-9}), Bs,
+                    rtol=1e-7)
+    assert res.converged
+    for a, b in zip(path.loading, res.states):
+        assert np.isclose(a.B, b.B)
+        scale = np.max(np.abs(a.q)) + 1e-30
+        assert np.max(np.abs(a.q - b.q)) <= 1e-5 * scale, (a.q, b.q)
+    assert res.states[-1].q[0] < -1e-3 * R      # it did move (towards the fixed particle)
+
+
+def test_aitken_beats_plain_iteration_near_pull_in():
+    p, model = spring_pair()
+    load = MagneticLoad(p, force_law=dipole_law)
+    B = [0.97 * B_PI]
+    plain = staggered(model, load, B, rtol=1e-8, relaxation="none", max_iter=200)
+    aitken = staggered(model, load, B, rtol=1e-8, relaxation="aitken")
+    assert plain.converged and aitken.converged
+    assert aitken.states[0].iterations < plain.states[0].iterations / 2
+    d = np.linalg.norm(aitken.states[0].positions[1] - aitken.states[0].positions[0])
+    assert abs(d - exact_distance(B[0])) < 1e-6 * (D0 - d)
+
+
+def test_non_convergence_is_reported_with_the_last_good_state():
+    p, model = spring_pair()
+    load = MagneticLoad(p, force_law=dipole_law)
+    res = staggered(model, load, [0.3 * B_PI, 0.97 * B_PI, 0.99 * B_PI], rtol=1e-6,
+                    relaxation="none", max_iter=5)
+    assert not res.converged
+    assert len(res.states) == 2                 # the sweep stops at the failing field
+    assert res.states[0].converged
+    bad = res.states[-1]
+    assert not bad.converged and bad.iterations == 5
+    assert "max_iter" in bad.message and "not attempted" in res.message
+    assert res.converged_flags == [True, False]
+    assert np.all(np.isfinite(bad.q)) and bad.change > 1e-6
+    # the last good state is the mechanics response to the last magnetic forces
+    f, _ = model.internal(bad.q)
+    assert np.allclose(f, model.generalized_load(bad.q, bad.forces, bad.torques), rtol=1e-9)
+    # and it is closer to the true equilibrium than the starting state
+    d = np.linalg.norm(bad.positions[1] - bad.positions[0])
+    d_prev = np.linalg.norm(res.states[0].positions[1] - res.states[0].positions[0])
+    assert abs(d - exact_distance(0.97 * B_PI)) < abs(d_prev - exact_distance(0.97 * B_PI))
+
+
+def test_beyond_pull_in_no_equilibrium_is_reported():
+    p, model = spring_pair()
+    res = staggered(model, MagneticLoad(p, force_law=dipole_law), [0.5 * B_PI, 1.3 * B_PI])
+    assert res.states[0].converged
+    assert not res.converged and not res.states[1].converged
+    assert "pull-in" in res.states[1].message
+    assert res.states[1].min_gap > 0 and np.all(np.isfinite(res.states[1].q))
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    ({"B_values": [-0.1]}, "B_values"),
+    ({"B_values": []}, "B_values"),
+    ({"rtol": 0.0}, "rtol"),
+    ({"relaxation": "newton"}, "relaxation"),
+    ({"predictor": "cubic"}, "predictor"),
+    ({"max_iter": 0}, "max_iter"),
+    ({"omega": 3.0}, "omega"),
+])
+def test_bad_input_raises(kwargs, match):
+    p, model = spring_pair()
+    args = {"B_values": [0.01]}
+    args.update(kwargs)
+    with pytest.raises(MagflexInputError, match=match):
+        staggered(model, MagneticLoad(p, force_law=dipole_law), **args)
+
+
+def test_mismatched_load_or_model_raises():
+    p, model = spring_pair()
+    other = mf.Particles.row(2, "0.5 R", radius=R, material={"mu_r": 1000})
+    with pytest.raises(ValueError, match="load.particles"):
+        staggered(model, MagneticLoad(other, force_law=dipole_law), [0.01])
+    with pytest.raises(ValueError, match="load"):
+        staggered(model, dipole_law, [0.01])
+    with pytest.raises(ValueError, match="model"):
+        staggered(object(), MagneticLoad(p, force_law=dipole_law), [0.01])
+    # an option the magnetic method does not know is an input error, not a silent failure
+    with pytest.raises(MagflexInputError, match="options"):
+        staggered(model, MagneticLoad(p, options={"bogus": 1}), [0.01])
