@@ -68,3 +68,29 @@ def test_particle_outside_strip_is_rejected():
         RodModel(mf.Particles([[0.0, 0.3e-3, 0]], radius=R), "3 mm", "0.5 mm", "0.2 mm")
     with pytest.raises(ValueError, match="bc must be one of"):
         RodModel(one_particle(), "3 mm", "0.5 mm", "0.2 mm", bc="glued")
+
+
+@pytest.mark.parametrize("material,stretch,key", [
+    # paper's silicone: unstable in compression below l = 0.787, stable in any tension
+    ("silicone", 0.75, "min_stretch"),
+    # C10 < 0 < C01: P = 2(l - l^-2)(C10 + C01/l) peaks, dP/dl = 0 at l = 1.203 (tension limit)
+    ({"C10": "-0.02 MPa", "C01": "0.03 MPa"}, 1.45, "max_stretch"),
+])
+def test_rod_reports_leaving_the_stable_stretch_range(material, stretch, key):
+    from magflex.mechanics.fit import stable_range
+    from magflex.design.materials import matrix_material
+
+    p = mf.Particles.row(2, "1.0 R", radius="180 um", material="iron")
+    rod = RodModel(p, "3 mm", "0.6 mm", "0.5 mm", material=material, bc="clamped")
+    lo, hi = stable_range(matrix_material(material).C10, matrix_material(material).C01)
+    limit = lo if key == "min_stretch" else hi
+    # a uniform axial stretch of the whole rod (about the clamped end)
+    q = ((stretch - 1.0) * (rod.nodes0 + rod.L / 2) * [1, 0]).ravel()[rod.free]
+    ev = rod.check(q)
+    assert [e for e in ev if key in e], ev
+    e = [e for e in ev if key in e][0]
+    assert e["limit"] == pytest.approx(limit)
+    assert (e[key] < limit) if key == "min_stretch" else (e[key] > limit)
+    # half way between 1 and the limit: inside the range, no event
+    q_ok = (0.5 * (limit - 1.0) * (rod.nodes0 + rod.L / 2) * [1, 0]).ravel()[rod.free]
+    assert rod.check(q_ok) == []

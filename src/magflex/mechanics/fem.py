@@ -137,6 +137,8 @@ UMFPACK_MAX_DOFS = 4000
 # NGSolve's TaskManager costs ~50 ms to enter: use threads only for big systems, and enter
 # it once per public call (solve + condensation), never per assembly
 THREAD_MIN_DOFS = 30000
+# smallest substep (units of ell, or rad) a failed Newton solve is split into
+MIN_SUBSTEP = 0.01
 
 
 class MechanicsConvergenceError(RuntimeError):
@@ -1043,6 +1045,10 @@ class FEMMechanics(MechanicsModel):
             # a long jump from the last state failed: restart from the nearest solved state
             # (its tangent refactorised there: the predictor Z must belong to that state)
             near = min(self._cache.values(), key=lambda e: float(np.max(np.abs(e["qn"] - qn))))
+        else:
+            near = None
+        if its is None and near is not None and not (
+                self._last is not None and np.array_equal(near["qn"], self._last[0])):
             self._vec()[:] = near["u"]
             self._last = (near["qn"].copy(), near["u"].copy(), self._finish(near["qn"])[2])
             its, first2 = self._march(qn)
@@ -1072,6 +1078,11 @@ class FEMMechanics(MechanicsModel):
         n0 = max(1, int(math.ceil(span / self.max_increment)))
         its, first = None, None
         for nsub in (n0, 2 * n0, 4 * n0, 8 * n0):
+            if nsub > n0 and span / nsub < MIN_SUBSTEP:
+                # the linear predictor's error ~ substep^2 is already negligible: a failure
+                # here is not the predictor's (e.g. no nearby equilibrium where the law
+                # softens): more substeps only repeat it (measured on the compression sweep)
+                break
             last0, u0 = self._last, self._vec().copy()
             try:
                 total = 0

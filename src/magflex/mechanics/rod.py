@@ -110,7 +110,7 @@ class RodModel(MechanicsModel):
         self.q0 = np.zeros(self.n)
         self.ghost_start = bc in ("clamped", "clamped-both", "sliding")
         self.ghost_end = bc == "clamped-both"
-        self._lc = stable_range(self.mat.C10, self.mat.C01)[0]
+        self._lc, self._lt = stable_range(self.mat.C10, self.mat.C01)
 
     # -- kinematics -----------------------------------------------------------------------
     def nodes(self, q):
@@ -163,16 +163,27 @@ class RodModel(MechanicsModel):
         return self.particle_jacobian(q).T @ F.ravel() + self._angle_jacobian(q).T @ T[:, 2]
 
     def load_geometric_stiffness(self, q, F):
-        # d(P^T F)/dq at fixed F by central differences of the exact P (cheap: a few nodes)
-        K = np.zeros((self.n, self.n))
-        cols = np.nonzero(np.any(self.particle_jacobian(q) != 0, axis=0))[0]
-        h = 1e-7 * self.L
-        for c in cols:
-            dq = np.zeros(self.n)
-            dq[c] = h
-            K[:, c] = (self.particle_jacobian(q + dq).T @ F.ravel()
-                       - self.particle_jacobian(q - dq).T @ F.ravel()) / (2 * h)
-        return K
+        """d(P(q)^T F)/dq at fixed F: only the offset term e_p n(e) of each particle is
+        nonlinear in its edge e; with w = J^T F (J: +90 deg rotation),
+        d2(w.e/|e|)/de2 = -(w e^T + e w^T)/|e|^3 - (w.e)/|e|^3 I + 3 (w.e) e e^T/|e|^5."""
+        r = self.nodes(q)
+        Kf = np.zeros((r.size, r.size))
+        Jt = np.array([[0.0, 1.0], [-1.0, 0.0]])  # J^T
+        for p, (k, ep) in enumerate(zip(self.k_p, self.e_p)):
+            if ep == 0.0:
+                continue
+            e = r[k + 1] - r[k]
+            le = float(np.linalg.norm(e))
+            w = Jt @ F[p, :2]
+            we = float(w @ e)
+            H = ep * (-(np.outer(w, e) + np.outer(e, w)) / le ** 3 - we / le ** 3 * np.eye(2)
+                      + 3.0 * we * np.outer(e, e) / le ** 5)
+            a, b = slice(2 * k, 2 * k + 2), slice(2 * k + 2, 2 * k + 4)
+            Kf[a, a] += H
+            Kf[b, b] += H
+            Kf[a, b] -= H
+            Kf[b, a] -= H
+        return Kf[np.ix_(self.free, self.free)]
 
     # -- energy ---------------------------------------------------------------------------
     def _gradient_full(self, r):
@@ -236,20 +247,26 @@ class RodModel(MechanicsModel):
         f = self._gradient_full(self.nodes(q)).ravel()[self.free]
         if not tangent:
             return f, None
-        node = self.free // 2
+        if not hasattr(self, "_colors"):
+            node = self.free // 2
+            near = np.abs(node[:, None] - node[None, :]) <= 2   # band: nodes within 2
+            self._colors = []
+            for color in range(10):
+                sel = np.nonzero((node % 5) * 2 + self.free % 2 == color)[0]
+                if sel.size:
+                    # the column each row belongs to within this colour (at most one)
+                    owner = np.full(self.n, -1)
+                    for c in sel:
+                        owner[near[:, c]] = c
+                    self._colors.append((sel, np.nonzero(owner >= 0)[0], owner[owner >= 0]))
         K = np.zeros((self.n, self.n))
         h = 1e-7 * self.L
-        for color in range(10):
-            sel = np.nonzero((node % 5) * 2 + self.free % 2 == color)[0]
-            if sel.size == 0:
-                continue
+        for sel, rows, cols in self._colors:
             dq = np.zeros(self.n)
             dq[sel] = h
             df = (self._gradient_full(self.nodes(q + dq)).ravel()[self.free]
                   - self._gradient_full(self.nodes(q - dq)).ravel()[self.free]) / (2 * h)
-            for c in sel:   # rows of column c: DOFs on nodes within 2 of its node
-                rows = np.nonzero(np.abs(node - node[c]) <= 2)[0]
-                K[rows, c] = df[rows]
+            K[rows, cols] = df[rows]
         return f, 0.5 * (K + K.T)
 
     # -- outputs --------------------------------------------------------------------------
@@ -269,8 +286,9 @@ class RodModel(MechanicsModel):
         a, b = E[:-1], E[1:]
         return np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1)) / self.h
 
-    def min_stretch(self, q):
-        """Smallest fibre stretch: axial stretch times (1 - |kappa| w/2), outside particles."""
+    def fibre_stretch_range(self, q):
+        """(smallest, largest) fibre stretch outside the particles: axial stretch times
+        (1 -+ |kappa| w/2) at the strip's edges."""
         r = self.nodes(q)
         lam = np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h
         soft = self.EA < 2 * self.E * self.w * self.t
@@ -278,21 +296,34 @@ class RodModel(MechanicsModel):
         off = 1 if self.ghost_start else 0
         kap_e = np.maximum(kap[off:off + self.ne], kap[off + 1:off + 1 + self.ne]) \
             if kap.size >= off + 1 + self.ne else np.zeros(self.ne)
-        fib = lam * (1.0 - kap_e * self.w / 2)
-        return float(np.min(fib[soft])) if np.any(soft) else 1.0
+        if not np.any(soft):
+            return 1.0, 1.0
+        lo = lam * (1.0 - kap_e * self.w / 2)
+        hi = lam * (1.0 + kap_e * self.w / 2)
+        return float(np.min(lo[soft])), float(np.max(hi[soft]))
+
+    def min_stretch(self, q):
+        """Smallest fibre stretch: axial stretch times (1 - |kappa| w/2), outside particles."""
+        return self.fibre_stretch_range(q)[0]
 
     def observables(self, q):
         r = self.nodes(q)
+        lo, hi = self.fibre_stretch_range(q)
         return {"length_change": float(r[-1, 0] - r[0, 0] - self.L),
                 "bending_angle": self.end_angle(q),
                 "tip_deflection": float(r[-1, 1]),
-                "min_stretch": self.min_stretch(q)}
+                "min_stretch": lo, "max_stretch": hi}
 
     def check(self, q):
-        ms = self.min_stretch(q)
-        if self._lc is not None and ms < self._lc:
-            return [{"kind": "stretch_instability", "min_stretch": ms, "limit": self._lc}]
-        return []
+        """``stretch_instability`` when a fibre stretch leaves the law's stable range
+        (compression below l_min, or tension above l_max for laws that have one)."""
+        lo, hi = self.fibre_stretch_range(q)
+        out = []
+        if self._lc is not None and lo < self._lc:
+            out.append({"kind": "stretch_instability", "min_stretch": lo, "limit": self._lc})
+        if self._lt is not None and hi > self._lt:
+            out.append({"kind": "stretch_instability", "max_stretch": hi, "limit": self._lt})
+        return out
 
     def outline(self, q):
         """Deformed strip outline (closed polygon, (M, 2) m) for pictures."""
