@@ -151,3 +151,23 @@ def test_mismatched_load_or_model_raises():
     # an option the magnetic method does not know is an input error, not a silent failure
     with pytest.raises(MagflexInputError, match="options"):
         staggered(model, MagneticLoad(p, options={"bogus": 1}), [0.01])
+
+
+def test_agrees_with_trace_on_a_2d_fem_matrix():
+    # the FEM mechanics interface (rigid particles with rotations, condensed tangent) with
+    # the multipole forces on saturating iron: segregated == monolithic solution
+    fem = pytest.importorskip("magflex.mechanics.fem")
+    pytest.importorskip("ngsolve")
+    p = mf.Particles.row(2, "0.5 R", radius=R, material="iron")
+    model = fem.FEMMechanics(fem.Strip("1.2 mm", "0.6 mm", "0.5 mm"), p, dim=2, bc="free",
+                             maxh="150 um", h_particle="90 um")
+    Bs = [0.0, 0.05, 0.1]          # below this strip's pull-in field (~0.119 T)
+    path = trace(model, MagneticLoad(p, options={"rtol": 1e-8}), B_max=0.1, B_targets=Bs,
+                 gap_floor="0.05 R", newton_rtol=1e-7)
+    res = staggered(model, MagneticLoad(p, options={"rtol": 1e-8}), Bs, rtol=1e-6)
+    assert path.converged and res.converged
+    for a, b in zip(path.loading, res.states):
+        la, lb = a.observables["length_change"], b.observables["length_change"]
+        assert abs(la - lb) <= 1e-5 * abs(la) + 1e-15
+        np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-5 * np.max(np.abs(a.q)) + 1e-18)
+    assert res.states[-1].observables["length_change"] < -0.04 * R   # the strip shortened

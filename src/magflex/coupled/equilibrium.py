@@ -15,7 +15,8 @@ Events.  ``limit_point`` where t_B changes sign (B located by quadratic interpol
 ``stability_change`` where the number of negative eigenvalues of G_q changes without a
 fold (bifurcation), ``contact`` when a surface gap reaches ``gap_floor`` (a smooth log
 barrier then keeps the particles apart: it stands for the matrix layer that cannot be
-squeezed out, and it cannot be pushed through), model events (e.g. the matrix leaving its stable stretch range) and
+squeezed out, and it cannot be pushed through; in contact the gap settles somewhat
+below the floor, near 0.8 of it), model events (e.g. the matrix leaving its stable stretch range) and
 ``no_convergence`` (the last good state is kept).
 
 Loading and unloading.  Under load control the system follows stable states: the
@@ -289,6 +290,18 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
     Rmin = float(np.min(model.particles.radii))
     floor = parse_gap(gap_floor, Rmin) if isinstance(gap_floor, str) else float(gap_floor)
     sysm = _System(model, load, floor, contact_stiffness)
+    if contact_stiffness is None and model.particles.radii.size > 1:
+        # barrier strength from the physics, not from the (possibly very stiff) elastic
+        # DOFs: kc = 100 F0 / floor with F0 the largest magnetic force at B_max in the
+        # reference state.  A contact force 10 F0 then settles the gap near 0.8 floor:
+        # deep enough that the barrier force is not in its (floor - g)^2 regime, where
+        # Newton converges only linearly (a far stiffer barrier leaves the gap a hair
+        # below the floor, right there), and shallow enough that the multipole degree
+        # needed stays that of the floor.
+        X0 = model.particle_positions(model.q0)
+        F0 = float(np.max(np.linalg.norm(load(X0, B_max, need_stiffness=False)[0], axis=1)))
+        if F0 > 0:
+            sysm.kc = 100.0 * F0 / floor
     # arclength scale of q: RMS displacement in particle radii (so long rods take few steps)
     ell, Bs = Rmin * np.sqrt(max(model.n, 1)), B_max
     targets = np.linspace(0.0, B_max, 26) if B_targets is None else np.asarray(B_targets, float)
@@ -429,7 +442,10 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
             # jumped over a fold onto another branch)
             chord = np.concatenate([qz / ell, [Bz / Bs]]) - y
             cos_chord = float(chord @ t) / max(float(np.linalg.norm(chord)), 1e-300)
-            if (t_new @ t < 0.9 or cos_chord < 0.9) and ds > 16 * ds_min:
+            # (not where contact starts or is active: the barrier turns the path over a
+            # length of the order of its penetration, which no step resolves usefully)
+            if ((t_new @ t < 0.9 or cos_chord < 0.9) and ds > 16 * ds_min
+                    and not (evz["contact"] or ev["contact"])):
                 ds *= 0.5
                 continue
             success = True

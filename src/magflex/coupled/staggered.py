@@ -339,33 +339,46 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
         history = []
         last_good = None   # (q~, F, T, change, info) of the last completed iteration
         conv, reason = False, ""
-        r_prev, w = None, float(omega) if relaxation != "none" else 1.0
+        w0 = float(omega) if relaxation != "none" else 1.0
+        r_prev, w = None, w0
         minfo = {}
+        # on a failure at an extrapolated (predictor) or over-relaxed iterate, restart once
+        # or twice from a known state: the last mechanics response (or the previous field)
+        fallback, retries = q_start.copy(), 0
+        extrapolated = predictor == "secant" and np.any(q != q_start)
         for k in range(1, max_iter + 1):
             X = model.particle_positions(q)
             g = _min_gap(X, R)
+            failure = None
             if g < floor:
-                reason = pull_in.format(floor / Rmin)
-                break
-            try:
-                F, T, okm, msgm, minfo = magnetics(X, B)
-            except OverlapError as exc:
-                reason = f"magnetic solve failed: {exc}"
-                break
-            except MagflexInputError:
-                raise   # bad options etc.: an input error, not a convergence event
-            except Exception as exc:  # noqa: BLE001  (meshing / solver breakdown: report it)
-                reason = f"magnetic solve failed: {type(exc).__name__}: {exc}"
-                break
-            if not okm:
-                reason = f"magnetic solve did not converge: {msgm}"
-                break
-            try:
-                qt, _, okk, msgk = mechanics(q, F, T)
-            except (RuntimeError, np.linalg.LinAlgError, OverlapError, MagflexInputError) as exc:
-                okk, msgk, qt = False, f"mechanics failed: {exc}", q
-            if not okk:
-                reason = msgk
+                failure = pull_in.format(floor / Rmin)
+            else:
+                try:
+                    F, T, okm, msgm, minfo = magnetics(X, B)
+                    if not okm:
+                        failure = f"magnetic solve did not converge: {msgm}"
+                except OverlapError as exc:
+                    failure = f"magnetic solve failed: {exc}"
+                except MagflexInputError:
+                    raise   # bad options etc.: an input error, not a convergence event
+                except Exception as exc:  # noqa: BLE001  (meshing / solver breakdown: report)
+                    failure = f"magnetic solve failed: {type(exc).__name__}: {exc}"
+            if failure is None:
+                try:
+                    qt, _, okk, msgk = mechanics(q, F, T)
+                except (RuntimeError, np.linalg.LinAlgError, OverlapError,
+                        MagflexInputError) as exc:
+                    okk, msgk, qt = False, f"mechanics failed: {exc}", q
+                if not okk:
+                    failure = msgk
+            if failure is not None:
+                moved = np.any(q != fallback)
+                if retries < 2 and moved and (extrapolated or relaxation != "none"):
+                    retries += 1
+                    history.append((math.nan, w))
+                    q, r_prev, w, extrapolated = fallback.copy(), None, w0, False
+                    continue
+                reason = failure
                 break
             Xt = model.particle_positions(qt)
             change = rel_change(X, Xt)
@@ -381,10 +394,12 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
                 conv = True
                 break
             r_prev = r
+            fallback = qt.copy()
             q = q + shorten(q, w * r * scale)
         else:
             reason = (f"no convergence in max_iter = {max_iter} iterations (last relative "
-                      f"position change {history[-1][0]:.3g} > rtol {rtol:g})")
+                      f"position change {last_good[3] if last_good else math.nan:.3g} > rtol "
+                      f"{rtol:g})")
         # the state --------------------------------------------------------------------
         if last_good is None:   # nothing completed at this field: the previous state
             qs = q_start
@@ -403,7 +418,8 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
             events.append({"kind": "observables_failed", "B": B, "message": str(exc)})
         stats["mechanics_time_s"] += time.perf_counter() - t_obs
         msg = (f"converged in {len(history)} iterations (relative position change "
-               f"{change:.2e} <= {rtol:g})" if conv else
+               f"{change:.2e} <= {rtol:g})" + (f", {retries} restart(s)" if retries else "")
+               if conv else
                f"not converged at B = {B:.6g} T: {reason}; reported: the last good state")
         st = StaggeredState(B=B, q=np.array(qs, float), positions=np.array(Xs), forces=np.array(F),
                             torques=np.array(T), converged=conv, iterations=len(history),

@@ -388,7 +388,8 @@ class FEMMechanics(MechanicsModel):
     def __init__(self, geometry, particles=None, material="silicone", dim=2, bc="clamped",
                  law="mooney-rivlin", maxh=None, h_particle=None, order=2, fixed=None,
                  plane_stress="sigma33", formulation="mixed", solver="auto",
-                 newton_tol=1e-10, max_newton=15, grading=0.3, cache=64, max_increment=None):
+                 newton_tol=1e-10, max_newton=15, grading=0.3, cache=None, max_increment=None,
+                 symmetric=False):
         t0 = time.perf_counter()
         try:
             import ngsolve as ngs
@@ -413,6 +414,9 @@ class FEMMechanics(MechanicsModel):
             fail("order", "at least 2 for the mixed (Taylor-Hood) formulation", order)
         if dim == 2 and plane_stress == "sigma33" and order < 1:
             fail("order", "at least 1", order)
+        if not isinstance(symmetric, (bool, np.bool_)):
+            fail("symmetric", "True or False", symmetric)
+        self.symmetric = bool(symmetric)
         if not (isinstance(newton_tol, (int, float)) and 0 < newton_tol < 1e-3):
             fail("newton_tol", "a step tolerance in (0, 1e-3) (units of R)", newton_tol)
         self.material, self.C10, self.C01 = _law_constants(material, law)
@@ -466,16 +470,24 @@ class FEMMechanics(MechanicsModel):
             fail("fixed", "at least one particle for bc='free' (to remove the rigid-body modes)", fixed)
         self.fixed = fixed
         self.free = [i for i in range(self.N) if i not in fixed]
-        self.ndof_p = 3 if dim == 2 else 6
+        if self.symmetric:
+            self._check_symmetric(X0, Rp)
+            self.ndof_p = 1
+            self._copies = 2 if dim == 2 else 4      # mirror images of the meshed part
+            self._scale = np.full(len(self.free), ell)
+        else:
+            self.ndof_p = 3 if dim == 2 else 6
+            self._copies = 1
+            self._scale = np.tile(np.array([ell, ell, 1.0] if dim == 2 else [ell] * 3 + [1.0] * 3),
+                                  len(self.free))
         self.n = self.ndof_p * len(self.free)
         self.q0 = np.zeros(self.n)
-        self._scale = np.tile(np.array([ell, ell, 1.0] if dim == 2 else [ell] * 3 + [1.0] * 3),
-                              len(self.free))
         P = np.zeros((3 * self.N, self.n))
         for a, i in enumerate(self.free):
-            for c in range(dim):
+            for c in range(1 if self.symmetric else dim):
                 P[3 * i + c, self.ndof_p * a + c] = 1.0
         self._P = P
+        self._warned_asymmetric = False
         # mesh + spaces
         tm = time.perf_counter()
         self._build_mesh(X0 / ell, Rp / ell, grading)
@@ -483,8 +495,14 @@ class FEMMechanics(MechanicsModel):
         self._threaded = False
         self._build_spaces()
         self._cache = OrderedDict()
+        # cached states keep their extension fields Z (the predictor) when these are small
+        self._keep_Z = self.fes.ndof * max(self.n, 1) <= 500_000
+        if cache is None:   # ~200 MB of solved states
+            per = 8 * self.fes.ndof * (1 + (self.n if self._keep_Z else 0))
+            cache = int(np.clip(2e8 / per, 64, 1000))
         self._cache_size = int(cache)
-        self._last = None  # (q, u vector, Z) of the last converged solve
+        self._last = None  # base state of the next solve: dict(qn, u, Z, ext)
+        self._ext = (1.0, 1.0)  # extreme principal stretches of the state in gf
         self.stats = {"solves": 0, "newton_iterations": 0, "chord_steps": 0, "last_newton": 0,
                       "last_time_s": 0.0, "time_s": 0.0, "factorizations": 0, "failures": 0,
                       "cache_hits": 0}
@@ -492,7 +510,9 @@ class FEMMechanics(MechanicsModel):
         self.info = {"ndof": int(self.fes.ndof), "n_elements": int(self.mesh.ne),
                      "mesh_time_s": self._mesh_time, "setup_time_s": time.perf_counter() - t0,
                      "maxh_m": self.maxh, "h_particle_m": self.h_particle, "dim": self.dim,
-                     "variant": self.variant, "order": self.order}
+                     "variant": self.variant, "order": self.order, "symmetric": self.symmetric,
+                     "ndof_full_equivalent": int(self.fes.ndof) * self._copies,
+                     "solver": self._solver_kind, "condensed_local_dofs": int(self._local.sum())}
 
     # -- input checks ---------------------------------------------------------------------
     def _check_particles(self, X0, R):
@@ -527,11 +547,30 @@ class FEMMechanics(MechanicsModel):
                          f"at least {MIN_GAP} R = {MIN_GAP * min(R[i], R[j]):.4g} m for the FEM mesh",
                          f"{g:.4g} m")
 
+    def _check_symmetric(self, X0, R):
+        geo, dim = self.geometry, self.dim
+        P = geo.polygon
+        scale = float(np.max(np.abs(P)))
+        mirrored = P * np.array([1.0, -1.0])
+        # every mirrored vertex must be a vertex of the outline (mirror symmetry about y = 0)
+        d = np.min(np.linalg.norm(mirrored[:, None, :] - P[None, :, :], axis=2), axis=1)
+        if np.max(d) > 1e-9 * scale:
+            fail("geometry", "symmetric about y = 0 for symmetric=True", repr(geo))
+        for i in range(self.N):
+            off = np.abs(X0[i, 1:3] if dim == 3 else X0[i, 1:2])
+            if np.max(off) > 1e-9 * R[i]:
+                fail(f"particles.positions[{i}]",
+                     "on the x axis (y = 0" + (", z = 0" if dim == 3 else "") + ") for symmetric=True",
+                     X0[i].tolist())
+        if self.bc == "clamped-all":
+            fail("bc", "not 'clamped-all' for symmetric=True (set_outer_motion needs the whole "
+                 "outer surface)", self.bc)
+
     # -- mesh -------------------------------------------------------------------------------
     def _build_mesh(self, Xn, Rn, grading):
         ngs = self._ngs
         from netgen.meshing import MeshingParameters, Pnt as MPnt
-        from netgen.occ import Axes, OCCGeometry, Pnt, Sphere, WorkPlane, X, Z
+        from netgen.occ import Axes, Box, OCCGeometry, Pnt, Sphere, WorkPlane, X, Z
 
         geo, dim, ell = self.geometry, self.dim, self.ell
         Pg = geo.polygon / ell
@@ -566,6 +605,7 @@ class FEMMechanics(MechanicsModel):
             wp.LineTo(*Pg[k], name=names[k - 1])
         wp.LineTo(*Pg[0], name=names[M - 1])
         face = wp.Face()
+        ylo, yhi = Pg[:, 1].min(), Pg[:, 1].max()
         if dim == 2:
             body = face
             for i in range(self.N):
@@ -573,6 +613,12 @@ class FEMMechanics(MechanicsModel):
                 c.edges.name = f"p{i}"
                 c.edges.maxh = hp
                 body = body - c
+            if self.symmetric:   # keep y >= 0; the cut edges are the mirror plane
+                half = WorkPlane().MoveTo(xlo - 1.0, 0.0).Rectangle(xhi - xlo + 2.0, yhi + 1.0).Face()
+                body = body * half
+                for e in body.edges:
+                    if abs(e.center.y) < tol and e.name not in [f"p{i}" for i in range(self.N)]:
+                        e.name = "symy"
             body.faces.name = "matrix"
             occ = OCCGeometry(body, dim=2)
         else:
@@ -590,6 +636,18 @@ class FEMMechanics(MechanicsModel):
                 s.faces.name = f"p{i}"
                 s.faces.maxh = hp
                 body = body - s
+            if self.symmetric:   # keep y >= 0, z >= 0; the cut faces are the mirror planes
+                quarter = Box(Pnt(xlo - 1.0, 0.0, 0.0), Pnt(xhi + 1.0, yhi + 1.0, T))
+                body = body * quarter
+                pn = [f"p{i}" for i in range(self.N)]
+                for f in body.faces:
+                    if f.name in pn:
+                        continue
+                    c = f.center
+                    if abs(c.y) < tol:
+                        f.name = "symy"
+                    elif abs(c.z) < tol:
+                        f.name = "symz"
             body.solids.name = "matrix"
             occ = OCCGeometry(body)
         mp = MeshingParameters(maxh=hmax, grading=grading)
@@ -630,6 +688,10 @@ class FEMMechanics(MechanicsModel):
         kw = {"dirichlet": dirichlet} if dirichlet else {}
         if bc == "sliding":
             kw["dirichletx"] = "xmax"
+        if self.symmetric:   # mirror planes: no normal displacement
+            kw["dirichlety"] = "symy"
+            if dim == 3:
+                kw["dirichletz"] = "symz"
         V = ngs.VectorH1(mesh, order=self.order, **kw)
         if dim == 3 and self.variant == "mixed":
             fes = V * ngs.H1(mesh, order=self.order - 1)
@@ -639,8 +701,10 @@ class FEMMechanics(MechanicsModel):
             fes = V
         self.fes = fes
         self._compound = fes is not V
+        r0 = fes.Range(0) if self._compound else range(fes.ndof)
+        self._udofs = slice(r0.start, r0.stop)   # displacement dofs
         freedofs = ngs.BitArray(fes.FreeDofs())
-        if bc == "sliding":
+        if bc == "sliding" and not self.symmetric:   # the mirror planes remove the rigid modes
             self._pin_sliding(freedofs)
         self.freedofs = freedofs
         self.gf = ngs.GridFunction(fes)
@@ -678,6 +742,7 @@ class FEMMechanics(MechanicsModel):
             e = None
         W = _energy_density(ngs, ngs.Grad(u), e, c10, c01, k, dim, self.variant)
         tn = self.geometry.thickness / self.ell if dim == 2 else 1.0
+        tn *= self._copies   # f and K of the whole body (symmetric: the meshed part x copies)
         a = ngs.BilinearForm(fes, symmetric=False, condense=self._condensed)
         a += ngs.Variation((tn * W).Compile() * ngs.dx)  # Compile: ~2.5x faster assembly
         self.a = a
@@ -771,11 +836,18 @@ class FEMMechanics(MechanicsModel):
             if i in self.fixed:
                 U = np.zeros(dim)
                 rot = 0.0 if dim == 2 else np.zeros(3)
+            elif self.symmetric:   # x translation only
+                a = self.free.index(i)
+                U = np.zeros(dim)
+                U[0] = qn[a]
+                rot = 0.0 if dim == 2 else np.zeros(3)
             else:
                 a = self.free.index(i)
                 blk = qn[self.ndof_p * a:self.ndof_p * (a + 1)]
                 U, rot = blk[:dim], (blk[2] if dim == 2 else blk[3:])
-            if dim == 2:
+            if self.symmetric:
+                Q, dQ, d2Q = np.eye(dim), np.zeros((0, dim, dim)), np.zeros((0, 0, dim, dim))
+            elif dim == 2:
                 Q = _rot2(rot)
                 S = np.array([[0.0, -1.0], [1.0, 0.0]])
                 dQ = np.array([Q @ S])
@@ -809,7 +881,7 @@ class FEMMechanics(MechanicsModel):
             Xc = self.X0[i, :dim] / self.ell
             idx, B = self._pidx[i], self._pbasis[i]
             base = self.ndof_p * a
-            for c in range(dim):
+            for c in range(1 if self.symmetric else dim):
                 e = np.zeros(dim)
                 e[c] = 1.0
                 Gm[idx, base + c] = self._affine_dofs(B, np.zeros((dim, dim)), e)
@@ -933,15 +1005,45 @@ class FEMMechanics(MechanicsModel):
                                         f"updates (last step {step:.3g} R)")
 
     def _solve_at(self, qn):
-        """Equilibrium at q (non-dimensional), warm-started; returns Newton iterations."""
+        """Equilibrium at q (non-dimensional), warm-started from the base state
+        (``self._last``: u + Z dq); returns Newton iterations.
+
+        Branch guard: on the path the Newton correction is second order in the step, small
+        next to the predictor's change.  When it is not (> 30% of it) and the smallest
+        principal stretch fell by more than 0.1 below the predictor's, Newton has landed on
+        another equilibrium of the matrix (elements collapsed into the compressed phase of
+        a law that softens, e.g. Mooney-Rivlin with C01 < 0): rejected, so that f_int stays
+        a function of q instead of the history (measured on the 3D compression sweep: a
+        step of 0.09 R took the smallest stretch from 0.82 to 0.56, and the states solved
+        afterwards from it kept the collapsed elements, down to 0.29 at 100 mT).
+        """
         u = self._vec()
         D = self._dir
-        if self._last is not None:
-            q_last, u_last, Z = self._last
-            u[:] = u_last + (Z @ (qn - q_last) if Z is not None and Z.size else 0.0)
+        base = self._last
+        if base is not None:
+            Z = base["Z"]
+            u[:] = base["u"] + (Z @ (qn - base["qn"]) if Z is not None and Z.size else 0.0)
         vals = self._dirichlet_values(qn)
         u[D] = vals[D]
-        return self._newton()
+        u_pred = u.copy()
+        its = self._newton()
+        ext = self._extreme_stretch()
+        if base is not None:
+            ud = self._udofs
+            corr = float(np.max(np.abs(u[ud] - u_pred[ud])))
+            change = float(np.max(np.abs(u_pred[ud] - base["u"][ud])))
+            if corr > 0.3 * change + 1e-3:
+                u_sol = u.copy()
+                u[:] = u_pred
+                ext_pred = self._extreme_stretch()
+                u[:] = u_sol
+                if ext[0] < min(ext_pred[0], base["ext"][0]) - 0.1:
+                    raise MechanicsConvergenceError(
+                        "Newton left the solution branch: the smallest stretch fell from "
+                        f"{min(ext_pred[0], base['ext'][0]):.3f} (predicted) to {ext[0]:.3f} "
+                        "(a localised collapse of the matrix where the law softens)")
+        self._ext = ext
+        return its
 
     def _finish(self, qn):
         """(f, K, Z) at the converged state in gf, with the tangent refactorised there
@@ -1007,15 +1109,34 @@ class FEMMechanics(MechanicsModel):
     def _key(self, q):
         return np.asarray(q, float).tobytes()
 
-    def _store(self, key, qn, f, K):
+    def _store(self, key, qn, f, K, Z):
         s = self._scale
         E = self.G * self.ell ** 3
         ent = {"u": self._vec().copy(), "f": E * f / s,
-               "K": None if K is None else E * K / np.outer(s, s), "qn": qn.copy()}
+               "K": None if K is None else E * K / np.outer(s, s), "qn": qn.copy(),
+               "ext": self._ext, "Z": Z if self._keep_Z else None}
         self._cache[key] = ent
         if len(self._cache) > self._cache_size:
             self._cache.popitem(last=False)
         return ent
+
+    def _set_last(self, qn, Z):
+        self._last = {"qn": qn.copy(), "u": self._vec().copy(), "Z": Z, "ext": self._ext}
+
+    def _use_base(self, ent):
+        """Make a cached state the base of the next solve (its Z recomputed if not kept)."""
+        self._vec()[:] = ent["u"]
+        self._ext = ent["ext"]
+        Z = ent["Z"]
+        if Z is None:
+            Z = self._finish(ent["qn"])[2]
+        self._set_last(ent["qn"], Z)
+
+    def _nearest(self, qn):
+        if not self._cache:
+            return None, np.inf
+        ent = min(self._cache.values(), key=lambda e: float(np.max(np.abs(e["qn"] - qn))))
+        return ent, float(np.max(np.abs(ent["qn"] - qn)))
 
     def _ensure(self, q, tangent=True):
         """Solve at q (SI) unless cached; leaves gf at the solution; returns the cache entry
@@ -1026,11 +1147,12 @@ class FEMMechanics(MechanicsModel):
             ent = self._cache[key]
             self._cache.move_to_end(key)
             self._vec()[:] = ent["u"]
+            self._ext = ent["ext"]
             self.stats["cache_hits"] += 1
             if tangent and ent["K"] is None:
                 f, K, Z = self._finish(ent["qn"])
-                self._last = (ent["qn"].copy(), self._vec().copy(), Z)
-                ent = self._store(key, ent["qn"], f, K)
+                self._set_last(ent["qn"], Z)
+                ent = self._store(key, ent["qn"], f, K, Z)
             return ent
         qn = q / self._scale
         if self._last is None and np.any(qn != 0.0):
@@ -1038,21 +1160,23 @@ class FEMMechanics(MechanicsModel):
             # strained elements, where the C01 < 0 law is not convex): solve the reference
             # state first, whose extension fields Z give a smooth predictor
             self._ensure(np.zeros(self.n))
-            self._vec()[:] = self._last[1]
         t0 = time.perf_counter()
+        if self._last is not None:
+            # warm start from the nearest solved state when it is much nearer than the last
+            # one (e.g. back along the path): f_int then depends on q, not on the history
+            span = float(np.max(np.abs(qn - self._last["qn"]))) if self.n else 0.0
+            near, d = self._nearest(qn)
+            if span > MIN_SUBSTEP and d < 0.5 * span:
+                self._use_base(near)
         its, first = self._march(qn)
-        if its is None and self._cache:
-            # a long jump from the last state failed: restart from the nearest solved state
-            # (its tangent refactorised there: the predictor Z must belong to that state)
-            near = min(self._cache.values(), key=lambda e: float(np.max(np.abs(e["qn"] - qn))))
-        else:
-            near = None
-        if its is None and near is not None and not (
-                self._last is not None and np.array_equal(near["qn"], self._last[0])):
-            self._vec()[:] = near["u"]
-            self._last = (near["qn"].copy(), near["u"].copy(), self._finish(near["qn"])[2])
-            its, first2 = self._march(qn)
-            first = first or first2
+        if its is None:
+            # the jump from the last state failed: restart from the nearest solved state
+            near, _ = self._nearest(qn)
+            if near is not None and not (self._last is not None and
+                                         np.array_equal(near["qn"], self._last["qn"])):
+                self._use_base(near)
+                its, first2 = self._march(qn)
+                first = first or first2
         if its is None:
             raise MechanicsConvergenceError(
                 f"matrix equilibrium not found at q = {np.array2string(q, precision=4)} "
@@ -1061,9 +1185,9 @@ class FEMMechanics(MechanicsModel):
             f, K, Z = self._finish(qn)
         else:
             f, K = self._force(qn), None
-            Z = self._last[2] if self._last is not None else None   # approximate predictor
-        self._last = (qn.copy(), self._vec().copy(), Z)
-        ent = self._store(key, qn, f, K)
+            Z = self._last["Z"] if self._last is not None else None   # approximate predictor
+        ent = self._store(key, qn, f, K, Z if K is not None else None)
+        self._set_last(qn, Z)
         dt = time.perf_counter() - t0
         self.stats.update(solves=self.stats["solves"] + 1, last_newton=its, last_time_s=dt)
         self.stats["newton_iterations"] += its
@@ -1071,13 +1195,13 @@ class FEMMechanics(MechanicsModel):
         return ent
 
     def _march(self, qn):
-        """Newton from the last converged state to qn in 1, 2, 4, 8 x substeps.
+        """Newton from the base state to qn in n0 or 4 n0 substeps (n0 from max_increment).
         Returns (iterations or None, first error)."""
-        q_last = self._last[0] if self._last is not None else qn
+        q_last = self._last["qn"] if self._last is not None else qn
         span = float(np.max(np.abs(qn - q_last))) if self.n else 0.0
         n0 = max(1, int(math.ceil(span / self.max_increment)))
         its, first = None, None
-        for nsub in (n0, 2 * n0, 4 * n0, 8 * n0):
+        for nsub in (n0, 4 * n0):
             if nsub > n0 and span / nsub < MIN_SUBSTEP:
                 # the linear predictor's error ~ substep^2 is already negligible: a failure
                 # here is not the predictor's (e.g. no nearby equilibrium where the law
@@ -1091,13 +1215,15 @@ class FEMMechanics(MechanicsModel):
                     total += self._solve_at(qs)
                     if k < nsub:
                         Zs = self._finish(qs)[2]
-                        self._last = (qs.copy(), self._vec().copy(), Zs)
+                        self._set_last(qs, Zs)
                 its = total
                 break
             except MechanicsConvergenceError as exc:
                 first = first or exc
                 self._last = last0
-                self._vec()[:] = u0 if last0 is None else last0[1]
+                self._vec()[:] = u0 if last0 is None else last0["u"]
+                if last0 is not None:
+                    self._ext = last0["ext"]
                 self.stats["failures"] += 1
         return its, first
 
@@ -1122,6 +1248,20 @@ class FEMMechanics(MechanicsModel):
         F = np.asarray(F, float).reshape(self.N, 3)
         T = np.zeros((self.N, 3)) if T is None else np.asarray(T, float).reshape(self.N, 3)
         out = np.zeros(self.n)
+        if self.symmetric:
+            # only the x forces do work on the symmetric motions; a load that breaks the
+            # symmetry is outside this model
+            side = np.abs(F[:, 1:]).max() if self.N else 0.0
+            side = max(side, np.abs(T).max() / self.ell if self.N else 0.0)
+            if side > 1e-6 * max(np.abs(F).max(), 1e-300) and not self._warned_asymmetric:
+                import warnings
+                warnings.warn("FEMMechanics(symmetric=True) received particle forces or torques "
+                              "that break the mirror symmetry; only the x forces are used",
+                              RuntimeWarning, stacklevel=2)
+                self._warned_asymmetric = True
+            for a, i in enumerate(self.free):
+                out[a] = F[i, 0]
+            return out
         for a, i in enumerate(self.free):
             b = self.ndof_p * a
             if self.dim == 2:
@@ -1140,6 +1280,9 @@ class FEMMechanics(MechanicsModel):
 
     def set_outer_motion(self, F_macro=None):
         """Prescribe u = (F_macro - I) X on the clamped outer faces (None: back to u = 0)."""
+        if self.symmetric and F_macro is not None:
+            fail("F_macro", "None for a symmetric model (a general motion breaks the symmetry)",
+                 F_macro)
         if F_macro is None:
             self._outer_F = None
         else:
@@ -1224,14 +1367,20 @@ class FEMMechanics(MechanicsModel):
                 out["length_change"] = float((X[i1, 0] - self.X0[i1, 0]) - (X[i0, 0] - self.X0[i0, 0]))
             else:
                 out["length_change"] = float((u1[0] - u0[0]) * ell)
+            if self.symmetric:
+                # the meshed part's face centroids are off the axis; the whole faces' are on
+                # it (their mean y, z displacements vanish), and nothing bends
+                for v in (u0, u1, c0, c1):
+                    v[1:] = 0.0
+                t0 = t1 = 0.0
             out["end_distance_change"] = float((np.linalg.norm(c1 + u1 - c0 - u0) -
                                                 np.linalg.norm(c1 - c0)) * ell)
             out["bending_angle"] = float(math.degrees(t1 - t0))
         else:
             out.update(length_change=float("nan"), end_distance_change=float("nan"),
                        bending_angle=float("nan"))
-        mn, mx = self._extreme_stretch()
-        out["min_stretch"], out["max_stretch"] = mn, mx
+        mn, mx = self._ext   # evaluated with the solve (same state)
+        out["min_stretch"], out["max_stretch"] = float(mn), float(mx)
         return out
 
     def check(self, q):
@@ -1248,11 +1397,17 @@ class FEMMechanics(MechanicsModel):
         """Displacement (m) at reference points (M, 3) m (z ignored in 2D)."""
         self._ensure(q)
         P = np.asarray(points, float).reshape(-1, 3) / self.ell
+        sign = np.ones((len(P), self.dim))
+        if self.symmetric:   # mirror images of the meshed part
+            for c in range(1, self.dim):
+                sign[:, c] = np.where(P[:, c] < 0, -1.0, 1.0)
+            P = P.copy()
+            P[:, 1:self.dim] = np.abs(P[:, 1:self.dim])
         if self.dim == 2:
             mp = self.mesh(P[:, 0], P[:, 1])
         else:
             mp = self.mesh(P[:, 0], P[:, 1], P[:, 2])
-        return np.asarray(self.ufield(mp)).reshape(len(P), self.dim) * self.ell
+        return np.asarray(self.ufield(mp)).reshape(len(P), self.dim) * sign * self.ell
 
     def export_vtu(self, q, path, subdivision=1):
         """Write the deformed configuration (coordinates in m) with fields displacement_m,
@@ -1292,7 +1447,7 @@ class FEMMechanics(MechanicsModel):
         Xn = self.X0 / self.ell
         Rn = np.asarray(self.particles.radii, float) / self.ell if self.N else np.zeros(0)
         for el in mesh.Elements(vb):
-            if dim == 2 and el.mat.startswith("p"):
+            if dim == 2 and (el.mat.startswith("p") or el.mat == "symy"):
                 continue
             vs = [v.nr for v in el.vertices]
             pts = []
@@ -1305,7 +1460,13 @@ class FEMMechanics(MechanicsModel):
                 dmin = np.min(np.linalg.norm(Xa[:, None, :] - Xn[None, :, :], axis=2) - Rn[None, :])
                 if dmin < 1e-6:
                     continue
+            if dim == 3 and self.symmetric:
+                Xa = np.array([mesh.vertices[v].point for v in vs])
+                if np.all(np.abs(Xa[:, 1]) < 1e-9):   # an edge of the cut (mirror plane y = 0)
+                    continue
             segs.append(pts)
+            if self.symmetric:
+                segs.append([np.array([p_[0], -p_[1]]) for p_ in pts])
         t = np.linspace(0, 2 * np.pi, n_circle)
         X = self.particle_positions(q)
         circles = [np.stack([X[i, 0] + self.particles.radii[i] * np.cos(t),

@@ -18,6 +18,23 @@ centre across the strip; their centres move with the rod's cross-section.  The r
 made rigid over each particle's diameter (the iron does not deform).  Magnetic forces
 and particle torques act on the nodes through the exact kinematics, including the
 geometric stiffness of the offset.
+
+Local compliance (``local_compliance="stokes"``, the default).  A rod sees only the
+cross-section's stretching and bending; it misses the local deformation of the matrix
+around each rigid sphere that carries its load into the strip (for two spheres at gap R
+pulled together in the paper's strip it gives a third of the 3D FEM gap change).  Linear
+incompressible elasticity is Stokes flow with displacement for velocity and G for
+viscosity, so each particle is tied to its rod attachment point A_p through its own
+in-plane offset u_p (two extra DOFs, expressed in the frame of its rod edge), with the
+energy 1/2 u^T M^-1 u, where M is the Rotne-Prager-Yamakawa mobility of the spheres in an
+unbounded medium: M_pp = I / (6 pi G R_p) (the exact Stokes drag: a rigid sphere in a large
+incompressible block, F = 6 pi G R u) and, for p != q at distance d,
+M_pq = [(1 + (R_p^2 + R_q^2)/(3 d^2)) I + (1 - (R_p^2 + R_q^2)/d^2) e e^T] / (8 pi G d).
+The offsets add the local (near-field) compliance, with the mutual mobility of near
+neighbours, in series with the rod.  Measured against the converged 3D FEM for two
+spheres pulled together in the 3 x 0.6 x 0.5 mm strip: rod alone -66%, with the local
+compliance -1% (``benchmarks/bench_plane_stress_vs_3d.py``).  Sphere rotations stay tied to
+their rod edge (no rotlet compliance); ``"none"`` gives the bare rod.
 """
 from __future__ import annotations
 
@@ -39,6 +56,25 @@ def _perp(v):
     return np.stack([-v[..., 1], v[..., 0]], axis=-1)
 
 
+def _stokes_stiffness(X, R, G):
+    """Inverse of the in-plane Rotne-Prager-Yamakawa mobility (2N x 2N, N/m) of spheres at
+    X (N, 2) with radii R in an unbounded incompressible solid of shear modulus G."""
+    N = X.shape[0]
+    M = np.zeros((2 * N, 2 * N))
+    for p in range(N):
+        M[2 * p:2 * p + 2, 2 * p:2 * p + 2] = np.eye(2) / (6 * np.pi * G * R[p])
+        for q in range(p + 1, N):
+            r = X[q] - X[p]
+            d = float(np.linalg.norm(r))
+            e = r / d
+            s2 = (R[p] ** 2 + R[q] ** 2) / d ** 2
+            B = ((1 + s2 / 3) * np.eye(2) + (1 - s2) * np.outer(e, e)) / (8 * np.pi * G * d)
+            M[2 * p:2 * p + 2, 2 * q:2 * q + 2] = B
+            M[2 * q:2 * q + 2, 2 * p:2 * p + 2] = B
+    K = np.linalg.inv(M)
+    return 0.5 * (K + K.T)
+
+
 class RodModel(MechanicsModel):
     """Planar rod model of a strip with embedded particles.
 
@@ -49,7 +85,7 @@ class RodModel(MechanicsModel):
     """
 
     def __init__(self, particles, length, width, thickness, material="silicone", bc="clamped",
-                 n_elements=80, rigid_particles=True):
+                 n_elements=80, rigid_particles=True, local_compliance="stokes"):
         self.particles = particles
         self.L = float(to_si(length, "length", "length"))
         self.w = float(to_si(width, "length", "width"))
@@ -106,7 +142,13 @@ class RodModel(MechanicsModel):
         if bc == "sliding":
             fixed[n, 1] = True
         self.free = np.nonzero(~fixed.ravel())[0]
-        self.n = self.free.size
+        self.nr = self.free.size                 # rod DOFs; then 2 offsets per particle
+        if local_compliance not in ("stokes", "none"):
+            fail("local_compliance", "'stokes' or 'none'", local_compliance)
+        self.local_compliance = local_compliance
+        self.K_loc = (_stokes_stiffness(X[:, :2], R, self.mat.G) if local_compliance == "stokes"
+                      else np.zeros((0, 0)))
+        self.n = self.nr + self.K_loc.shape[0]
         self.q0 = np.zeros(self.n)
         self.ghost_start = bc in ("clamped", "clamped-both", "sliding")
         self.ghost_end = bc == "clamped-both"
@@ -115,8 +157,14 @@ class RodModel(MechanicsModel):
     # -- kinematics -----------------------------------------------------------------------
     def nodes(self, q):
         r = self.nodes0.ravel().copy()
-        r[self.free] += q
+        r[self.free] += np.asarray(q, float)[:self.nr]
         return r.reshape(-1, 2)
+
+    def _offsets(self, q):
+        """Local-compliance offsets u_p (N, 2) in the frames of the particles' edges."""
+        if self.n == self.nr:
+            return np.zeros((len(self.k_p), 2))
+        return np.asarray(q[self.nr:], float).reshape(-1, 2)
 
     def _edges(self, r):
         e = np.diff(r, axis=0)
@@ -130,22 +178,33 @@ class RodModel(MechanicsModel):
         r = self.nodes(q)
         k, xi = self.k_p, self.xi_p
         e = r[k + 1] - r[k]
-        nh = _perp(e / np.linalg.norm(e, axis=1)[:, None])
-        X2 = r[k] + xi[:, None] * e + self.e_p[:, None] * nh
+        eh = e / np.linalg.norm(e, axis=1)[:, None]
+        nh = _perp(eh)
+        u = self._offsets(q)
+        X2 = r[k] + xi[:, None] * e + (self.e_p[:, None] + u[:, 1:2]) * nh + u[:, 0:1] * eh
         return np.column_stack([X2, np.zeros(len(k))])
 
     def particle_jacobian(self, q):
+        """dX/dq (3N, n): X_p = r_k + xi e + (e_p + u_n) n(e) + u_t t(e), with t = e/|e|,
+        n = J t, dt/de = (I - t t^T)/|e|, dn/de = J dt/de."""
         r = self.nodes(q)
         N = len(self.k_p)
+        u = self._offsets(q)
         J = np.zeros((3 * N, 2 * r.shape[0]))
+        Jl = np.zeros((3 * N, self.n - self.nr))
+        rot = np.array([[0.0, -1.0], [1.0, 0.0]])
         for p, (k, xi, ep) in enumerate(zip(self.k_p, self.xi_p, self.e_p)):
             e = r[k + 1] - r[k]
             le = np.linalg.norm(e)
             eh = e / le
-            dn = np.array([[0.0, -1.0], [1.0, 0.0]]) @ (np.eye(2) - np.outer(eh, eh)) / le  # dn/de
-            J[3 * p:3 * p + 2, 2 * k:2 * k + 2] = (1 - xi) * np.eye(2) - ep * dn
-            J[3 * p:3 * p + 2, 2 * k + 2:2 * k + 4] = xi * np.eye(2) + ep * dn
-        return J[:, self.free]
+            dt = (np.eye(2) - np.outer(eh, eh)) / le
+            dX = (ep + u[p, 1]) * (rot @ dt) + u[p, 0] * dt      # d(offset terms)/de
+            J[3 * p:3 * p + 2, 2 * k:2 * k + 2] = (1 - xi) * np.eye(2) - dX
+            J[3 * p:3 * p + 2, 2 * k + 2:2 * k + 4] = xi * np.eye(2) + dX
+            if Jl.shape[1]:
+                Jl[3 * p:3 * p + 2, 2 * p] = eh
+                Jl[3 * p:3 * p + 2, 2 * p + 1] = rot @ eh
+        return np.hstack([J[:, self.free], Jl])
 
     def _angle_jacobian(self, q):
         """d theta_k / dq for the edge of each particle (for particle torques)."""
@@ -157,33 +216,52 @@ class RodModel(MechanicsModel):
             g = _perp(e) / (e @ e)
             J[p, 2 * k:2 * k + 2] = -g
             J[p, 2 * k + 2:2 * k + 4] = g
-        return J[:, self.free]
+        return np.hstack([J[:, self.free], np.zeros((N, self.n - self.nr))])
 
     def generalized_load(self, q, F, T):
         return self.particle_jacobian(q).T @ F.ravel() + self._angle_jacobian(q).T @ T[:, 2]
 
     def load_geometric_stiffness(self, q, F):
-        """d(P(q)^T F)/dq at fixed F: only the offset term e_p n(e) of each particle is
-        nonlinear in its edge e; with w = J^T F (J: +90 deg rotation),
-        d2(w.e/|e|)/de2 = -(w e^T + e w^T)/|e|^3 - (w.e)/|e|^3 I + 3 (w.e) e e^T/|e|^5."""
+        """d(P(q)^T F)/dq at fixed F.  The offset terms of X_p are c . (a t(e) + b n(e))
+        with a = u_t, b = e_p + u_n; F . t(e) = F . e/|e| and F . n(e) = w . e/|e|
+        (w = J^T F), whose e-Hessians are h(v) = -(v e^T + e v^T)/|e|^3 - (v.e)/|e|^3 I
+        + 3 (v.e) e e^T/|e|^5; the mixed (e, u) terms are dt/de^T F and dn/de^T F."""
         r = self.nodes(q)
-        Kf = np.zeros((r.size, r.size))
+        u = self._offsets(q)
+        nfull = r.size
+        Kf = np.zeros((nfull + self.n - self.nr,) * 2)
         Jt = np.array([[0.0, 1.0], [-1.0, 0.0]])  # J^T
+
+        def hess(v, e, le):
+            ve = float(v @ e)
+            return (-(np.outer(v, e) + np.outer(e, v)) / le ** 3 - ve / le ** 3 * np.eye(2)
+                    + 3.0 * ve * np.outer(e, e) / le ** 5)
+
         for p, (k, ep) in enumerate(zip(self.k_p, self.e_p)):
-            if ep == 0.0:
+            a, b = float(u[p, 0]), float(ep + u[p, 1])
+            if a == 0.0 and b == 0.0 and self.n == self.nr:
                 continue
             e = r[k + 1] - r[k]
             le = float(np.linalg.norm(e))
-            w = Jt @ F[p, :2]
-            we = float(w @ e)
-            H = ep * (-(np.outer(w, e) + np.outer(e, w)) / le ** 3 - we / le ** 3 * np.eye(2)
-                      + 3.0 * we * np.outer(e, e) / le ** 5)
-            a, b = slice(2 * k, 2 * k + 2), slice(2 * k + 2, 2 * k + 4)
-            Kf[a, a] += H
-            Kf[b, b] += H
-            Kf[a, b] -= H
-            Kf[b, a] -= H
-        return Kf[np.ix_(self.free, self.free)]
+            Fp = F[p, :2]
+            H = a * hess(Fp, e, le) + b * hess(Jt @ Fp, e, le)
+            ia, ib = slice(2 * k, 2 * k + 2), slice(2 * k + 2, 2 * k + 4)
+            Kf[ia, ia] += H
+            Kf[ib, ib] += H
+            Kf[ia, ib] -= H
+            Kf[ib, ia] -= H
+            if self.n > self.nr:
+                eh = e / le
+                dt = (np.eye(2) - np.outer(eh, eh)) / le
+                # d/de of (F.t) and (F.n): columns for u_t, u_n
+                g = np.column_stack([dt.T @ Fp, (np.array([[0.0, -1.0], [1.0, 0.0]]) @ dt).T @ Fp])
+                iu = slice(nfull + 2 * p, nfull + 2 * p + 2)
+                Kf[ib, iu] += g
+                Kf[ia, iu] -= g
+                Kf[iu, ib] += g.T
+                Kf[iu, ia] -= g.T
+        keep = np.concatenate([self.free, np.arange(nfull, Kf.shape[0])])
+        return Kf[np.ix_(keep, keep)]
 
     # -- energy ---------------------------------------------------------------------------
     def _gradient_full(self, r):
@@ -227,7 +305,8 @@ class RodModel(MechanicsModel):
         E = self._edges(r)
         a, b = E[:-1], E[1:]
         phi = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
-        return Es + 0.5 * np.sum(self._EI_nodes() * phi ** 2 / self._vor())
+        ul = np.asarray(q, float)[self.nr:]
+        return Es + 0.5 * np.sum(self._EI_nodes() * phi ** 2 / self._vor()) + 0.5 * ul @ self.K_loc @ ul
 
     def _vor(self):
         """Voronoi length of each turning-angle node: h inside, h/2 at a clamp (the ghost
@@ -244,9 +323,14 @@ class RodModel(MechanicsModel):
         """(f_int, K).  K by central differences of the exact gradient, with the band
         structure used: node i's gradient depends on nodes i-2..i+2 only, so DOFs whose
         nodes are 5 apart are perturbed together (10 gradient pairs instead of 2n)."""
+        q = np.asarray(q, float)
         f = self._gradient_full(self.nodes(q)).ravel()[self.free]
+        ul = q[self.nr:]
+        if self.n > self.nr:
+            f = np.concatenate([f, self.K_loc @ ul])
         if not tangent:
             return f, None
+        nr = self.nr
         if not hasattr(self, "_colors"):
             node = self.free // 2
             near = np.abs(node[:, None] - node[None, :]) <= 2   # band: nodes within 2
@@ -255,7 +339,7 @@ class RodModel(MechanicsModel):
                 sel = np.nonzero((node % 5) * 2 + self.free % 2 == color)[0]
                 if sel.size:
                     # the column each row belongs to within this colour (at most one)
-                    owner = np.full(self.n, -1)
+                    owner = np.full(nr, -1)
                     for c in sel:
                         owner[near[:, c]] = c
                     self._colors.append((sel, np.nonzero(owner >= 0)[0], owner[owner >= 0]))
@@ -267,7 +351,9 @@ class RodModel(MechanicsModel):
             df = (self._gradient_full(self.nodes(q + dq)).ravel()[self.free]
                   - self._gradient_full(self.nodes(q - dq)).ravel()[self.free]) / (2 * h)
             K[rows, cols] = df[rows]
-        return f, 0.5 * (K + K.T)
+        K = 0.5 * (K + K.T)
+        K[nr:, nr:] = self.K_loc
+        return f, K
 
     # -- outputs --------------------------------------------------------------------------
     def end_angle(self, q):
@@ -363,5 +449,5 @@ class RodModel(MechanicsModel):
             full = np.zeros_like(r)
             full[-2] -= M * g
             full[-1] += M * g
-            return full.ravel()[self.free]
+            return np.concatenate([full.ravel()[self.free], np.zeros(self.n - self.nr)])
         return load
