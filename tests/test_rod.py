@@ -85,12 +85,34 @@ def test_rod_reports_leaving_the_stable_stretch_range(material, stretch, key):
     lo, hi = stable_range(matrix_material(material).C10, matrix_material(material).C01)
     limit = lo if key == "min_stretch" else hi
     # a uniform axial stretch of the whole rod (about the clamped end)
-    q = ((stretch - 1.0) * (rod.nodes0 + rod.L / 2) * [1, 0]).ravel()[rod.free]
+    pad = np.zeros(rod.n - rod.nr)   # the particles' local offsets stay zero
+    q = np.concatenate([((stretch - 1.0) * (rod.nodes0 + rod.L / 2) * [1, 0]).ravel()[rod.free], pad])
     ev = rod.check(q)
     assert [e for e in ev if key in e], ev
     e = [e for e in ev if key in e][0]
     assert e["limit"] == pytest.approx(limit)
     assert (e[key] < limit) if key == "min_stretch" else (e[key] > limit)
     # half way between 1 and the limit: inside the range, no event
-    q_ok = (0.5 * (limit - 1.0) * (rod.nodes0 + rod.L / 2) * [1, 0]).ravel()[rod.free]
+    q_ok = np.concatenate([(0.5 * (limit - 1.0) * (rod.nodes0 + rod.L / 2) * [1, 0]).ravel()[rod.free], pad])
     assert rod.check(q_ok) == []
+
+
+def test_stokes_local_compliance_is_in_series_with_the_rod():
+    # two spheres pulled together by +-F: the local offsets add exactly M F to the gap
+    # change of the bare rod (linear regime), M the in-plane Rotne-Prager-Yamakawa mobility:
+    # relative compliance 2 [1/(6 pi G R) - (1 - 2R^2/(3d^2)) / (4 pi G d)] along the line
+    Rr = 180e-6
+    p = mf.Particles.row(2, "1.0 R", radius=Rr, material="iron")
+    F = np.array([[1e-6, 0, 0], [-1e-6, 0, 0]])   # small: geometric nonlinearity ~1e-6
+    gaps = {}
+    for lc in ("stokes", "none"):
+        rod = RodModel(p, "3 mm", "0.6 mm", "0.5 mm", bc="free", local_compliance=lc)
+        q, _ = rod.solve(lambda q: rod.generalized_load(q, F, np.zeros((2, 3))))
+        X = rod.particle_positions(q)
+        gaps[lc] = X[1, 0] - X[0, 0] - 3 * Rr
+    G = rod.mat.G
+    d = 3 * Rr
+    extra = 2 * 1e-6 * (1 / (6 * np.pi * G * Rr) - (1 - 2 * Rr ** 2 / (3 * d ** 2)) / (4 * np.pi * G * d))
+    assert gaps["stokes"] - gaps["none"] == pytest.approx(-extra, rel=1e-4)
+    with pytest.raises(ValueError, match="local_compliance"):
+        RodModel(p, "3 mm", "0.6 mm", "0.5 mm", local_compliance="lubrication")

@@ -34,7 +34,8 @@ The offsets add the local (near-field) compliance, with the mutual mobility of n
 neighbours, in series with the rod.  Measured against the converged 3D FEM for two
 spheres pulled together in the 3 x 0.6 x 0.5 mm strip: rod alone -66%, with the local
 compliance -1% (``benchmarks/bench_plane_stress_vs_3d.py``).  Sphere rotations stay tied to
-their rod edge (no rotlet compliance); ``"none"`` gives the bare rod.
+their rod edge (no rotlet compliance); ``"none"`` gives the bare rod.  The local model is
+linear: an offset beyond LOCAL_LIMIT = 0.25 R is reported (``local_compliance_limit``).
 """
 from __future__ import annotations
 
@@ -48,6 +49,8 @@ from .base import MechanicsModel
 from .fit import stable_range
 
 BCS = ("clamped", "free", "clamped-both", "sliding")
+LOCAL_LIMIT = 0.25  # x R: particle offset from its rod attachment beyond which the linear
+#                     (small-strain) local compliance is reported as out of its range
 _RIGID = 1e3  # stiffness multiplier over particles: iron is ~1e7 stiffer; 1e3 keeps conditioning
 #              (the particle segments then add 0.1% compliance)
 
@@ -164,6 +167,9 @@ class RodModel(MechanicsModel):
         """Local-compliance offsets u_p (N, 2) in the frames of the particles' edges."""
         if self.n == self.nr:
             return np.zeros((len(self.k_p), 2))
+        if len(q) != self.n:
+            fail("q", f"{self.n} generalized coordinates ({self.nr} rod DOFs and 2 local offsets "
+                 "per particle)", f"{len(q)} values")
         return np.asarray(q[self.nr:], float).reshape(-1, 2)
 
     def _edges(self, r):
@@ -409,6 +415,11 @@ class RodModel(MechanicsModel):
             out.append({"kind": "stretch_instability", "min_stretch": lo, "limit": self._lc})
         if self._lt is not None and hi > self._lt:
             out.append({"kind": "stretch_instability", "max_stretch": hi, "limit": self._lt})
+        u = np.linalg.norm(self._offsets(q), axis=1) / self.particles.radii
+        if u.size and float(u.max()) > LOCAL_LIMIT:
+            # the Stokes local compliance is linear elasticity about the reference state
+            out.append({"kind": "local_compliance_limit", "max_offset_R": float(u.max()),
+                        "limit": LOCAL_LIMIT})
         return out
 
     def outline(self, q):
