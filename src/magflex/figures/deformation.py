@@ -75,7 +75,10 @@ def _sweep(design, Bs, quick):
         design.matrix["n_elements"] = 30
     mech = build_model(design)
     load = MagneticLoad(design.particles, direction=design.field.direction, options={"rtol": 1e-5})
-    path = trace(mech, load, B_max=float(Bs.max()), B_targets=Bs, gap_floor="0.05 R", newton_rtol=1e-4)
+    # --quick: a smoke run; a sweep that snaps into contact is cut after 40 traced states
+    # (the summary then says so, and the fields past the last traced state are flagged)
+    path = trace(mech, load, B_max=float(Bs.max()), B_targets=Bs, gap_floor="0.05 R", newton_rtol=1e-4,
+                 max_points=40 if quick else 2000)
     return mech, path
 
 
