@@ -83,14 +83,16 @@ def part_ours(fields, mech):
             "events": [e["kind"] for e in path.events], "maxrss_MB": rss_mb()}
 
 
-def part_reference(fields, mech, order, rtol):
+def part_reference(fields, mech, order, rtol, air_mesh):
     import magflex as mf
     from magflex.coupled import MagneticLoad
     from magflex.coupled.staggered import staggered
 
     t0 = time.perf_counter()
     d, model = build(mech)
-    opts = {"geometry": "3d", "order": order, "newton_tol": 1e-6}
+    opts = {"order": order, "newton_tol": 1e-6}
+    if air_mesh == "remesh":
+        opts["geometry"] = "3d"
     load = MagneticLoad(d.particles, direction=d.field.direction, method="fem", options=opts)
     log = []
 
@@ -99,7 +101,12 @@ def part_reference(fields, mech, order, rtol):
         print(f"  [reference] B = {st.B * 1e3:6.1f} mT: {st.message} "
               f"(t = {time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
 
-    res = staggered(model, load, fields, rtol=rtol, gap_floor="0.05 R", callback=cb)
+    def mon(B, k, change, w):
+        print(f"  [reference]   B = {B * 1e3:6.1f} mT, iteration {k}: relative position change "
+              f"{change:.2e} (t = {time.perf_counter() - t0:.0f} s)", file=sys.stderr, flush=True)
+
+    res = staggered(model, load, fields, rtol=rtol, gap_floor="0.05 R", air_mesh=air_mesh,
+                    coupling_stiffness="dipole", callback=cb, monitor=mon)
     # force agreement at the converged states: the multipole at the positions the FEM
     # magnetics saw last (the state's forces), not counted in the timing
     t_run = time.perf_counter() - t0
@@ -123,6 +130,8 @@ def part_reference(fields, mech, order, rtol):
             "message": res.message, "iterations": res.iterations,
             "magnetic_solves": res.info["magnetic_solves"],
             "magnetic_time_s": res.info["magnetic_time_s"],
+            "magnetic_setup_s": res.info.get("magnetic_setup_s", 0.0),
+            "coupling_s": res.info["coupling_stiffness_time_s"],
             "mechanics_time_s": res.info["mechanics_time_s"],
             "mechanics_solves": model.stats["solves"],
             "fem_ndof": mi.get("ndof"), "fem_elements": mi.get("n_elements"),
@@ -130,6 +139,25 @@ def part_reference(fields, mech, order, rtol):
             "dL": [st.observables.get("length_change", float("nan")) for st in res.states],
             "B": [st.B for st in res.states], "force_err": ferr,
             "history": [[c for c, _ in st.history] for st in res.states], "maxrss_MB": rss_mb()}
+
+
+def part_staggered_multipole(fields, mech, rtol):
+    """The same partitioned scheme with our multipole forces: separates the cost of the
+    scheme from the cost of the FEM magnetics."""
+    from magflex.coupled import MagneticLoad
+    from magflex.coupled.staggered import staggered
+
+    t0 = time.perf_counter()
+    d, model = build(mech)
+    load = MagneticLoad(d.particles, direction=d.field.direction, method="multipole", options=MP_OPTS)
+    res = staggered(model, load, fields, rtol=rtol, gap_floor="0.05 R", coupling_stiffness="dipole")
+    return {"time_s": time.perf_counter() - t0, "converged": bool(res.converged),
+            "message": res.message, "iterations": res.iterations,
+            "magnetic_solves": res.info["magnetic_solves"],
+            "magnetic_time_s": res.info["magnetic_time_s"],
+            "mechanics_solves": model.stats["solves"],
+            "dL": [st.observables.get("length_change", float("nan")) for st in res.states],
+            "maxrss_MB": rss_mb()}
 
 
 def part_mesh_check(fields, q_ours, forces_ours):
@@ -146,7 +174,10 @@ def part_mesh_check(fields, q_ours, forces_ours):
             if not np.any(F):
                 row.append(0.0)
                 continue
-            qe = equilibrium(model, F=F, steps=2, tol=1e-9)
+            # Newton from (a)'s state (same particle DOFs on both meshes): the compressed
+            # chain under *dead* loads is close to buckling (the magnetic torque that keeps
+            # it straight in the coupled problem is frozen here), so no load stepping from 0
+            qe = equilibrium(model, F=F, steps=1, tol=1e-9, q_start=np.asarray(q))
             row.append(model.observables(qe)["length_change"])
         out.append({"mesh": mech, "ndof": model.info["ndof"], "dL": row})
     return out
@@ -154,7 +185,7 @@ def part_mesh_check(fields, q_ours, forces_ours):
 
 def run_part(args, part, extra=None):
     cmd = [sys.executable, __file__, "--part", part, "--fields", str(args.fields), "--bmax",
-           str(args.bmax), "--order",
+           str(args.bmax), "--air-mesh", args.air_mesh, "--order",
            str(args.order), "--rtol", str(args.rtol)]
     if extra:
         cmd += ["--extra", extra]
@@ -169,10 +200,12 @@ def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--fields", type=int, default=5, help="number of field values 0..bmax")
     ap.add_argument("--bmax", type=float, default=0.2, help="largest field (T)")
-    ap.add_argument("--order", type=int, default=2, help="FEM magnetics order (curved, H1)")
-    ap.add_argument("--rtol", type=float, default=1e-3, help="staggered position tolerance")
+    ap.add_argument("--order", type=int, default=3, help="FEM magnetics order (curved, H1)")
+    ap.add_argument("--rtol", type=float, default=1e-4, help="staggered position tolerance")
+    ap.add_argument("--air-mesh", choices=("moving", "remesh"), default="moving",
+                    help="air mesh of the reference: moved with the particles or rebuilt")
     ap.add_argument("--mesh-check", action="store_true", help="also run the finer mechanics mesh")
-    ap.add_argument("--part", choices=("ours", "reference", "mesh"), help=argparse.SUPPRESS)
+    ap.add_argument("--part", choices=("ours", "reference", "stag-mp", "mesh"), help=argparse.SUPPRESS)
     ap.add_argument("--extra", help=argparse.SUPPRESS)
     args = ap.parse_args()
     fields = list(np.linspace(0.0, args.bmax, args.fields))
@@ -181,7 +214,9 @@ def main():
         if args.part == "ours":
             res = part_ours(fields, MECH)
         elif args.part == "reference":
-            res = part_reference(fields, MECH, args.order, args.rtol)
+            res = part_reference(fields, MECH, args.order, args.rtol, args.air_mesh)
+        elif args.part == "stag-mp":
+            res = part_staggered_multipole(fields, MECH, args.rtol)
         else:
             a = json.loads(Path(args.extra).read_text())
             res = part_mesh_check(fields, a["q"], a["forces"])
@@ -190,17 +225,21 @@ def main():
 
     print(f"load average before: {os.getloadavg()[0]:.2f} (2 cores; another FEM job may be running)")
     a = run_part(args, "ours")
+    c = run_part(args, "stag-mp")
     b = run_part(args, "reference")
     print(f"load average after:  {os.getloadavg()[0]:.2f}\n")
     print(f"case: compression.toml, 4 iron spheres R = 180 um, gap R, strip 3 x 0.6 x 0.5 mm, free;"
           f" 3D mechanics maxh {MECH['maxh']}, h_particle {MECH['h_particle']}: {a['ndof']} dofs, "
           f"{a['n_elements']} tets (P2/P1 mixed)")
+    mesh_note = (f"air mesh built once ({b['magnetic_setup_s']:.0f} s) and moved"
+                 if args.air_mesh == "moving" else "air remeshed every solve (included)")
     print(f"reference magnetics: NGSolve 3D, order {args.order}, R/4 on spheres, box 20x: "
-          f"{b['fem_ndof']} dofs, {b['fem_elements']} tets, {b['fem_solve_s']:.1f} s per solve "
-          f"(incl. meshing); staggered rtol {args.rtol:g}\n")
+          f"{b['fem_ndof']} dofs, {b['fem_elements']} tets, {b['fem_solve_s']:.1f} s per solve, "
+          f"{mesh_note}; coupling stiffness: point dipoles; staggered rtol {args.rtol:g}\n")
     rows = []
     nB = len(fields)
-    for label, r in (("ours: trace + multipole", a), ("reference: staggered FEM air + FEM", b)):
+    for label, r in (("ours: trace + multipole", a), ("staggered, multipole forces", c),
+                     ("reference: staggered FEM air + FEM", b)):
         dl = r["dL"] + [float("nan")] * (nB - len(r["dL"]))
         row = {"case": "compression 3D", "method": label, "time_s": f"{r['time_s']:.0f}",
                "mag_solves": r["magnetic_solves"], "maxRSS_MB": f"{r['maxrss_MB']:.0f}",
@@ -208,11 +247,13 @@ def main():
         for B, v in zip(fields, dl):
             row[f"dL@{B * 1e3:.0f}mT_um"] = f"{v * 1e6:.3f}"
         rows.append(row)
-    diff = {"case": "", "method": "difference (ref - ours) / ours", "time_s": "", "mag_solves": "",
-            "maxRSS_MB": "", "converged": ""}
-    for B, x, y in zip(fields, a["dL"], b["dL"] + [float("nan")] * (nB - len(b["dL"]))):
-        diff[f"dL@{B * 1e3:.0f}mT_um"] = f"{(y - x) / x:+.2%}" if x else "0"
-    rows.append(diff)
+    for label, r in (("difference (staggered mp - ours) / ours", c),
+                     ("difference (reference - ours) / ours", b)):
+        diff = {"case": "", "method": label, "time_s": "", "mag_solves": "", "maxRSS_MB": "",
+                "converged": ""}
+        for B, x, y in zip(fields, a["dL"], r["dL"] + [float("nan")] * (nB - len(r["dL"]))):
+            diff[f"dL@{B * 1e3:.0f}mT_um"] = f"{(y - x) / x:+.2%}" if x else "0"
+        rows.append(diff)
     table(rows, list(rows[0].keys()))
     print()
     for B, fe, h in zip(b["B"], b["force_err"], b["history"]):
@@ -224,8 +265,12 @@ def main():
           f"mechanics {b['mechanics_time_s']:.0f} s ({b['mechanics_solves']} FEM mechanics solves); "
           f"ours: {a['states']} traced states, {a['mechanics_solves']} FEM mechanics solves")
     print(f"ours: {a['message']}; reference: {b['message']}")
+    print(f"staggered with multipole forces: {c['message']}; iterations {c['iterations']}, "
+          f"{c['magnetic_solves']} multipole solves ({c['magnetic_time_s']:.1f} s), "
+          f"{c['mechanics_solves']} FEM mechanics solves")
     print(f"\ntime ratio reference / ours: {b['time_s'] / a['time_s']:.1f}x "
-          f"(magnetics alone: {b['magnetic_time_s'] / a['time_s']:.1f}x our whole solve)")
+          f"(the FEM magnetics alone: {b['magnetic_time_s'] / a['time_s']:.1f}x our whole solve); "
+          f"reference / same scheme with multipole forces: {b['time_s'] / c['time_s']:.1f}x")
     if args.mesh_check:
         tmp = Path(os.environ.get("TMPDIR", "/tmp")) / "bench_fully_coupled_a.json"
         tmp.write_text(json.dumps(a))

@@ -279,3 +279,175 @@ def test_bad_geometry_inputs():
     tri = fem.Outline(np.array([[-5, -2], [5, 0], [-5, 2]]) * R, thickness=3 * R)
     with pytest.raises(ValueError, match="x_max"):
         fem.FEMMechanics(tri, mf.Particles([[-2 * R, 0, 0]], radius=R), bc="clamped-both")
+
+
+# ---------------------------------------------------------------------------------------
+# solver machinery: static condensation, chord Newton, predictor, caching, symmetry
+# ---------------------------------------------------------------------------------------
+def _row_model(**kw):
+    p = mf.Particles.row(3, "0.5 R", radius=R)
+    return fem.FEMMechanics(fem.Strip(10 * R, 4 * R, 3 * R), p, SILICONE, dim=2, bc="free", **kw)
+
+
+def test_condensed_extension_fields_are_the_derivative_of_the_solution():
+    # 2D sigma33: the discontinuous lambda3 dofs are condensed out of the factorised system
+    # (they are ~40% of the unknowns) and recovered element by element.  The extension
+    # fields Z (the Newton predictor u(q + dq) ~ u(q) + Z dq), including their lambda3
+    # part, must be du/dq: central differences with h = 1e-4 R agree to O(h^2) ~ 1e-8 plus
+    # Newton noise 1e-10/h ~ 1e-6 of the largest entry (1e-5 leaves a margin; a Z without
+    # the local part, or from a stale tangent, is off by O(1)).
+    m = _row_model()
+    assert m.info["condensed_local_dofs"] > 0.3 * m.info["ndof"]
+    q = 0.5 * np.array([-0.05 * R, 0.02 * R, 0.1, 0.03 * R, -0.04 * R, -0.05])
+    m.internal(q)
+    Z = m._last["Z"]
+    s = m._scale
+    for k in (0, 2, 4):
+        h = 1e-4 * s[k]
+        e = np.zeros(m.n)
+        e[k] = h
+        m.internal(q + e)
+        up = m._vec().copy()
+        m.internal(q - e)
+        um = m._vec().copy()
+        dudq = (up - um) / (2 * h / s[k])
+        assert np.max(np.abs(dudq - Z[:, k])) < 1e-5 * np.max(np.abs(Z[:, k]))
+        assert np.max(np.abs(dudq[~m._cfree & m._free])) > 0      # lambda3 part is there
+
+
+def test_solvers_and_history_give_the_same_answer():
+    # UMFPACK (the "auto" choice for small systems) and NGSolve's sparse Cholesky factorise
+    # the same condensed tangent: f and K agree to the Newton tolerance (1e-10 R: 1e-8
+    # relative with margin).  A warm model that reached q through a sequence of states
+    # (chord steps on the factorisation of the previous state, then one factorisation at
+    # the solution for K) gives the same f and K as a fresh one.
+    q = 0.5 * np.array([-0.05 * R, 0.02 * R, 0.1, 0.03 * R, -0.04 * R, -0.05])
+    a = _row_model(solver="umfpack")
+    b = _row_model(solver="sparsecholesky")
+    assert a.info["solver"] == "umfpack" and _row_model().info["solver"] == "umfpack"
+    for k in range(1, 6):
+        fa, Ka = a.internal(q * k / 5)
+    f0 = a.stats["factorizations"]
+    a.internal(q * 1.01)      # a small step: chord steps + one factorisation at the solution
+    assert a.stats["factorizations"] - f0 <= 2
+    fb, Kb = b.internal(q)
+    np.testing.assert_allclose(fa, fb, rtol=0, atol=1e-8 * np.abs(fb).max())
+    np.testing.assert_allclose(Ka, Kb, rtol=0, atol=1e-8 * np.abs(Kb).max())
+    # the lazy variant skips the condensation; asking for K later computes it there
+    c = _row_model()
+    f_lazy, K_lazy = c.internal(q, tangent=False)
+    assert K_lazy is None
+    np.testing.assert_allclose(f_lazy, fb, rtol=0, atol=1e-8 * np.abs(fb).max())
+    fc, Kc = c.internal(q)
+    np.testing.assert_allclose(Kc, Kb, rtol=0, atol=1e-8 * np.abs(Kb).max())
+    assert c.stats["cache_hits"] >= 1
+
+
+def test_recovers_after_a_failed_solve():
+    # a jump that inverts elements (particle 1 pushed 0.6 R into a 0.5 R gap) must fail
+    # cleanly: first from the last state, then from the nearest solved one (q1, not the
+    # last, q2).  The next small step must start again from a good state with that state's
+    # own predictor (before the fix the restart condensed with a tangent of the failed
+    # attempt: every later predictor inverted elements).  Compared with a fresh model at
+    # the Newton tolerance (1e-10 R: 1e-8 relative with margin).
+    m = _row_model()
+    q1 = np.zeros(m.n)
+    q1[0] = -0.01 * R
+    m.internal(q1)
+    q2 = q1.copy()
+    q2[4] = 0.05 * R
+    m.internal(q2)
+    bad = q1.copy()
+    bad[0] = -0.6 * R
+    with pytest.raises(fem.MechanicsConvergenceError):
+        m.internal(bad)
+    q3 = q1.copy()
+    q3[3] = 0.01 * R
+    f, K = m.internal(q3)
+    f_ref, K_ref = _row_model().internal(q3)
+    np.testing.assert_allclose(f, f_ref, rtol=0, atol=1e-8 * np.abs(f_ref).max())
+    np.testing.assert_allclose(K, K_ref, rtol=0, atol=1e-8 * np.abs(K_ref).max())
+    # its predictor is the derivative at q3: a tiny further step converges at once
+    q4 = q3.copy()
+    q4[3] += 1e-4 * R
+    m.internal(q4)
+    assert m.stats["last_newton"] <= 3
+
+
+@pytest.mark.parametrize("floor", [None, "auto"])
+def test_branch_guard_rejects_a_collapsed_solution(floor):
+    # a Newton "solution" with a locally collapsed element (smallest stretch far below the
+    # predictor's while the correction is as large as the step) is rejected, by the branch
+    # guard, and first by the law's floor (the stretch 0.653 where the paper's law's
+    # uniaxial stress returns to zero) when that is on; an ordinary solve passes
+    m = _row_model(stretch_floor=floor)
+    q = np.zeros(m.n)
+    q[0] = -0.01 * R
+    m.internal(q)
+    newton = m._newton
+
+    def collapsing_newton():
+        its = newton()
+        v = m._vec()
+        # move the displacement dofs of one vertex next to particle 1 by 0.4 R: the
+        # elements around it are squeezed far below the stable range
+        X1 = m.X0[1] / m.ell
+        best = min(range(m.mesh.nv), key=lambda i: abs(np.linalg.norm(
+            np.array(m.mesh.vertices[i].point[:2]) - X1[:2]) - 1.15))
+        dofs = m.fes.GetDofNrs(m._ngs.NodeId(m._ngs.VERTEX, best))
+        v[dofs[0]] += 0.4
+        return its
+
+    m._newton = collapsing_newton
+    q2 = q.copy()
+    q2[0] = -0.02 * R
+    assert (m.stretch_floor is None) == (floor is None)
+    msg = "left the solution branch" if floor is None else "below the law's floor 0.653"
+    with pytest.raises(fem.MechanicsConvergenceError, match=msg):
+        m._solve_at(q2 / m._scale)
+    del m._newton
+    m.internal(q2)                       # the genuine solution passes
+    assert m.observables(q2)["min_stretch"] > 0.9
+
+
+def test_symmetric_model_matches_the_full_model():
+    # mirror symmetry about y = 0 (2D) / y = 0 and z = 0 (3D) for a row on the axis under
+    # axial loads: the meshed half (quarter) with one DOF (U_x) per particle.  Its f and K
+    # are those of the full model in the U_x DOFs up to the mesh difference (measured:
+    # 0.06-0.3% at these sizes; 1% tolerance); the kinematics and observables follow the
+    # mirror images.
+    p = mf.Particles.row(3, "1 R", radius=R)
+    geo = fem.Strip(12 * R, 4 * R, 3 * R)
+    for dim, kw in ((2, {}), (3, dict(maxh=3 * R, h_particle=R))):
+        full = fem.FEMMechanics(geo, p, SILICONE, dim=dim, bc="clamped", **kw)
+        sym = fem.FEMMechanics(geo, p, SILICONE, dim=dim, bc="clamped", symmetric=True, **kw)
+        assert sym.n == 3 and sym.info["ndof"] < 0.6 * full.info["ndof"] / (dim - 1)
+        qs = np.array([0.03, -0.05, 0.02]) * R
+        qf = np.zeros(full.n)
+        idx = [full.ndof_p * a for a in range(3)]
+        qf[idx] = qs
+        ff, Kf = full.internal(qf)
+        fs, Ks = sym.internal(qs)
+        np.testing.assert_allclose(fs, ff[idx], rtol=0, atol=0.01 * np.abs(ff).max())
+        np.testing.assert_allclose(Ks, Kf[np.ix_(idx, idx)], rtol=0, atol=0.01 * np.abs(Kf).max())
+        np.testing.assert_allclose(sym.particle_positions(qs), full.particle_positions(qf))
+        os_, of = sym.observables(qs), full.observables(qf)
+        assert os_["bending_angle"] == 0.0
+        assert abs(os_["length_change"] / of["length_change"] - 1) < 0.01
+        assert abs(os_["end_distance_change"] / of["end_distance_change"] - 1) < 0.01
+        pts = np.array([[2 * R, 1.5 * R, 0.5 * R], [2 * R, -1.5 * R, -0.5 * R]])
+        us = sym.displacement(qs, pts)
+        np.testing.assert_allclose(us[1, 1:], -us[0, 1:])                 # mirror image
+        # the full 3D mesh is itself not mirror symmetric: its values at the two mirror
+        # points differ by 1.5% of the largest component here, hence 3%
+        np.testing.assert_allclose(us, full.displacement(qf, pts), rtol=0,
+                                   atol=0.03 * np.abs(us).max())
+    F = np.array([[1.0, 0, 0], [2.0, 0, 0], [3.0, 0, 0]])
+    np.testing.assert_allclose(sym.generalized_load(qs, F, None), [1, 2, 3])
+    with pytest.warns(RuntimeWarning, match="symmetry"):
+        sym.generalized_load(qs, F + [[0, 0.5, 0], [0, 0, 0], [0, 0, 0]], None)
+    with pytest.raises(ValueError, match="x axis"):
+        fem.FEMMechanics(geo, mf.Particles([[0, 0.5 * R, 0]], radius=R), dim=2, symmetric=True)
+    tri = fem.Outline(np.array([[-5, -2], [5, 0], [-5, 3]]) * R, thickness=3 * R)
+    with pytest.raises(ValueError, match="symmetric about y = 0"):
+        fem.FEMMechanics(tri, mf.Particles([[-2 * R, 0, 0]], radius=R), symmetric=True)

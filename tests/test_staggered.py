@@ -171,3 +171,114 @@ def test_agrees_with_trace_on_a_2d_fem_matrix():
         assert abs(la - lb) <= 1e-5 * abs(la) + 1e-15
         np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-5 * np.max(np.abs(a.q)) + 1e-18)
     assert res.states[-1].observables["length_change"] < -0.04 * R   # the strip shortened
+
+
+class BentSpring(SpringModel):
+    """Particle 1 on a spring to the fixed particle 0 with a weak bending stiffness kb on the
+    angle of the pair axis: E = k/2 (d - d0)^2 + kb d0^2/2 phi^2 (q = displacement of 1 in x-y).
+    Under axial compression its dead-load tangent loses definiteness transversely."""
+
+    def __init__(self, particles, k, kb):
+        super().__init__(particles, k, fixed=[0], axes=[[1, 0, 0], [0, 1, 0]])
+        self.kb = kb
+
+    def _grad(self, q):
+        r = (self.particle_positions(q)[1] - self.X0[0])[:2]
+        d = np.linalg.norm(r)
+        phi = np.arctan2(r[1], r[0])
+        return self.k[0] * (d - self.d0[0]) * r / d + self.kb * self.d0[0] ** 2 * phi * \
+            np.array([-r[1], r[0]]) / d ** 2
+
+    def internal(self, q):
+        q = np.asarray(q, float)
+        h = 1e-10
+        K = np.column_stack([(self._grad(q + h * e) - self._grad(q - h * e)) / (2 * h)
+                             for e in np.eye(2)])
+        return self._grad(q), 0.5 * (K + K.T)
+
+
+def test_coupling_stiffness_makes_the_dead_load_instability_harmless():
+    # point dipoles (aligning, non-central force) on a bent spring, field tilted by 3 deg.
+    # Under the compressive magnetic *dead* load the spring's transverse tangent turns
+    # negative (kb below k (d0 - d) / d): the dead-load mechanics step is a buckling problem,
+    # and only the magnetic stiffness (which turns the pair back to the field) keeps the
+    # coupled state stable -- the situation of the compressed 3D strip.  The pure segregated
+    # iteration fails (reported, not raised); with an approximate coupling stiffness in the
+    # mechanics step (70% of the true one) Anderson converges to the coupled equilibrium of
+    # an independent root solve: the answer does not depend on the approximation.
+    beta = np.radians(3.0)
+    b = np.array([np.cos(beta), np.sin(beta), 0.0])
+
+    def dipoles(X, B):
+        r = X[1] - X[0]
+        d = np.linalg.norm(r)
+        e = r / d
+        c = e @ b
+        F1 = C_LAW * B ** 2 / d ** 4 * ((1 - 5 * c * c) * e + 2 * c * b)
+        return np.array([-F1, F1]), np.zeros((2, 3)), None
+
+    def approx_stiffness(X, B):
+        K = np.zeros((6, 6))
+        for col in range(6):
+            e = np.zeros(6)
+            e[col] = 1e-6 * R
+            K[:, col] = (dipoles(X + e.reshape(2, 3), B)[0] -
+                         dipoles(X - e.reshape(2, 3), B)[0]).ravel() / 2e-6 / R
+        return 0.7 * K
+
+    p = mf.Particles.row(2, "1.0 R", radius=R, material={"mu_r": 1000})
+    B = 0.55 * B_PI
+    d_ax = brentq(lambda d: K_SPRING * (D0 - d) - 2 * C_LAW * B ** 2 / d ** 4, 0.8 * D0, D0)
+    model = BentSpring(p, K_SPRING, kb=0.3 * K_SPRING * (D0 - d_ax) / d_ax)
+    load = MagneticLoad(p, force_law=dipoles)
+    Bs = [0.25 * B_PI, 0.4 * B_PI, B]
+    plain = staggered(model, load, Bs, rtol=1e-8, max_iter=15)
+    assert not plain.converged and not plain.states[-1].converged
+    res = staggered(model, load, Bs, rtol=1e-9, coupling_stiffness=approx_stiffness)
+    assert res.converged and max(res.iterations) <= 15
+    assert res.info["coupling_stiffness_evaluations"] == len(Bs)   # frozen per field
+
+    # the coupled equations hold at the reported state (independent of the iteration)
+    q = res.states[-1].q
+    F, T, _ = dipoles(model.particle_positions(q), B)
+    f, K = model.internal(q)
+    assert np.linalg.norm(f - model.generalized_load(q, F, T)) < 1e-7 * np.linalg.norm(f)
+    # the dead-load tangent there is indefinite, the coupled tangent is not
+    Kc = K - model.particle_jacobian(q).T @ (approx_stiffness(model.particle_positions(q), B) / 0.7) \
+        @ model.particle_jacobian(q)
+    assert np.min(np.linalg.eigvalsh(K)) < 0 < np.min(np.linalg.eigvalsh(0.5 * (Kc + Kc.T)))
+    # the state is turned towards the field but held back by the bending stiffness
+    r = res.states[-1].positions[1] - res.states[-1].positions[0]
+    assert 0.1 * beta < np.arctan2(r[1], r[0]) < beta
+
+
+def test_moving_air_mesh_forces_are_smooth_and_match_the_fem_solver():
+    pytest.importorskip("ngsolve")
+    from magflex.coupled.staggered import MovingMeshMagnetics
+
+    p = mf.Particles.row(2, "0.5 R", radius=R, material={"mu_r": 1000})
+    # coarse (order 2 on R/2: forces within ~5% of the multipole): this checks consistency,
+    # not accuracy.  (At order 1 the force error is ~20% and sensitive to the cutoff width,
+    # so the 2%-narrower cutoff alone moved the forces by 4%; at order 2 by 0.3%.)
+    kw = dict(order=2, maxh=R / 2, box=5)
+    mm = MovingMeshMagnetics(p, (1, 0, 0), **kw)
+    B = 0.1
+    X = p.positions
+    F0, T0, ok, _, info = mm(X, B)
+    assert ok and info["ndof"] > 0
+    # undeformed: the same mesh and potential as magflex.magnetics.fem (cutoff 2% narrower)
+    ref = mf.solve_magnetics(p, mf.UniformField(B=B), method="fem", geometry="3d", **kw)
+    assert np.max(np.abs(F0 - ref.forces)) < 0.02 * np.max(np.abs(ref.forces))
+    assert F0[1, 0] < 0 < F0[0, 0]                       # attraction along the field
+    # fixed topology: the force is a smooth function of the positions (second differences
+    # ~ h/R of the first ones: measured 3e-3 at h = 1e-3 R, 3e-2 at 1e-2 R; remeshing, or a
+    # kink of the cutoff at the symmetric state, makes them 0.1-1 of the first ones)
+    e = np.array([[0, 0, 0], [1e-3 * R, 0, 0]])
+    Fp, Fm = mm(X + e, B)[0], mm(X - e, B)[0]
+    first, second = Fp - Fm, Fp + Fm - 2 * F0
+    assert abs(first[1, 0]) > 1e-4 * abs(F0[1, 0])       # it does respond
+    assert np.max(np.abs(second)) < 1e-2 * np.max(np.abs(first))
+    assert first[1, 0] > 0                  # opening the gap (+x) weakens the pull (F_1x < 0)
+    # a move that would crush the gap elements is refused, not silently solved
+    with pytest.raises(RuntimeError, match="inverted"):
+        mm(X + np.array([[0, 0, 0], [-0.48 * R, 0, 0]]), B)

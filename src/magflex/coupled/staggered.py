@@ -3,20 +3,24 @@
 What it is
 ----------
 For each field value of a sweep (load control, in the order given) the coupled problem is
-solved by a *segregated* fixed-point iteration, as COMSOL's segregated solver does with a
-"Solid Mechanics" + "Magnetic Fields, No Currents" model:
+solved by a *partitioned* fixed-point iteration between a magnetics solver and a
+mechanics model, as a COMSOL "Solid Mechanics" + "Magnetic Fields, No Currents" model
+with a meshed air domain does with its segregated solver:
 
 1. particle positions X_k = X(q_k) (the current, deformed configuration);
-2. magnetostatics at X_k: :func:`magflex.magnetics.solve` with the load's ``method`` and
-   ``options`` (``method="fem"``: NGSolve, total scalar potential in an air box that is
-   meshed afresh around the spheres at X_k, nonlinear B-H by Newton, forces and torques
-   by Maxwell stress; any other method or a ``force_law`` works the same way);
-3. mechanics with these forces and torques held fixed (dead loads): Newton on
-   f_int(q) = generalized_load(q, F, T), warm-started at q_k (each step one
-   ``model.internal`` call: for :class:`~magflex.mechanics.fem.FEMMechanics` a finite-strain
-   hyperelastic FEM solve condensed on the rigid particles) -> q~_k;
-4. convergence test on the change of the particle positions (below); otherwise relax,
-   q_{k+1} = q_k + omega_k (q~_k - q_k), and repeat.
+2. magnetostatics at X_k -> forces F_k and sphere torques T_k.  With ``load.method="fem"``:
+   NGSolve (total scalar potential in an air box, curved elements, nonlinear B-H by
+   Newton, Maxwell-stress forces) on an air mesh at the current positions, either
+   ``air_mesh="remesh"`` (built afresh by :func:`magflex.magnetics.solve`) or ``"moving"``
+   (one mesh moved with the particles by Laplace smoothing, :class:`MovingMeshMagnetics`:
+   COMSOL's Moving Mesh).  Any other method or a ``force_law`` works the same way;
+3. mechanics under these loads: Newton on f_int(q) = generalized_load(q, F_k, T_k) from
+   q_k (each step one ``model.internal`` call; for :class:`~magflex.mechanics.fem.FEMMechanics`
+   a finite-strain hyperelastic FEM solve condensed on the rigid particles) -> q~_k.
+   With ``coupling_stiffness`` (below) the load is linearised about X_k,
+   F_k + K~ (X(q) - X_k), instead of being held dead;
+4. convergence test on the change of the particle positions (below); otherwise accelerate
+   (Anderson by default) and repeat.
 
 Convergence test (relative, on positions): with X0 the reference centres,
 
@@ -25,16 +29,41 @@ Convergence test (relative, on positions): with X0 the reference centres,
 and the field value is converged when change_k <= ``rtol``: the positions the magnetics
 saw and the positions the mechanics returned differ by less than ``rtol`` of the largest
 particle displacement (``atol``, default 1e-6 R, keeps the test meaningful at B = 0).
-The reported state is q~_k, in mechanical equilibrium with the forces at X(q_k).
+The reported state is q~_k, in mechanical equilibrium with the forces at X(q_k) (to
+rtol: at the fixed point the coupling-stiffness term vanishes, so the converged state
+does not depend on K~).
 
-Relaxation: ``"aitken"`` (default; Irons-Tuck / Kuettler-Wall dynamic relaxation,
-omega_k = -omega_{k-1} r_{k-1}.(r_k - r_{k-1}) / |r_k - r_{k-1}|^2 on the residual
-r = q~ - q scaled by the particle radius (rotations in rad), first omega = ``omega``,
-clipped to [0.05, ``omega_max``]), ``"fixed"`` (constant ``omega``) or ``"none"`` (omega = 1).
+Acceleration, on the residual r = q~ - q scaled by the particle radius (rotations in rad):
+``"anderson"`` (default; Anderson mixing = the IQN-ILS interface quasi-Newton method of
+partitioned FSI: q_{k+1} = q~_k - dG gamma, gamma the least-squares fit of r_k by the last
+``memory`` residual differences dF, dG the matching output differences; the first step uses
+``omega``), ``"aitken"`` (Irons-Tuck / Kuettler-Wall dynamic relaxation, one scalar
+omega_k = -omega_{k-1} r_{k-1}.(r_k - r_{k-1}) / |r_k - r_{k-1}|^2 clipped to
+[0.05, ``omega_max``]), ``"fixed"`` (constant ``omega``) or ``"none"`` (omega = 1).
 Predictor of the first iterate at a new field: ``"secant"`` (default) extrapolates the last
 two converged states linearly in B^2 (F ~ B^2 below saturation; the reference state counts
 as B = 0), ``"previous"`` starts from the last converged state.  Every update is shortened
-so that no surface gap shrinks by more than half in one step.
+so that no surface gap shrinks by more than half in one step, and mechanics Newton steps
+are capped at 0.1 R (0.1 rad).
+
+Why a coupling stiffness (measured on examples/compression.toml in 3D)
+--------------------------------------------------------------------
+With pure dead loads (``coupling_stiffness=None``) the mechanics step is the strip under
+fixed compressive particle forces.  Above ~100 mT its tangent K_mech is indefinite: under
+*dead* loads the compressed particle chain buckles sideways, and only the magnetic
+stiffness (which turns a displaced chain back onto the field line) keeps the coupled state
+straight and stable (K_mech - K_mag stays positive definite).  The iteration matrix
+K_mech^-1 K_mag then has transverse eigenvalues far outside (-1, 1) (measured -2.1 at
+75 mT, +3.3 at 150 mT) next to axial ones in (0, 1): plain and Aitken iterations diverge,
+and at 112.5 mT the dead-load Newton itself wanders off along the buckling mode.  COMSOL
+faces the same problem (its fully coupled solver differentiates the magnetic forces; a
+segregated one needs a stabilisation).  ``coupling_stiffness`` supplies an approximate
+K~ = dF/dX, frozen per field value: ``"dipole"`` (finite differences of the point-dipole
+model, independent of the multipole code), ``"multipole"`` (exact multipole stiffness) or
+a callable (X, B) -> (3N, 3N).  The mechanics step is then well posed (tangent
+K_mech - K~), the iteration matrix becomes (K_mech - K~)^-1 (K_mag - K~), and the answer is
+still that of the magnetics solver alone (the K~ term vanishes at the fixed point).  With
+the dipole K~ and Anderson the compression sweep converges in 3 iterations per field.
 
 Why this is equivalent to meshing the deformed air
 --------------------------------------------------
@@ -43,28 +72,28 @@ configuration air and matrix are one magnetic medium: the magnetic problem on CO
 deformed mesh (air + deformed solid + particles) only sees where the iron is.  The
 particles are rigid spheres of isotropic material, so that is their current centres (a
 rotation of a sphere changes nothing).  A magnetostatics solve with air meshed around the
-spheres at X(q) is therefore exactly the magnetics of the deformed configuration, and
-the magnetic forces (Maxwell stress on each sphere) are the loads that COMSOL transfers
-to the solid.  Here the air is remeshed at every iteration instead of being moved with
-the solid (COMSOL's Moving Mesh / ALE): both discretise the same problem; remeshing keeps
-the elements near the spheres well shaped however far they move, but makes the force a
-slightly noisy function of the positions (the noise is of the size of the FEM force error).
+spheres at X(q) is therefore exactly the magnetics of the deformed configuration, and the
+magnetic forces (Maxwell stress on each sphere) are the loads COMSOL transfers to the
+solid.  ``"moving"`` keeps one mesh topology and moves it (as COMSOL's Moving Mesh does):
+the forces are smooth functions of the positions, so the iteration converges cleanly to
+tight ``rtol``, and the previous potential warm-starts the nonlinear solve (1-2 Newton
+steps).  ``"remesh"`` rebuilds the mesh each iteration: elements stay well shaped however
+far the particles move, but the forces jump by up to their discretisation error from one
+mesh to the next, which floors the attainable ``rtol`` (with order 2, ~1e-2; a sweep at
+rtol 1e-3 did not converge at 37.5 mT in 25 minutes).
 
 Limits
 ------
-* Load control: the iteration follows a stable equilibrium and cannot pass a limit point
-  (pull-in / snap-through).  Its linear contraction rate is the spectral radius of
-  K_mech^-1 K_mag (magnetic over mechanical stiffness), which tends to 1 at a fold;
-  Aitken relaxation restores convergence close to it, but beyond the fold there is no
-  nearby equilibrium: the field value is reported unconverged (gaps below ``gap_floor``
-  or ``max_iter`` reached) and the sweep stops there (the states of the fields already
-  solved and the last good state are returned).  Use :func:`magflex.coupled.trace`
-  (pseudo-arclength continuation) for paths through folds.
-* The magnetic forces enter each mechanics solve as dead loads (no magnetic stiffness):
-  many more magnetic solves than a monolithic Newton; that is the price of a segregated
-  reference, not an error.  With a remeshing FEM the attainable ``rtol`` is limited by the
-  mesh noise of the forces (about their discretisation error times the ratio of
-  displacement to gap).
+* Load control: the iteration follows an equilibrium branch and cannot pass a limit point
+  (pull-in / snap-through); its contraction degrades as the fold is approached.  Beyond
+  it there is no nearby equilibrium: the field value is reported unconverged (pull-in
+  when a gap falls below ``gap_floor``, or ``max_iter``), with the last good state, and
+  the sweep stops there.  Use :func:`magflex.coupled.trace` for paths through folds.
+* Stability is not checked (no tangent of the coupled problem is formed).
+* ``"moving"``: the gaps may close by at most ~half before gap elements degrade (the mesh
+  refuses to invert); the force error grows as the gap elements are compressed (measured
+  on two spheres at gap 0.5R, order 2, coarse mesh: 3.8% undeformed, 6.8% at 20% closure,
+  12% at 40% closure, while remeshing stayed at 2-5%).
 * No contact model: surface gaps must stay above ``gap_floor``.  The mechanics model's
   own limits (e.g. the 3D FEM's minimum gap, the matrix stability range, reported as
   ``check`` events) apply.
@@ -80,11 +109,15 @@ import numpy as np
 
 from ..errors import MagflexInputError, OverlapError
 from ..fields import UniformField
+from ..units import MU0
 from ..validate import fail
 
-RELAXATIONS = ("aitken", "fixed", "none")
+RELAXATIONS = ("anderson", "aitken", "fixed", "none")
+AIR_MESHES = ("remesh", "moving")
+COUPLINGS = ("dipole", "multipole")
 PREDICTORS = ("secant", "previous")
 OMEGA_MIN = 0.05
+MAX_NEWTON_STEP = 0.1   # largest mechanics Newton step (units of R for translations, rad)
 
 
 @dataclass
@@ -205,23 +238,307 @@ def _gaps(X, R):
 
 
 # ---------------------------------------------------------------------------------------
+# magnetostatics on one air mesh that moves with the particles (COMSOL's Moving Mesh)
+# ---------------------------------------------------------------------------------------
+class MovingMeshMagnetics:
+    """NGSolve magnetostatics of the spheres on one air mesh that follows them (ALE).
+
+    The mesh of :mod:`magflex.magnetics.fem` (``geometry="3d"``: air box, spheres, a force
+    shell around each; curved elements of the FE order) is built once at the reference
+    centres X0.  For centres X it is *deformed*, not rebuilt: the mesh displacement is
+    d(x) = sum_i (X_i - X0_i) h_i(x), where h_i is harmonic in air and shells, 1 in sphere i,
+    0 in the other spheres and on the box (Laplace mesh smoothing, as COMSOL's Moving Mesh
+    does; the spheres move rigidly).  The field problem (total potential, phi = -H0.x on
+    the box, nonlinear B-H by Newton on the co-energy with the exact linearisation, CG +
+    BDDC on the condensed system) is then solved on the deformed mesh, warm-started from the
+    previous solution (same dofs).  Forces and torques by Maxwell stress in the volume form
+    F_i = -int T grad(psi_i) dV with the C2 radial cutoff psi_i of :mod:`magflex.magnetics.fem`
+    about the *current* centre, of a fixed width (98% of the reference force-shell width),
+    integrated over all of the air and shells: psi_i is 1 on sphere i and 0 on the others,
+    which is all the formula needs; on the undeformed mesh this is the force of ``fem.solve``
+    with a 2% narrower cutoff.  (A width that followed the current gaps or the moved shell
+    vertices is a min() over neighbours or vertices: a kink in the forces at every
+    symmetric configuration, measured as second differences 10% of the first ones; an
+    interpolated cutoff carried by the mesh is not used either: its gradient does not
+    vanish at the sphere surface, where the field error is largest -- measured +21% on the
+    end forces.)  A gap that closes to within 5% of the cutoff width is refused.
+
+    Because the topology is fixed, the forces are smooth functions of the positions (no
+    remeshing noise), so the staggered iteration can be converged far below the
+    discretisation error.  Limits: the deformation must stay small against the element
+    sizes between neighbours (gaps closing by more than ~half their width distort the gap
+    elements; the class refuses centres that would invert the mesh) and the field is uniform.
+
+    Parameters: ``order``, ``maxh``, ``box``, ``shell``, ``newton_tol``, ``max_newton``,
+    ``linear_tol`` as for :func:`magflex.magnetics.fem.solve` (3D defaults: order 3, R/4, 20).
+    """
+
+    OPTIONS = ("order", "maxh", "box", "shell", "newton_tol", "max_newton", "linear_tol")
+
+    def __init__(self, particles, direction=(1.0, 0.0, 0.0), order=3, maxh=None, box=None,
+                 shell=0.4, newton_tol=1e-8, max_newton=30, linear_tol=1e-10):
+        import ngsolve as ngs
+
+        from ..magnetics import fem as mfem
+        from ..validate import unit_vector
+
+        field0 = UniformField(B=1.0, direction=direction)
+        _, order, maxh, box, shell = mfem._check_inputs(particles, field0, order, maxh, box,
+                                                        "stress", newton_tol, max_newton, "3d",
+                                                        shell, linear_tol)
+        self.ngs, self.mfem = ngs, mfem
+        self.particles = particles
+        self.direction = unit_vector(direction, "direction")
+        self.order, self.newton_tol, self.max_newton = order, float(newton_tol), int(max_newton)
+        self.shell = shell
+        self.linear_tol = float(linear_tol)
+        pos = np.asarray(particles.positions, float)
+        Rsi = np.asarray(particles.radii, float)
+        self.N = N = pos.shape[0]
+        self.ell = ell = float(Rsi.max())
+        self.c0 = pos.mean(axis=0)
+        self.X0 = pos.copy()
+        self.R = Rsi / ell
+        P = (pos - self.c0) / ell
+        span = float(np.max((pos + Rsi[:, None]).max(axis=0) - (pos - Rsi[:, None]).min(axis=0))) / ell
+        box = 20.0 if box is None else box
+        L = max(0.5 * box * span, 10.0)
+        near, pairs = mfem._gaps(P, self.R)
+        self.w = np.minimum(shell * near, 0.5 * self.R)
+        hsurf = np.full(N, maxh / ell) if maxh is not None else 0.25 * self.R
+        t = time.perf_counter()
+        with ngs.TaskManager():
+            self.mesh = mesh = ngs.Mesh(mfem._mesh_3d(P, self.R, L, hsurf, self.w, pairs, 0.25))
+            mesh.Curve(order)
+        self.mesh_time_s = time.perf_counter() - t
+        self.P0 = P
+        # mesh motion: harmonic h_i (order <= 2: the spheres move rigidly, so their curved
+        # surfaces stay exact), deformation field
+        Hh = ngs.H1(mesh, order=min(order, 2), dirichlet="outer")
+        pdofs = [Hh.GetDofs(mesh.Materials(f"particle{i}_")) for i in range(N)]
+        free = ngs.BitArray(Hh.FreeDofs())
+        for b in pdofs:
+            free &= ~b
+        u, v = Hh.TnT()
+        a = ngs.BilinearForm(ngs.grad(u) * ngs.grad(v) * ngs.dx)
+        self.h = []
+        with ngs.TaskManager():
+            a.Assemble()
+            inv = a.mat.Inverse(free, inverse="sparsecholesky")
+            for i in range(N):
+                g = ngs.GridFunction(Hh)
+                g.Set(1.0, definedon=mesh.Materials(f"particle{i}_"))
+                r = g.vec.CreateVector()
+                r.data = -a.mat * g.vec
+                g.vec.data += inv * r
+                self.h.append(g.vec.FV().NumPy().copy())
+        self.Vd = ngs.VectorH1(mesh, order=min(order, 2))
+        self.deform = ngs.GridFunction(self.Vd)
+        # potential
+        self.fes = ngs.H1(mesh, order=order, dirichlet="outer")
+        self.gfu = ngs.GridFunction(self.fes)
+        h0 = self.direction
+        self.gfu.Set(-(h0[0] * ngs.x + h0[1] * ngs.y + h0[2] * ngs.z), ngs.BND)
+        self._warm = False
+        self.solves = 0
+        self.volume = float(sum(ngs.Integrate(ngs.CF(1.0), mesh,
+                                              definedon=mesh.Materials(f"particle{i}_"))
+                                for i in range(N)))
+        self.info = {"ndof": int(self.fes.ndof), "n_elements": int(mesh.ne), "order": order,
+                     "box_half_size_m": L * ell, "mesh_time_s": self.mesh_time_s,
+                     "maxh": float(hsurf.min() * ell)}
+
+    def _move(self, X):
+        """Deform the mesh so that the spheres sit at X (m); refuses inverted elements."""
+        ngs = self.ngs
+        U = (np.asarray(X, float) - self.X0) / self.ell
+        self.mesh.UnsetDeformation()
+        for c in range(3):
+            self.deform.components[c].vec.FV().NumPy()[:] = sum(U[i, c] * self.h[i]
+                                                                 for i in range(self.N))
+        # volume where the mesh map det(I + grad d) (reference gradient) falls below 0.1
+        J = ngs.Det(ngs.Id(3) + ngs.Grad(self.deform))
+        bad = float(ngs.Integrate(ngs.IfPos(J - 0.1, 0.0, 1.0), self.mesh, order=2 * self.order))
+        if bad > 0:
+            raise RuntimeError("the moved air mesh has (nearly) inverted elements: the particles "
+                               "moved too far for a mesh of fixed topology (remesh instead)")
+        self.mesh.SetDeformation(self.deform)
+
+    def __call__(self, X, B):
+        """(forces (N, 3) N, sphere torques (N, 3) N m, converged, message, info) at centres
+        X (m) in the uniform field B (T) along the direction."""
+        ngs, mfem = self.ngs, self.mfem
+        t0 = time.perf_counter()
+        N = self.N
+        if B == 0.0:
+            z = np.zeros((N, 3))
+            return z, z.copy(), True, "zero field", dict(self.info, time_s=0.0)
+        self._move(X)
+        Hs = float(B) / MU0
+        mesh, fes, gfu = self.mesh, self.fes, self.gfu
+        laws = [mfem._Law(m, Hs) for m in self.particles.materials]
+        preg = [mesh.Materials(f"particle{i}_") for i in range(N)]
+        air = mesh.Materials("air|shell.*")
+        u, v = fes.TnT()
+        eps = 1e-10
+        gu = ngs.grad(u)
+        Hu = ngs.sqrt(ngs.InnerProduct(gu, gu) + eps * eps)
+        K = ngs.BilinearForm(fes, condense=True)
+        K += gu * ngs.grad(v) * ngs.dx(definedon=air)
+        for i, law in enumerate(laws):
+            K += (1 + law.chi_s(Hu, Hu)) * gu * ngs.grad(v) * ngs.dx(definedon=preg[i])
+        pre = ngs.Preconditioner(K, "bddc")
+        res = gfu.vec.CreateVector()
+        if not self._warm:   # first call: linear solve with the isolated-sphere secant chi
+            chi = {f"particle{i}_": law.secant_guess(1.0) for i, law in enumerate(laws)}
+            a = ngs.BilinearForm(fes, condense=True)
+            a += (1 + mesh.MaterialCF(chi, default=0.0)) * ngs.grad(u) * ngs.grad(v) * ngs.dx
+            pa = ngs.Preconditioner(a, "bddc")
+            with ngs.TaskManager():
+                a.Assemble()
+                a.Apply(gfu.vec, res)
+                du, _, _ = self._linear(a, pa, res)
+                gfu.vec.data -= du
+        Escale = self.volume   # int_particles |H_applied / Hs|^2 dV (uniform field)
+
+        def energy(gf):
+            g = ngs.grad(gf)
+            H2 = ngs.InnerProduct(g, g)
+            Hr = ngs.sqrt(H2 + eps * eps)
+            dens = {"air": 0.5 * H2}
+            for i, law in enumerate(laws):
+                dens[f"particle{i}_"] = 0.5 * H2 + law.M_integral(Hr)
+                dens[f"shell{i}_"] = 0.5 * H2
+            return mesh.MaterialCF(dens, default=0.0)
+
+        gfn = ngs.GridFunction(fes)
+        e_old, e_new = energy(gfu), energy(gfn)
+        conv, msg, hist = False, "", []
+        for k in range(1, self.max_newton + 1):
+            with ngs.TaskManager():
+                K.AssembleLinearization(gfu.vec)
+                K.Apply(gfu.vec, res)
+                du, its, ok = self._linear(K, pre, res)
+            lam2 = float(ngs.InnerProduct(du, res))
+            if not np.isfinite(lam2):
+                msg = f"Newton step {k} produced a non-finite update"
+                break
+            resid = math.sqrt(max(lam2, 0.0) / Escale)
+            alpha = 1.0
+            for _ in range(30 if resid > 1e-4 else 0):
+                gfn.vec.data = gfu.vec - alpha * du
+                dE = float(ngs.Integrate(e_new - e_old, mesh, order=2 * self.order + 2))
+                if dE <= -1e-4 * alpha * lam2:
+                    break
+                alpha *= 0.5
+            gfu.vec.data -= alpha * du
+            hist.append((k, resid, alpha, its))
+            if not ok:
+                msg = f"the linear solve in Newton step {k} did not converge"
+                break
+            if resid < self.newton_tol:
+                conv = True
+                msg = f"Newton converged in {k} steps: residual {resid:.2e} < {self.newton_tol:g}"
+                break
+        else:
+            msg = f"Newton did not converge in {self.max_newton} steps (residual {resid:.2e})"
+        self._warm = conv
+        # Maxwell stress, volume form, radial C2 cutoff about the current centre of a fixed
+        # width per sphere (98% of its reference shell width), integrated over all of the
+        # air and shells (the moved shell's outer surface need not contain the support).  A
+        # width that followed the current gaps or shell vertices would be a min() over
+        # neighbours / vertices: a kink in the forces at every symmetric configuration
+        # (measured: second differences 10% of the first ones at order 2).  The support must
+        # stay clear of the other spheres.
+        H = -ngs.grad(gfu)
+        T = ngs.OuterProduct(H, H) - 0.5 * ngs.InnerProduct(H, H) * ngs.Id(3)
+        Pc = self.P0 + (np.asarray(X, float) - self.X0) / self.ell
+        near, _ = mfem._gaps(Pc, self.R)
+        w = 0.98 * self.w
+        if np.any(w > 0.95 * near):
+            i = int(np.argmax(w / near))
+            self.mesh.UnsetDeformation()
+            raise RuntimeError(
+                f"the gap next to particle {i} closed to {near[i] * self.ell:.3g} m, below the "
+                f"force cutoff width {w[i] * self.ell:.3g} m of the moving air mesh (remesh "
+                "instead)")
+        F = np.zeros((N, 3))
+        Tq = np.zeros((N, 3))
+        io = 2 * self.order + 2
+        with ngs.TaskManager():
+            for i in range(N):
+                d = ngs.CF((ngs.x - Pc[i, 0], ngs.y - Pc[i, 1], ngs.z - Pc[i, 2]))
+                rho = ngs.Norm(d)
+                sr = (rho - self.R[i]) / w[i]
+                dpsi = ngs.IfPos(1.0 - sr, -30.0 * sr * sr * (1 - sr) * (1 - sr) / w[i], 0.0)
+                Tg = T * (d / rho * dpsi)
+                F[i] = -np.array(ngs.Integrate(Tg, mesh, definedon=air, order=io))
+                tq = ngs.CF((d[1] * Tg[2] - d[2] * Tg[1], d[2] * Tg[0] - d[0] * Tg[2],
+                             d[0] * Tg[1] - d[1] * Tg[0]))
+                Tq[i] = -np.array(ngs.Integrate(tq, mesh, definedon=air, order=io))
+        self.mesh.UnsetDeformation()
+        self.solves += 1
+        Fs = MU0 * Hs ** 2 * self.ell ** 2
+        info = dict(self.info, time_s=time.perf_counter() - t0, newton_history=hist)
+        return F * Fs, Tq * Fs * self.ell, conv, msg, info
+
+    def _linear(self, a, pre, rhs):
+        """du with a du = rhs (condensed system + harmonic extension), CG + BDDC."""
+        from ngsolve.krylovspace import CGSolver
+
+        r = rhs.CreateVector()
+        r.data = rhs
+        r.data += a.harmonic_extension_trans * r
+        du = rhs.CreateVector()
+        inv = CGSolver(a.mat, pre.mat, tol=self.linear_tol, maxiter=2000)
+        du.data = inv * r
+        rs = inv.residuals
+        ok = bool(not len(rs) or not rs[0] or rs[-1] / rs[0] <= 10 * self.linear_tol)
+        du.data += a.harmonic_extension * du
+        du.data += a.inner_solve * rhs
+        return du, inv.iterations, ok
+
+
+# ---------------------------------------------------------------------------------------
 # the solver
 # ---------------------------------------------------------------------------------------
-def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, relaxation="aitken",
-              omega=1.0, omega_max=10.0, predictor="secant", gap_floor="0.05 R",
-              mech_max_iter=20, callback=None):
+def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, relaxation="anderson",
+              memory=6, omega=1.0, omega_max=10.0, predictor="secant", gap_floor="0.05 R",
+              mech_max_iter=20, coupling_stiffness=None, callback=None, monitor=None,
+              air_mesh="remesh"):
     """Segregated magneto-elastic sweep over ``B_values`` (T); see the module docstring.
 
     ``model``: a mechanics model (e.g. :class:`~magflex.mechanics.fem.FEMMechanics`).
     ``load``: a :class:`~magflex.coupled.MagneticLoad` (its ``method``/``options`` are passed
     to :func:`magflex.magnetics.solve` at every iteration, or its ``force_law`` is called).
     ``rtol``/``atol``: convergence test on the particle positions (module docstring).
-    ``callback(state)`` is called after every field value.
+    ``callback(state)`` is called after every field value, ``monitor(B, k, change, omega)``
+    after every iteration.
+    ``air_mesh``: for ``load.method == "fem"``, ``"remesh"`` (default: a fresh air mesh at
+    every iteration through :func:`magflex.magnetics.solve`; ``load.options`` as for it) or
+    ``"moving"`` (one mesh deformed with the particles, :class:`MovingMeshMagnetics`;
+    ``load.options`` from its ``OPTIONS``).
     Returns :class:`StaggeredSweep`; a field value that does not converge is reported
     (``converged=False`` with its last good state and the reason) and ends the sweep.
     """
     B_all, X0, R, floor, atol_si = _check(model, load, B_values, rtol, atol, max_iter, relaxation,
                                           omega, omega_max, predictor, gap_floor, mech_max_iter)
+    if isinstance(memory, bool) or not isinstance(memory, (int, np.integer)) or memory < 1:
+        fail("memory", "a positive integer (Anderson history length)", memory)
+    if not (coupling_stiffness is None or callable(coupling_stiffness)
+            or coupling_stiffness in COUPLINGS):
+        fail("coupling_stiffness", "None, 'dipole', 'multipole' or a callable (X, B) -> (3N, 3N)",
+             coupling_stiffness)
+    if air_mesh not in AIR_MESHES:
+        fail("air_mesh", f"one of {', '.join(repr(a) for a in AIR_MESHES)}", air_mesh)
+    if air_mesh == "moving":
+        if load.method != "fem" or load.force_law is not None:
+            fail("air_mesh", "'remesh' unless load.method is 'fem' (a moving air mesh is a FEM "
+                 "option)", air_mesh)
+        unknown = set(load.options) - set(MovingMeshMagnetics.OPTIONS)
+        if unknown:
+            fail("load.options", f"options of the moving-mesh FEM ({', '.join(MovingMeshMagnetics.OPTIONS)})",
+                 sorted(unknown))
     t_start = time.perf_counter()
     n = model.n
     Rmin = float(R.min())
@@ -229,7 +546,14 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
     trans = np.any(P != 0, axis=0)            # DOFs that move centres (lengths)
     scale = np.where(trans, Rmin, 1.0)        # scaled DOFs: R for lengths, rad for rotations
     stats = {"magnetic_solves": 0, "magnetic_time_s": 0.0, "mechanics_calls": 0,
-             "mechanics_time_s": 0.0, "mechanics_newton": 0}
+             "mechanics_time_s": 0.0, "mechanics_newton": 0, "coupling_stiffness_evaluations": 0,
+             "coupling_stiffness_time_s": 0.0}
+
+    moving = None
+    if air_mesh == "moving":
+        t = time.perf_counter()
+        moving = MovingMeshMagnetics(load.particles, load.direction, **load.options)
+        stats["magnetic_setup_s"] = time.perf_counter() - t
 
     def magnetics(X, B):
         """(F, T, ok, message, info) at centres X in B * direction."""
@@ -240,7 +564,10 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
             return z, z.copy(), True, "zero field", {}
         stats["magnetic_solves"] += 1
         try:
-            if load.force_law is not None:
+            if moving is not None:
+                F, T, ok, msg, info = moving(X, B)
+                info = {k: info[k] for k in ("ndof", "n_elements", "time_s", "order", "maxh")}
+            elif load.force_law is not None:
                 F, T, _ = load.force_law(X, B)
                 F = np.asarray(F, float).reshape(N, 3)
                 T = np.zeros((N, 3)) if T is None else np.asarray(T, float).reshape(N, 3)
@@ -283,9 +610,13 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
     pull_in = ("pull-in (no equilibrium nearby under load control: the dead-load mechanics "
                "state closes a gap below gap_floor {:.4g} R)")
 
-    def mechanics(q, F, T):
-        """Newton on f_int(q) = generalized_load(q, F, T) from q.  (q~, iterations, ok, msg).
+    def mechanics(q, F, T, Kt=None, Xk=None):
+        """Newton on f_int(q) = generalized_load(q, F + Kt (X(q) - Xk), T) from q (without
+        ``Kt``: dead loads F, T).  Returns (q~, iterations, ok, message).
 
+        Steps are capped at MAX_NEWTON_STEP (R, rad): under compressive dead loads the
+        mechanical tangent can be indefinite (see the module docstring) and a full Newton step
+        along a soft transverse mode can leave the neighbourhood of the equilibrium.
         Converged when the scaled step is below 1e-2 rtol of the particle displacement
         (at least 1e-9 R, the FEM's own Newton floor), or, in the quadratic range, when
         the predicted next step (step^3 / prev^2) is: the updated q is then accepted
@@ -293,13 +624,21 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
         prev, step, cut = None, math.inf, 0
         for it in range(1, mech_max_iter + 1):
             f, K = internal(q)
-            g = f - model.generalized_load(q, F, T)
+            if Kt is None:
+                g = f - model.generalized_load(q, F, T)
+            else:
+                Fq = F + (Kt @ (model.particle_positions(q) - Xk).ravel()).reshape(F.shape)
+                g = f - model.generalized_load(q, Fq, T)
+                K = K - P.T @ Kt @ P
             try:
                 dq = np.linalg.solve(K, -g)
             except np.linalg.LinAlgError:
                 return q, it, False, "singular mechanical tangent"
             if not np.all(np.isfinite(dq)):
                 return q, it, False, "non-finite mechanics Newton step"
+            big = float(np.max(np.abs(dq / scale))) if n else 0.0
+            if big > MAX_NEWTON_STEP:   # trust region: the dead-load problem may be indefinite
+                dq = dq * (MAX_NEWTON_STEP / big)
             full = dq
             dq = shorten(q, dq)
             q = q + dq
@@ -317,6 +656,36 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
             prev = step
         return q, mech_max_iter, False, (f"mechanics Newton did not converge in {mech_max_iter} "
                                         f"iterations (last step {step:.3g} R)")
+
+    def coupling(X, B):
+        """Approximate magnetic stiffness dF/dX (3N, 3N) at X for the mechanics step."""
+        t = time.perf_counter()
+        stats["coupling_stiffness_evaluations"] += 1
+        try:
+            N = X.shape[0]
+            if B == 0.0:
+                return np.zeros((3 * N, 3 * N))
+            if callable(coupling_stiffness):
+                return np.asarray(coupling_stiffness(X, B), float).reshape(3 * N, 3 * N)
+            from ..magnetics import solve
+
+            f = UniformField(B=B, direction=load.direction)
+            cols = np.nonzero(np.any(P != 0, axis=1))[0]
+            if coupling_stiffness == "multipole":
+                return solve(load.particles.moved(X), f, method="multipole", rtol=1e-6,
+                             stiffness=[int(c) for c in cols]).stiffness
+            Kd = np.zeros((3 * N, 3 * N))     # "dipole": central differences
+            h = 1e-4 * Rmin
+            for col in cols:
+                k, c = divmod(int(col), 3)
+                e = np.zeros_like(X)
+                e[k, c] = h
+                Fp = solve(load.particles.moved(X + e), f, method="dipole").forces
+                Fm = solve(load.particles.moved(X - e), f, method="dipole").forces
+                Kd[:, col] = ((Fp - Fm) / (2 * h)).ravel()
+            return Kd
+        finally:
+            stats["coupling_stiffness_time_s"] += time.perf_counter() - t
 
     def rel_change(Xa, Xb):
         disp = float(np.max(np.linalg.norm(Xb - X0, axis=1)))
@@ -341,6 +710,8 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
         conv, reason = False, ""
         w0 = float(omega) if relaxation != "none" else 1.0
         r_prev, w = None, w0
+        res_h, out_h = [], []     # Anderson: residuals and mechanics outputs (scaled)
+        Kt = None                 # coupling stiffness, frozen for this field value
         minfo = {}
         # on a failure at an extrapolated (predictor) or over-relaxed iterate, restart once
         # or twice from a known state: the last mechanics response (or the previous field)
@@ -363,9 +734,14 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
                     raise   # bad options etc.: an input error, not a convergence event
                 except Exception as exc:  # noqa: BLE001  (meshing / solver breakdown: report)
                     failure = f"magnetic solve failed: {type(exc).__name__}: {exc}"
+            if failure is None and coupling_stiffness is not None and Kt is None:
+                try:
+                    Kt = coupling(X, B)
+                except Exception as exc:  # noqa: BLE001
+                    failure = f"coupling stiffness failed: {type(exc).__name__}: {exc}"
             if failure is None:
                 try:
-                    qt, _, okk, msgk = mechanics(q, F, T)
+                    qt, _, okk, msgk = mechanics(q, F, T, Kt, X)
                 except (RuntimeError, np.linalg.LinAlgError, OverlapError,
                         MagflexInputError) as exc:
                     okk, msgk, qt = False, f"mechanics failed: {exc}", q
@@ -377,6 +753,7 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
                     retries += 1
                     history.append((math.nan, w))
                     q, r_prev, w, extrapolated = fallback.copy(), None, w0, False
+                    res_h, out_h, Kt = [], [], None
                     continue
                 reason = failure
                 break
@@ -384,18 +761,31 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
             change = rel_change(X, Xt)
             last_good = (qt, F, T, change, minfo)
             r = (qt - q) / scale
+            step = None
             if relaxation == "aitken" and r_prev is not None:
                 dr = r - r_prev
                 den = float(dr @ dr)
                 if den > 0:
                     w = float(np.clip(-w * float(r_prev @ dr) / den, OMEGA_MIN, omega_max))
+            elif relaxation == "anderson":
+                res_h.append(r)
+                out_h.append(qt / scale)
+                del res_h[:-(memory + 1)], out_h[:-(memory + 1)]
+                if len(res_h) >= 2:
+                    dF = np.diff(np.array(res_h), axis=0).T
+                    dG = np.diff(np.array(out_h), axis=0).T
+                    gam = np.linalg.lstsq(dF, r, rcond=1e-10)[0]
+                    step = (qt / scale - dG @ gam) - q / scale   # q_new = g - dG gamma
+                    w = float("nan")
             history.append((change, w))
+            if monitor is not None:
+                monitor(B, k, change, w)
             if change <= rtol:
                 conv = True
                 break
             r_prev = r
             fallback = qt.copy()
-            q = q + shorten(q, w * r * scale)
+            q = q + shorten(q, (w * r if step is None else step) * scale)
         else:
             reason = (f"no convergence in max_iter = {max_iter} iterations (last relative "
                       f"position change {last_good[3] if last_good else math.nan:.3g} > rtol "
@@ -441,9 +831,13 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
                    f"{sum(s.iterations for s in states)} staggered iterations")
     run_info = dict(stats, time_s=time.perf_counter() - t_start, rtol=rtol, atol_m=atol_si,
                     relaxation=relaxation, predictor=predictor, method=load.method,
+                    coupling_stiffness=(coupling_stiffness if not callable(coupling_stiffness)
+                                        else "callable"),
+                    air_mesh=air_mesh if load.method == "fem" else None,
                     options=dict(load.options), gap_floor_m=floor)
     return StaggeredSweep(states=states, converged=ok_all, message=message, B_requested=B_all,
                           info=run_info)
 
 
-__all__ = ["staggered", "StaggeredSweep", "StaggeredState", "RELAXATIONS", "PREDICTORS"]
+__all__ = ["staggered", "StaggeredSweep", "StaggeredState", "MovingMeshMagnetics", "RELAXATIONS",
+           "PREDICTORS", "AIR_MESHES", "COUPLINGS"]

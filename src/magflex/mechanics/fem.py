@@ -25,7 +25,17 @@ and the model returns the condensed quantities the coupled solver needs:
 Generalized coordinates (SI): for every particle that is not fixed, displacements from
 the reference configuration, 2D: (U_x, U_y, theta_z) [m, m, rad]; 3D: (U_x, U_y, U_z,
 phi_x, phi_y, phi_z) with phi the rotation vector (Q = exp([phi]x)).  ``q0`` = zeros.
-``particle_positions(q)`` returns the absolute centres (N, 3) m.
+``particle_positions(q)`` returns the absolute centres (N, 3) m.  (The rotation DOFs are in
+rad, the others in m: DOFs whose ``particle_jacobian`` column is zero are rotations.)
+
+Mirror symmetry (``symmetric=True``): for a row of particles on the strip's axis (y = 0,
+and z = 0 in 3D) of an outline symmetric about y = 0, under loads with the same symmetry
+(forces along x, e.g. a field along the row).  Only y >= 0 (3D: y >= 0, z >= 0) is meshed,
+with u_y = 0 on y = 0 (u_z = 0 on z = 0), and each free particle has the single DOF U_x;
+f and K are those of the whole body (the energy of the meshed part times 2, or 4).  Half
+(a quarter of) the unknowns at the same resolution, and n = one DOF per particle.  Exact for
+the symmetric path, but the stability (``K``'s eigenvalues) is judged within the symmetric
+motions only; a load with other components is reduced to its x forces (a warning).
 
 Kinematic variants
 ------------------
@@ -78,14 +88,30 @@ Boundary conditions (``bc=``)
 * ``"clamped-all"``: u = 0 on the whole outer surface (used for validation; see
   ``set_outer_motion`` to prescribe an affine motion of the clamped faces instead).
 
-Solvers: sparse direct (``solver="sparsecholesky"`` (default, LDL^T: the 3D Taylor-Hood
-matrix is quasi-definite while the displacement block is positive definite) or
-``"umfpack"``).  Newton: residual-based backtracking (the step is halved while the free
-residual does not decrease or is not finite, e.g. from an inverted element); converged when
-the max-norm of the Newton step < ``newton_tol`` (in units of the particle radius).  If it
-fails, the step from the last converged q is subdivided (up to 8 substeps) before a
-:class:`MechanicsConvergenceError` (a ``RuntimeError``) is raised; the last converged state
-is kept.
+Solvers: sparse direct, ``solver="auto"`` (default): UMFPACK below ``UMFPACK_MAX_DOFS``
+factorised unknowns (2D), NGSolve's ``"sparsecholesky"`` above (LDL^T: the 3D Taylor-Hood
+matrix is quasi-definite while the displacement block is positive definite); or either by
+name.  Element-local dofs (2D ``sigma33``: the discontinuous lambda3) are condensed
+statically (``BilinearForm(condense=True)``): the factorisation sees only the coupling dofs,
+the local ones follow element by element (exact).
+
+Newton (per solve at q): predictor u(q_b) + Z (q - q_b) from the base state q_b (the last
+solved state, or the nearest cached one when that is much nearer); *chord* steps with the
+factorised tangent left by the previous solve while they contract the error >= 4x per step,
+fresh tangents otherwise, with residual-based backtracking for fresh steps (halved while the
+free residual does not decrease or is not finite, e.g. from an inverted element); converged
+when the max-norm of the step < ``newton_tol`` (units of the particle radius) or the observed
+contraction predicts that; then one factorisation at the solution gives K and Z (so a solve
+costs one factorisation when the chord converges).  Failures: three damped or two growing
+fresh steps in a row.  A failed step is retried in 4 substeps (if they are >= ``MIN_SUBSTEP``)
+and from the nearest solved state before a :class:`MechanicsConvergenceError` (a
+``RuntimeError``) is raised; the last converged state is kept.  Solutions are rejected (the
+same error) when (a) the smallest principal stretch is below ``stretch_floor`` (default
+"auto": the stretch -C01/C10 where the Mooney-Rivlin uniaxial stress returns to zero, 0.653
+for the paper's law; below it the law's compressed phase has less energy and the matrix
+collapses: not material behaviour), or (b) Newton jumped to another equilibrium branch of
+the matrix (a correction as large as the step with a drop of the smallest stretch), so that
+f_int is a function of q, not of the solve history.
 
 Internally lengths are in units of ell (largest particle radius, or the smaller cross-section
 dimension without particles) and stresses in units of G, so Netgen/NGSolve tolerances are sane.
@@ -103,7 +129,12 @@ extreme principal stretches (sqrt of the eigenvalues of C = F^T F, including lam
 over the integration points of all elements.  NaN when the needed faces are absent.
 ``check(q)`` reports ``stretch_instability`` when min_stretch < the law's stable limit
 (:func:`magflex.mechanics.fit.stable_range`; 0.787 for the paper's constants), a uniaxial
-criterion applied to the smallest principal stretch.
+criterion applied to the smallest principal stretch.  With ``symmetric=True`` the end-face
+observables are those of the whole faces (bending_angle = 0 by symmetry).
+
+Counters in ``stats``: solves, newton_iterations (incl. chord_steps), factorizations,
+failures (failed attempts), cache_hits, time_s.  ``info``: ndof, ndof_full_equivalent
+(symmetric: the whole body's at the same mesh density), solver, condensed_local_dofs.
 """
 from __future__ import annotations
 
@@ -378,8 +409,12 @@ class FEMMechanics(MechanicsModel):
     fixed : particle indices held fixed (default (0,) for bc="free", else none).
     plane_stress : "sigma33" or "incompressible" (dim 2).
     formulation : "mixed" or "displacement" (dim 3).
-    solver : "sparsecholesky" or "umfpack".
+    solver : "auto", "sparsecholesky" or "umfpack".
     newton_tol : Newton step tolerance in units of the particle radius.
+    symmetric : mirror-symmetric model (see the module docstring).
+    stretch_floor : "auto", None or a stretch: solutions with a smaller principal stretch
+        are refused (see the module docstring).
+    cache : number of solved states kept (None: ~200 MB worth).
     max_increment : largest change of a q component per Newton solve (units of R or rad);
         larger steps from the last converged state are split into substeps (default None:
         no limit; on a Newton failure the step is split into 2, 4, 8 substeps anyway).
@@ -389,7 +424,7 @@ class FEMMechanics(MechanicsModel):
                  law="mooney-rivlin", maxh=None, h_particle=None, order=2, fixed=None,
                  plane_stress="sigma33", formulation="mixed", solver="auto",
                  newton_tol=1e-10, max_newton=15, grading=0.3, cache=None, max_increment=None,
-                 symmetric=False):
+                 symmetric=False, stretch_floor="auto"):
         t0 = time.perf_counter()
         try:
             import ngsolve as ngs
@@ -420,6 +455,14 @@ class FEMMechanics(MechanicsModel):
         if not (isinstance(newton_tol, (int, float)) and 0 < newton_tol < 1e-3):
             fail("newton_tol", "a step tolerance in (0, 1e-3) (units of R)", newton_tol)
         self.material, self.C10, self.C01 = _law_constants(material, law)
+        if isinstance(stretch_floor, str) and stretch_floor == "auto":
+            # where the uniaxial nominal stress of the law returns to zero (C01 < 0): below
+            # it the law's compressed "phase" has less energy than the stable one
+            stretch_floor = -self.C01 / self.C10 if self.C01 < 0 else None
+        if stretch_floor is not None and not (isinstance(stretch_floor, (int, float)) and
+                                              0 <= stretch_floor < 1):
+            fail("stretch_floor", "'auto', None or a stretch in [0, 1)", stretch_floor)
+        self.stretch_floor = None if stretch_floor is None else float(stretch_floor)
         self.G = 2.0 * (self.C10 + self.C01)
         self.K_bulk = float(self.material.K)
         self.dim, self.bc, self.law = int(dim), bc, law
@@ -753,6 +796,8 @@ class FEMMechanics(MechanicsModel):
         self._tmp3 = self.gf.vec.CreateVector()
         self._inv = None
         self._inv_at = None   # u vector at which the factorised tangent was assembled
+        self._inv_base = None
+        self._mat_at = None   # u vector at which self.a.mat was assembled
         # Dirichlet index sets and affine basis vectors (values of X_j e_a, e_a on a region)
         self._pidx, self._pbasis = [], []
         for i in range(self.N):
@@ -914,7 +959,7 @@ class FEMMechanics(MechanicsModel):
         of the coupling dofs when there are element-local dofs)."""
         self.a.AssembleLinearization(self.gf.vec)
         self._inv = self.a.mat.Inverse(self._cfree_ba, inverse=self._solver_kind)
-        self._inv_at = self._vec().copy()
+        self._inv_at = self._mat_at = self._vec().copy()
         self.stats["factorizations"] += 1
 
     def _solve_free(self, rhs):
@@ -952,6 +997,7 @@ class FEMMechanics(MechanicsModel):
                                             "(an inverted element)")
         need = self._inv is None
         damped, prev, fresh_steps = 0, None, 0
+        prev_fresh, growing = None, 0
         step = float("nan")
         for it in range(1, 3 * self.max_newton + 1):
             if need:
@@ -991,6 +1037,14 @@ class FEMMechanics(MechanicsModel):
                 self.stats["chord_steps"] += 1
             if alpha == 1.0 and step < self.newton_tol:
                 return it
+            if fresh:
+                # Newton steps with fresh tangents that grow twice in a row: diverging (no
+                # equilibrium nearby); measured: such attempts never recovered
+                growing = growing + 1 if (prev_fresh is not None and step > prev_fresh) else 0
+                prev_fresh = step
+                if growing >= 2:
+                    raise MechanicsConvergenceError(
+                        f"Newton step {it}: diverging (|du| = {step:.3g} R, growing)")
             rho = step / prev if (alpha == 1.0 and prev) else (rn_new / rn if rn > 0 else 0.0)
             r, rn = r_new, rn_new
             if alpha == 1.0 and prev is not None and rho < 0.1 and rho * step < self.newton_tol:
@@ -1028,6 +1082,11 @@ class FEMMechanics(MechanicsModel):
         u_pred = u.copy()
         its = self._newton()
         ext = self._extreme_stretch()
+        if self.stretch_floor is not None and ext[0] < self.stretch_floor:
+            raise MechanicsConvergenceError(
+                f"the smallest principal stretch {ext[0]:.3f} is below the law's floor "
+                f"{self.stretch_floor:.3f} (where its uniaxial stress returns to zero: the "
+                "matrix would collapse there); no admissible equilibrium")
         if base is not None:
             ud = self._udofs
             corr = float(np.max(np.abs(u[ud] - u_pred[ud])))
@@ -1048,8 +1107,13 @@ class FEMMechanics(MechanicsModel):
     def _finish(self, qn):
         """(f, K, Z) at the converged state in gf, with the tangent refactorised there
         (unless the factorised one is within 1e-6 ell of it: K then off by ~1e-6)."""
-        if self._inv is None or float(np.max(np.abs(self._vec() - self._inv_at))) > 1e-6:
+        u = self._vec()
+        if self._inv is None or self._inv_at is not self._mat_at or \
+                float(np.max(np.abs(u - self._inv_at))) > 1e-6:
             self._factor()
+        # the tangent at a solved state: restored after a failed attempt, so that the next
+        # solve's chord steps start from it instead of from the failed iterate's
+        self._inv_base = (self._inv, self._inv_at)
         return self._condense(qn)
 
     def _force(self, qn):
@@ -1224,6 +1288,10 @@ class FEMMechanics(MechanicsModel):
                 self._vec()[:] = u0 if last0 is None else last0["u"]
                 if last0 is not None:
                     self._ext = last0["ext"]
+                if self._inv_base is not None and not self._condensed:
+                    # (condensed: the element-local solves belong to the latest assembly,
+                    # an older factorisation does not match them)
+                    self._inv, self._inv_at = self._inv_base
                 self.stats["failures"] += 1
         return its, first
 
@@ -1411,7 +1479,8 @@ class FEMMechanics(MechanicsModel):
 
     def export_vtu(self, q, path, subdivision=1):
         """Write the deformed configuration (coordinates in m) with fields displacement_m,
-        reference_position_m, min_stretch, max_stretch to a ParaView .vtu file.  Returns the path."""
+        reference_position_m, min_stretch, max_stretch to a ParaView .vtu file (symmetric=True:
+        the meshed part; mirror it in ParaView with Reflect).  Returns the path."""
         from pathlib import Path
 
         ngs = self._ngs
