@@ -48,6 +48,20 @@ def test_pull_in_field_matches_closed_form():
     unloaded = [pt for pt in path.unloading if lo * 1.01 < pt.B < B_pi * 0.99]
     assert all(pt.min_gap < 0.05 * R for pt in loaded)        # snapped into contact
     assert all(pt.min_gap < 0.05 * R for pt in unloaded)      # still in contact while unloading
+    # load control: the first field past the fold snaps (settling from the last state
+    # finds the contact state), the first one below the release snaps back onto the free
+    # branch, where unloading retraces loading; every reported state is a stable one
+    first = next(pt for pt in path.loading if pt.B > B_pi)
+    assert any(e["kind"] == "snap" for e in first.events)
+    back = next(pt for pt in path.unloading[::-1] if pt.B < lo)
+    assert any(e["kind"] == "snap" for e in back.events) and back.min_gap > 0.5 * R
+    for a, b in zip(path.loading, path.unloading):
+        assert a.converged and b.converged and a.stable and b.stable
+        if a.B < lo:
+            # both converged to the Newton residual tolerance 1e-5, which near the fold (the
+            # tangent stiffness falls towards zero there) is ~1e-5 of the displacement
+            # (measured 1.2e-5): 1e-4 relative; the other (contact) branch is 0.4 R away
+            assert np.allclose(a.q, b.q, rtol=1e-4, atol=1e-9 * R)
 
 
 def test_stable_branch_matches_equilibrium_equation():

@@ -114,5 +114,15 @@ def test_stokes_local_compliance_is_in_series_with_the_rod():
     d = 3 * Rr
     extra = 2 * 1e-6 * (1 / (6 * np.pi * G * Rr) - (1 - 2 * Rr ** 2 / (3 * d ** 2)) / (4 * np.pi * G * d))
     assert gaps["stokes"] - gaps["none"] == pytest.approx(-extra, rel=1e-4)
+    # with free ends the length change is that of the end particles' distance (as in the
+    # FEM models), which includes the local offsets; the rod's own end-to-end change
+    # (strip_length_change) does not
+    obs = rod.observables(q)   # (the bare rod of the loop's last pass)
+    assert obs["length_change"] == pytest.approx(gaps["none"], rel=1e-9)
+    rod = RodModel(p, "3 mm", "0.6 mm", "0.5 mm", bc="free")
+    q, _ = rod.solve(lambda q: rod.generalized_load(q, F, np.zeros((2, 3))))
+    obs = rod.observables(q)
+    assert obs["length_change"] == pytest.approx(gaps["stokes"], rel=1e-9)
+    assert abs(obs["strip_length_change"]) < 0.5 * abs(obs["length_change"])
     with pytest.raises(ValueError, match="local_compliance"):
         RodModel(p, "3 mm", "0.6 mm", "0.5 mm", local_compliance="lubrication")

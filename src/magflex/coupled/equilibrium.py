@@ -62,15 +62,18 @@ class MagneticLoad:
 
         Along a path the states change little from one call to the next, so the degree
         the adaptive solver chose (forces changed by < rtol from the previous degree) is
-        kept while the smallest surface gap stays above 90% of the gap it was chosen at
-        (the degree needed grows as the gap closes), and re-chosen adaptively otherwise.
+        kept while the smallest surface gap stays within [0.9, 1.5] x the gap it was chosen
+        at (the degree needed grows as the gap closes), and re-chosen adaptively otherwise:
+        a degree chosen at a Newton iterate that overshot towards contact would otherwise
+        be kept at every larger gap (measured: degree 111 chosen at a gap of 0.008 R, kept
+        along a contact branch at 0.05 R, which needs ~50: ~10x the cost per solve).
         The saturation fixed point starts from the last effective permeabilities.  Both
         change the work, not the answer (to the solver's rtol).
         """
         opts = dict(self.options)
         if "degree" not in opts and self._frozen is not None and X.shape[0] > 1:
             g = float(np.min(_min_gap_pairs(X, self.particles.radii)[2]))
-            if g >= 0.9 * self._frozen[1]:
+            if 0.9 * self._frozen[1] <= g <= 1.5 * self._frozen[1]:
                 opts["degree"] = self._frozen[0]
         if self._mu is not None and not self.linear:
             opts["mu_guess"] = self._mu
@@ -498,11 +501,17 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
             done_after_stable = True
         elif B < -1e-12:
             break
+        elif B < 1e-3 * B_max and any(e["kind"] == "limit_point" for e in events):
+            message = (f"traced {len(points)} states: after its limit points the path returned "
+                       f"to B = {B:.3g} T (the unloaded state); nothing further to trace")
+            break
     else:
         ok = False
         message = f"stopped after max_points = {max_points} points at B = {B:.6g} T"
     loading, unloading = _load_controlled(points, sysm, targets, newton_rtol, max_newton, (ell, Bs))
-    hyst = _hysteresis(events)
+    # hysteresis only where the load-controlled paths differ (a snap on loading that the
+    # unloading path does not retrace)
+    hyst = _hysteresis(events) if any(e["kind"] == "snap" for p in loading for e in p.events) else None
     if not message:
         message = (f"traced {len(points)} states to B = {B:.4g} T; "
                    f"{sum(e['kind'] == 'limit_point' for e in events)} limit point(s)")
@@ -626,68 +635,223 @@ def _hermite_at_B(a, b, Bt, scales):
     return y(u)[:-1] * ell, u
 
 
+NO_STABLE = ("no stable equilibrium reached under load control from the previous state "
+             "(Newton, then settling by pseudo-transient continuation); e.g. the matrix is "
+             "in its law's unstable range")
+
+
+def _n_negative(Gq):
+    H = 0.5 * (Gq + Gq.T)
+    return int(np.sum(np.linalg.eigvalsh(H) < -1e-10 * np.abs(H).max()))
+
+
+def _settle(sysm, q, B, tol, max_newton, max_iter=300):
+    """The stable equilibrium at field B that the state q falls into under load control.
+
+    Pseudo-transient continuation (implicit gradient flow): (G_q + sigma D) dq = -G with D
+    the diagonal of |G_q| and sigma from switched evolution relaxation (sigma_k+1 =
+    sigma_k |G_k| / |G_k-1|, raised until G_q + sigma D is positive definite, so every step
+    goes downhill), ending in Newton as sigma -> 0.  Started from a state that is no longer
+    an equilibrium (past a fold) it follows the snap; from an unstable equilibrium it is
+    first pushed along the most unstable mode (0.02 R, downhill).  Gaps may shrink by at
+    most half per step.  Returns (q, ev, iterations, converged); ``ev`` has a fresh
+    Jacobian.
+    """
+    model = sysm.model
+    ell = float(np.min(sysm.R))
+    sigma, res_prev, its = 1.0, None, 0
+    for kick in range(4):
+        ev = sysm.evaluate(q, B)
+        H = 0.5 * (ev["Gq"] + ev["Gq"].T)
+        w, V = np.linalg.eigh(H)
+        if w[0] < -1e-10 * np.abs(H).max():
+            v = V[:, 0] if V[:, 0] @ ev["G"] <= 0 else -V[:, 0]
+            dX = np.max(np.abs(model.particle_jacobian(q) @ v))
+            q = q + 0.02 * ell * v / (dX if dX > 0 else np.max(np.abs(v)) / ell)
+            sigma, res_prev = 1.0, None
+        elif kick and _converged(ev, tol, sysm.noise):
+            return q, ev, its, True
+        frozen = None
+        for k in range(max_iter):
+            its += 1
+            ev = sysm.evaluate(q, B, frozen=frozen)
+            if frozen is None or k % 5 == 0:
+                frozen = ev if frozen is None else sysm.evaluate(q, B)
+                ev = frozen
+            res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
+            if res_prev is not None and res_prev > 0:
+                ratio = res / res_prev
+                # SER; a residual that falls slowly (a soft mode under a large sigma D)
+                # halves sigma as well
+                sigma = float(np.clip(sigma * ratio * (0.5 if 0.8 < ratio <= 1.0 else 1.0),
+                                      1e-10, 1e6))
+            res_prev = res
+            D = np.maximum(np.abs(np.diag(ev["Gq"])), 1e-12 * np.abs(np.diag(ev["Gq"])).max())
+            for _ in range(40):
+                A = ev["Gq"] + sigma * np.diag(D)
+                try:
+                    np.linalg.cholesky(0.5 * (A + A.T))
+                    break
+                except np.linalg.LinAlgError:
+                    sigma = max(4 * sigma, 1e-3)
+            dq = np.linalg.solve(A, -ev["G"])
+            # trust region on the particle motion: a step that moves nothing (a slow escape
+            # along a weakly unstable mode, sigma held up by a stalled residual) lowers
+            # sigma, a step > 0.1 R is shortened and raises it
+            dX = float(np.max(np.abs(model.particle_jacobian(q) @ dq)))
+            if dX > 0.1 * ell:
+                dq *= 0.1 * ell / dX
+                sigma *= 2.0
+            elif dX < 1e-3 * ell and not _converged(ev, tol, sysm.noise):
+                sigma *= 0.25
+            if _converged(ev, tol, sysm.noise) and (
+                    _n_negative(ev["Gq"]) == 0 or _small_step(dq / ell, q / ell, tol)):
+                break     # near a stable equilibrium (Newton polishes it) or at a saddle
+            dq = _limit(model, q, np.concatenate([dq / ell, [0.0]]), ell, sysm.R)[:-1] * ell
+            q = q + dq
+        else:
+            return q, sysm.evaluate(q, B), its, False
+        q, ev, n_its, _, conv = _correct_at_B(sysm, q, B, tol, max_newton, ev)
+        its += n_its
+        if not conv:
+            return q, ev, its, False
+        ev = sysm.evaluate(q, B)
+        if _n_negative(ev["Gq"]) == 0:
+            return q, ev, its, True
+    return q, ev, its, False
+
+
 def _load_controlled(points, sysm, targets, tol, max_newton, scales):
+    """Loading and unloading under load control at the ``targets``.
+
+    Loading: on the initial stable segment of the traced path (from B = 0 up to where the
+    path first loses stability) each target is corrected from the Hermite interpolant of
+    the traced states.  Beyond it (after a snap) and on unloading (from the loading state
+    at the largest target downwards) each target starts from the previous target's state
+    (secant predictor in B); if that does not converge to a stable state, the system snaps
+    there: :func:`_settle` finds the stable state it falls into (event ``snap``).  Every
+    reported state is checked for stability (``stable``); a target where no stable
+    equilibrium is found reports the last good state with ``no_convergence``.
+    """
     model = sysm.model
     for p in points:   # states read back from a resumed run carry no Jacobian yet
         if getattr(p, "_ev", None) is None:
             p._ev = sysm.evaluate(p.q, p.B)
-    results = []
-    same = [id(p) for p in _branch_states(points, targets, True)] == \
-        [id(p) for p in _branch_states(points, targets, False)][::-1]
-    for increasing in (True, False):
-        if not increasing and same:
-            # one monotone stable branch: unloading retraces loading, state for state
-            results.append(list(results[0]))
+    seg = []
+    for p in points:
+        if not p.stable or (seg and p.B < seg[-1].B):
             break
-        kept = _branch_states(points, targets, increasing)
-        idx = {id(p): k for k, p in enumerate(points)}
-        path = []
-        tg = targets if increasing else targets[::-1]
-        for Bt in tg:
-            best, Gq = None, None
-            for a, b in zip(kept[:-1], kept[1:]):
-                lo, hi = sorted((a.B, b.B))
-                adjacent = abs(idx[id(a)] - idx[id(b)]) == 1
-                if lo - 1e-15 <= Bt <= hi + 1e-15 and adjacent:
-                    if hi == lo:
-                        best, u = a.q, 0.0
-                    else:
-                        # the curve runs in path order (the tangents point that way)
-                        first, second = (a, b) if idx[id(a)] < idx[id(b)] else (b, a)
-                        best, u = _hermite_at_B(first, second, Bt, scales)
-                        a, b = first, second
-                    Gq = a._ev if u < 0.5 else b._ev
-                    break
-            events = []
-            if best is None:
-                # the target lies in a jump (snap) or beyond the traced range: nearest kept state
-                near = min(kept, key=lambda p: abs(p.B - Bt))
-                best, Gq = near.q, near._ev
-                if abs(near.B - Bt) > 1e-12:
-                    events.append({"kind": "snap", "B": Bt})
-            q, ev, its, res, conv = _correct_at_B(sysm, best.copy(), float(Bt), tol, max_newton, Gq)
-            obs = None
+        seg.append(p)
+
+    def on_segment(Bt):
+        for a, b in zip(seg[:-1], seg[1:]):
+            if a.B - 1e-15 <= Bt <= b.B + 1e-15:
+                if b.B == a.B:
+                    return a.q.copy(), a._ev
+                q, u = _hermite_at_B(a, b, Bt, scales)
+                return q, (a._ev if u < 0.5 else b._ev)
+        return None, None
+
+    def state(q, ev, Bt, its, res, conv, events):
+        X = ev["X"]
+        g = _min_gap_pairs(X, sysm.R)[2] if X.shape[0] > 1 else np.array([np.inf])
+        obs = None
+        stable = False
+        if conv:
+            try:
+                events.extend(dict(e, B=float(Bt)) for e in model.check(q))
+                obs = dict(model.observables(q))
+                stable = _n_negative(ev["Gq"]) == 0
+            except (RuntimeError, np.linalg.LinAlgError):
+                conv = False
+        if ev.get("contact"):
+            events.append({"kind": "contact", "B": float(Bt)})
+        return PathPoint(B=float(Bt), q=q, positions=np.array(X).copy(),
+                         forces=np.array(ev["F"]).copy(), stable=stable, min_gap=float(np.min(g)),
+                         iterations=its, residual=res, converged=conv, events=events,
+                         observables=obs)
+
+    folds = [e for p in points for e in p.events if e["kind"] == "limit_point"]
+
+    def step(prev2, prev, Bt):
+        """Load-control step to Bt from the previous reported state(s): Newton along the
+        branch, or settling where the step crosses a traced fold of the right kind (a
+        maximum of B on loading, a minimum on unloading: the branch ends there) or Newton
+        finds no stable state nearby."""
+        events = []
+        lo, hi = sorted((prev.B, float(Bt)))
+        kind = "max" if Bt > prev.B else "min"
+        if any(lo <= f["B"] <= hi and f["direction"] == kind for f in folds):
+            q, ev, its, conv = _settle(sysm, prev.q.copy(), float(Bt), tol, max_newton)
+            res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
+            if not _no_jump(model, prev.q, q, 0.2 * sysm.R):
+                # (a fold of another traced branch, which this one does not reach: no snap)
+                events.append({"kind": "snap", "B": float(Bt), "from_B": float(prev.B)})
+            return q, ev, its, res, conv, events
+        q0 = prev.q.copy()
+        if prev2 is not None and prev2.converged and prev.B != prev2.B:
+            q0 = prev.q + (prev.q - prev2.q) * (Bt - prev.B) / (prev.B - prev2.B)
+        for start in (q0, prev.q.copy()):
+            q, ev, its, res, conv = _correct_at_B(sysm, start, float(Bt), tol, max_newton, prev._ev)
             if conv:
-                try:
-                    events.extend(dict(e, B=float(Bt)) for e in model.check(q))
-                    obs = dict(model.observables(q))
-                except (RuntimeError, np.linalg.LinAlgError):
-                    conv = False
-            if not conv:
-                # report the nearest traced equilibrium (the last good state), flagged
-                near = min(kept, key=lambda p: abs(p.B - Bt))
-                q, obs = near.q.copy(), dict(near.observables)
-                ev = {"X": near.positions, "F": near.forces, "contact": False}
-                events.append({"kind": "no_convergence", "B": float(Bt), "reported_state_B": near.B})
-            X = ev["X"]
-            g = _min_gap_pairs(X, sysm.R)[2] if X.shape[0] > 1 else np.array([np.inf])
-            if ev["contact"]:
-                events.append({"kind": "contact", "B": float(Bt)})
-            path.append(PathPoint(B=float(Bt), q=q, positions=np.array(X).copy(), forces=np.array(ev["F"]).copy(),
-                                  stable=True, min_gap=float(np.min(g)), iterations=its,
-                                  residual=res, converged=conv, events=events, observables=obs))
-        results.append(path if increasing else path[::-1])
-    return results[0], results[1]
+                ev = sysm.evaluate(q, float(Bt))
+                if _n_negative(ev["Gq"]) == 0 and _no_jump(model, prev.q, q, sysm.R):
+                    return q, ev, its, res, True, events
+        q, ev, its, conv = _settle(sysm, prev.q.copy(), float(Bt), tol, max_newton)
+        res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
+        events.append({"kind": "snap", "B": float(Bt), "from_B": float(prev.B)})
+        return q, ev, its, res, conv, events
+
+    loading = []
+    for Bt in targets:
+        q, ev_near = on_segment(Bt)
+        if q is not None:
+            q, ev, its, res, conv = _correct_at_B(sysm, q, float(Bt), tol, max_newton, ev_near)
+            if conv:
+                ev = sysm.evaluate(q, float(Bt))
+            pt = state(q, ev, Bt, its, res, conv, [])
+        elif loading and loading[-1].converged:
+            q, ev, its, res, conv, events = step(loading[-2] if len(loading) > 1 else None,
+                                                  loading[-1], Bt)
+            pt = state(q, ev, Bt, its, res, conv, events)
+        else:
+            pt = None
+        if pt is None or not pt.converged:
+            near = next((p for p in loading[::-1] if p.converged), seg[-1])
+            pt = PathPoint(B=float(Bt), q=near.q.copy(), positions=near.positions.copy(),
+                           forces=near.forces.copy(), stable=near.stable, min_gap=near.min_gap,
+                           converged=False, observables=dict(near.observables),
+                           events=[{"kind": "no_convergence", "B": float(Bt),
+                                    "reported_state_B": near.B, "reason": NO_STABLE}])
+        pt._ev = ev if pt.converged else getattr(near, "_ev", None)
+        loading.append(pt)
+    if not any(e["kind"] == "snap" for p in loading for e in p.events):
+        return loading, list(loading)   # one stable branch: unloading retraces loading
+    unloading = [loading[-1]]
+    for Bt in list(targets[::-1])[1:]:
+        prev = unloading[-1]
+        if not prev.converged:
+            unloading.append(PathPoint(**{**prev.__dict__, "B": float(Bt), "events": [
+                {"kind": "no_convergence", "B": float(Bt), "reported_state_B": prev.B}]}))
+            continue
+        q, ev, its, res, conv, events = step(unloading[-2] if len(unloading) > 1 else None, prev, Bt)
+        pt = state(q, ev, Bt, its, res, conv, events)
+        if not pt.converged:
+            pt = PathPoint(B=float(Bt), q=prev.q.copy(), positions=prev.positions.copy(),
+                           forces=prev.forces.copy(), stable=prev.stable, min_gap=prev.min_gap,
+                           converged=False, observables=dict(prev.observables),
+                           events=events + [{"kind": "no_convergence", "B": float(Bt),
+                                             "reported_state_B": prev.B, "reason": NO_STABLE}])
+        pt._ev = ev
+        unloading.append(pt)
+    return loading, unloading[::-1]
+
+
+def _no_jump(model, q0, q1, R):
+    """False when a load-control Newton step moved a particle by more than 0.5 R: it then
+    converged onto another branch (a snap that must be followed, not jumped over)."""
+    dX = model.particle_positions(q1) - model.particle_positions(q0)
+    return float(np.max(np.linalg.norm(dX, axis=1))) <= 0.5 * float(np.min(R))
 
 
 def _hysteresis(events):

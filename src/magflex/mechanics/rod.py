@@ -401,7 +401,17 @@ class RodModel(MechanicsModel):
     def observables(self, q):
         r = self.nodes(q)
         lo, hi = self.fibre_stretch_range(q)
-        return {"length_change": float(r[-1, 0] - r[0, 0] - self.L),
+        dl = float(r[-1, 0] - r[0, 0] - self.L)
+        strip = dl
+        if self.bc == "free" and self.particles.positions.shape[0] >= 2:
+            # as the FEM models: with free ends, the x-displacement difference of the end
+            # particles (the unloaded strip ends follow the rod, not the local deformation
+            # around the particles, which the rod carries in the particles' offsets)
+            X0 = self.particles.positions
+            i0, i1 = int(np.argmin(X0[:, 0])), int(np.argmax(X0[:, 0]))
+            X = self.particle_positions(q)
+            dl = float((X[i1, 0] - X0[i1, 0]) - (X[i0, 0] - X0[i0, 0]))
+        return {"length_change": dl, "strip_length_change": strip,
                 "bending_angle": self.end_angle(q),
                 "tip_deflection": float(r[-1, 1]),
                 "min_stretch": lo, "max_stretch": hi}
