@@ -307,6 +307,13 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
             sysm.kc = 100.0 * F0 / floor
     # arclength scale of q: RMS displacement in particle radii (so long rods take few steps)
     ell, Bs = Rmin * np.sqrt(max(model.n, 1)), B_max
+    if getattr(model, "_scale", None) is not None:
+        # models with rotation DOFs (rad) next to displacements (m) give their natural
+        # scale per DOF (FEM: R for a displacement, 1 rad for a rotation, which moves the
+        # sphere's surface by R): a rotation of 0.1 rad must not count as 0.1 m / R of
+        # arclength (measured: the 2D FEM bending sweep crawled at 0.01 mT per step)
+        rot = np.asarray(model._scale, float) == 1.0      # FEM: ell for displacements, 1 for rotations
+        ell = np.sqrt(max(model.n, 1)) * np.where(rot, 1.0, Rmin)
     targets = np.linspace(0.0, B_max, 26) if B_targets is None else np.asarray(B_targets, float)
     ds0 = ds0 if ds0 is not None else min(ds_max, 1.0 / 25)
     Fs = sysm.fscale
@@ -645,7 +652,7 @@ def _n_negative(Gq):
     return int(np.sum(np.linalg.eigvalsh(H) < -1e-10 * np.abs(H).max()))
 
 
-def _settle(sysm, q, B, tol, max_newton, max_iter=300):
+def _settle(sysm, q, B, tol, max_newton, max_iter=150):
     """The stable equilibrium at field B that the state q falls into under load control.
 
     Pseudo-transient continuation (implicit gradient flow): (G_q + sigma D) dq = -G with D
@@ -773,6 +780,15 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
 
     folds = [e for p in points for e in p.events if e["kind"] == "limit_point"]
 
+    def settle(prev, Bt):
+        try:
+            return _settle(sysm, prev.q.copy(), float(Bt), tol, max_newton)
+        except (RuntimeError, OverlapError, np.linalg.LinAlgError, ValueError):
+            # e.g. the FEM matrix finds no equilibrium of its own on the way (collapse)
+            X = prev.positions
+            return prev.q.copy(), {"G": np.full(model.n, np.nan), "X": X, "contact": False,
+                                   "F": np.full_like(X, np.nan)}, 0, False
+
     def step(prev2, prev, Bt):
         """Load-control step to Bt from the previous reported state(s): Newton along the
         branch, or settling where the step crosses a traced fold of the right kind (a
@@ -782,7 +798,7 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
         lo, hi = sorted((prev.B, float(Bt)))
         kind = "max" if Bt > prev.B else "min"
         if any(lo <= f["B"] <= hi and f["direction"] == kind for f in folds):
-            q, ev, its, conv = _settle(sysm, prev.q.copy(), float(Bt), tol, max_newton)
+            q, ev, its, conv = settle(prev, Bt)
             res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
             if not _no_jump(model, prev.q, q, 0.2 * sysm.R):
                 # (a fold of another traced branch, which this one does not reach: no snap)
@@ -797,7 +813,7 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
                 ev = sysm.evaluate(q, float(Bt))
                 if _n_negative(ev["Gq"]) == 0 and _no_jump(model, prev.q, q, sysm.R):
                     return q, ev, its, res, True, events
-        q, ev, its, conv = _settle(sysm, prev.q.copy(), float(Bt), tol, max_newton)
+        q, ev, its, conv = settle(prev, Bt)
         res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
         events.append({"kind": "snap", "B": float(Bt), "from_B": float(prev.B)})
         return q, ev, its, res, conv, events
