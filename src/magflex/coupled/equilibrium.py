@@ -652,7 +652,7 @@ def _n_negative(Gq):
     return int(np.sum(np.linalg.eigvalsh(H) < -1e-10 * np.abs(H).max()))
 
 
-def _settle(sysm, q, B, tol, max_newton, max_iter=150):
+def _settle(sysm, q, B, tol, max_newton, max_iter=100):
     """The stable equilibrium at field B that the state q falls into under load control.
 
     Pseudo-transient continuation (implicit gradient flow): (G_q + sigma D) dq = -G with D
@@ -661,7 +661,8 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=150):
     goes downhill), ending in Newton as sigma -> 0.  Started from a state that is no longer
     an equilibrium (past a fold) it follows the snap; from an unstable equilibrium it is
     first pushed along the most unstable mode (0.02 R, downhill).  Gaps may shrink by at
-    most half per step.  Returns (q, ev, iterations, converged); ``ev`` has a fresh
+    most half per step.  Gives up after ``max_iter`` steps, or when the residual has not
+    halved in 20 steps.  Returns (q, ev, iterations, converged); ``ev`` has a fresh
     Jacobian.
     """
     model = sysm.model
@@ -679,6 +680,7 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=150):
         elif kick and _converged(ev, tol, sysm.noise):
             return q, ev, its, True
         frozen = None
+        hist = []
         for k in range(max_iter):
             its += 1
             ev = sysm.evaluate(q, B, frozen=frozen)
@@ -693,6 +695,11 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=150):
                 sigma = float(np.clip(sigma * ratio * (0.5 if 0.8 < ratio <= 1.0 else 1.0),
                                       1e-10, 1e6))
             res_prev = res
+            hist.append(res)
+            if len(hist) > 25 and min(hist[-20:]) > 0.5 * min(hist[:-20]):
+                # no progress in 20 iterations (e.g. a collapse that finds no stable state):
+                # give up rather than spend minutes (each step may cost a high-degree solve)
+                return q, sysm.evaluate(q, B), its, False
             D = np.maximum(np.abs(np.diag(ev["Gq"])), 1e-12 * np.abs(np.diag(ev["Gq"])).max())
             for _ in range(40):
                 A = ev["Gq"] + sigma * np.diag(D)
