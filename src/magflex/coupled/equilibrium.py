@@ -259,7 +259,7 @@ class _System:
 def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
           contact_stiffness=None, ds0=None, ds_max=0.2, ds_min=1e-7, max_points=2000,
           newton_rtol=1e-5, max_newton=12, progress=None, callback=None,
-          resume=None):
+          resume=None, max_unstable=None):
     """Trace the equilibrium path from B = 0 to beyond ``B_max`` (T); the unloading path
     is extracted from the same trace back to B = 0.  Returns :class:`EquilibriumPath`.
 
@@ -271,6 +271,10 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
     ``newton_rtol``: a state is converged when |G| <= newton_rtol * max(|f_int|, |f_mag|)
     (plus 1e-12 of the elastic force scale); keep it above the magnetic solver's rtol,
     whose force error sets the floor of the residual.
+    ``max_unstable``: stop tracing after this many consecutive unstable states (default:
+    no limit).  The load-controlled paths do not need the unstable branches (a snap is
+    settled into its stable state); tracing them into contact can cost minutes, but gives
+    the exact release fold.
     """
     from threadpoolctl import threadpool_limits
 
@@ -278,11 +282,12 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
     # (measured 2.5x slower with 2 threads on the rod sweeps)
     with threadpool_limits(1, user_api="blas"):
         return _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_max,
-                      ds_min, max_points, newton_rtol, max_newton, progress, callback, resume)
+                      ds_min, max_points, newton_rtol, max_newton, progress, callback, resume,
+                      max_unstable)
 
 
 def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_max, ds_min,
-           max_points, newton_rtol, max_newton, progress, callback, resume):
+           max_points, newton_rtol, max_newton, progress, callback, resume, max_unstable=None):
     from ..design.particles import parse_gap
     from ..figures.common import progress as _progress
 
@@ -508,6 +513,11 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
             done_after_stable = True
         elif B < -1e-12:
             break
+        elif max_unstable is not None and len(points) > max_unstable and \
+                not any(p.stable for p in points[-max_unstable:]):
+            message = (f"traced {len(points)} states: stopped after {max_unstable} unstable "
+                       f"states in a row (max_unstable) at B = {B:.4g} T")
+            break
         elif B < 1e-3 * B_max and any(e["kind"] == "limit_point" for e in events):
             message = (f"traced {len(points)} states: after its limit points the path returned "
                        f"to B = {B:.3g} T (the unloaded state); nothing further to trace")
@@ -518,7 +528,18 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
     loading, unloading = _load_controlled(points, sysm, targets, newton_rtol, max_newton, (ell, Bs))
     # hysteresis only where the load-controlled paths differ (a snap on loading that the
     # unloading path does not retrace)
-    hyst = _hysteresis(events) if any(e["kind"] == "snap" for p in loading for e in p.events) else None
+    hyst = None
+    if any(e["kind"] == "snap" for p in loading for e in p.events):
+        hyst = _hysteresis(events)
+        if hyst is None:
+            # the release fold was not traced: from the load-controlled paths, the pull-in
+            # fold (or the first snapping field) and the last field of the unloading path
+            # before it snapped back (the release lies below it, above the next field)
+            up = [e["B"] for e in events if e["kind"] == "limit_point" and e["direction"] == "max"]
+            snaps_l = [e["B"] for p in loading for e in p.events if e["kind"] == "snap"]
+            snaps_u = [e["from_B"] for p in unloading for e in p.events if e["kind"] == "snap"]
+            if snaps_u:
+                hyst = (float(max(snaps_u)), float(up[0] if up else snaps_l[0]))
     if not message:
         message = (f"traced {len(points)} states to B = {B:.4g} T; "
                    f"{sum(e['kind'] == 'limit_point' for e in events)} limit point(s)")

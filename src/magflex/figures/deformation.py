@@ -77,8 +77,10 @@ def _sweep(design, Bs, quick):
     load = MagneticLoad(design.particles, direction=design.field.direction, options={"rtol": 1e-5})
     # --quick: a smoke run; a sweep that snaps into contact is cut after 40 traced states
     # (the summary then says so, and the fields past the last traced state are flagged)
+    # the unstable branches after a pull-in are not traced into contact (minutes each, see
+    # the README); the load-controlled paths settle the snaps into their stable states
     path = trace(mech, load, B_max=float(Bs.max()), B_targets=Bs, gap_floor="0.05 R", newton_rtol=1e-4,
-                 max_points=40 if quick else 2000)
+                 max_points=40 if quick else 2000, max_unstable=12)
     return mech, path
 
 
