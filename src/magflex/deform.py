@@ -113,7 +113,8 @@ def run(design, sweep, out="out", model=None, method=None, gap_floor=None, progr
                                      "events": ";".join(e["kind"] for e in s_["events"])}
                                     for br, lst in (("loading", steps), ("unloading", unl)) for s_ in lst])
     if vtu:
-        for k in sorted({0, len(path.loading) // 2, len(path.loading) - 1}):
+        ok = [k for k, p in enumerate(path.loading) if p.converged]   # (B = 0 always is)
+        for k in sorted({ok[0], ok[len(ok) // 2], ok[-1]}):
             export_vtu(mech, path.loading[k].q, folder / f"deformed_{k:02d}.vtu")
     if plot:
         plot_path(mech, path, folder / "deformation.png", title=design.name)
@@ -185,7 +186,7 @@ def plot_path(mech, path, png, title=""):
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     for branch, ls in (("loading", "-o"), ("unloading", "--s")):
-        pts = getattr(path, branch)
+        pts = [p for p in getattr(path, branch) if p.converged]   # unconverged: last good state
         B = np.array([p.B for p in pts]) * 1e3
         axes[0].plot(B, [p.observables.get("length_change", np.nan) * 1e6 for p in pts], ls, ms=3, label=branch)
         axes[1].plot(B, [p.observables.get("bending_angle", np.nan) for p in pts], ls, ms=3, label=branch)
@@ -199,7 +200,8 @@ def plot_path(mech, path, png, title=""):
         ax.grid(alpha=0.3)
         ax.legend(fontsize=8)
     ax = axes[2]
-    sel = [path.loading[k] for k in sorted({0, len(path.loading) // 2, len(path.loading) - 1})]
+    good = [p for p in path.loading if p.converged]
+    sel = [good[k] for k in sorted({0, len(good) // 2, len(good) - 1})]
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, p in enumerate(sel):
         col = colors[k % len(colors)]

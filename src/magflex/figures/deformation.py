@@ -145,8 +145,11 @@ def make_all(out, quick=False, progress_bar=None):
                 continue
             for br, ls in (("loading", "-"), ("unloading", "--")):
                 pts = getattr(path, br)
-                B = np.array([p.B for p in pts]) * 1e3
-                y = np.array([p.observables[key] for p in pts]) * scale
+                # only converged states are drawn: an unconverged field carries the last
+                # good state (flagged in the CSV), which is not a state at that field
+                good = [p for p in pts if p.converged]
+                B = np.array([p.B for p in good]) * 1e3
+                y = np.array([p.observables[key] for p in good]) * scale
                 ax = axes[0] if label == "design" else axes[1]
                 ax.plot(B, y, ls, marker="o" if br == "loading" else None, ms=3, label=f"{label} ({br})")
                 for p in pts:
@@ -156,8 +159,9 @@ def make_all(out, quick=False, progress_bar=None):
             summary[f"{fig}:{label}"] = {"events": path.events, "hysteresis_T": path.hysteresis,
                                          "converged": path.converged, "message": path.message}
             if label == "design":
-                _picture(mech, path.loading[-1].q, out / f"{fig}c_deformed.png", out / f"{fig}c_deformed.vtu",
-                         f"{name} at {path.loading[-1].B * 1e3:.0f} mT (rod model)")
+                last = [p for p in path.loading if p.converged][-1]   # B = 0 always converges
+                _picture(mech, last.q, out / f"{fig}c_deformed.png", out / f"{fig}c_deformed.vtu",
+                         f"{name} at {last.B * 1e3:.0f} mT (rod model)")
         for ax, t in zip(axes, (f"{fig}(a): {name}", f"{fig}(b): variants")):
             ax.set(xlabel="B (mT)", ylabel=ylabel, title=t)
             ax.grid(alpha=0.3)
