@@ -106,3 +106,15 @@ def test_deform_with_the_fem_matrix(tmp_path, capsys):
     assert s[2]["length_change"] < 0 and abs(s[2]["bending_angle"]) < 1e-2
     vtu = sorted((tmp_path / "compression").glob("deformed_*.vtu"))
     assert vtu and b"UnstructuredGrid" in vtu[-1].read_bytes()[:400]
+
+
+def test_every_figure_variant_is_a_valid_design():
+    # the figure command sweeps variants of the example designs; each must build (a
+    # narrower strip once cut the particles of the compressive-bending row)
+    from magflex.deform import build_model
+    from magflex.figures.deformation import EXAMPLES, SPECS, _variant
+
+    for fig, name, *_, variants in SPECS:
+        for key, val in variants:
+            d = _variant(EXAMPLES / f"{name}.toml", **{key: val})
+            assert build_model(d, "rod").n > 0

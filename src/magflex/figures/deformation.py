@@ -113,19 +113,25 @@ def _picture(mech, q, png, vtu, title):
     export_vtu(mech, q, vtu)
 
 
+# (figure, example, observable, scale, y label, variants of Figs. 6-8 (b))
+SPECS = [
+    ("fig06", "compression", "length_change", 1e6, "length change (um)",
+     [("particles.layout.gap", g) for g in ("0.5 R", "1.0 R", "2.0 R")]),
+    ("fig07", "bending", "bending_angle", 1.0, "bending angle (deg, ccw +)",
+     [("particles.layout.gap", g) for g in ("0.5 R", "1.0 R", "2.0 R")]),
+    ("fig08", "compressive_bending", "bending_angle", 1.0, "bending angle (deg, ccw +)",
+     # (the row stays at y = 0.2 mm, its surface 0.02 mm from the edge of the design's
+     # 0.8 mm strip: narrower strips would cut the particles)
+     [("matrix.width", w) for w in ("0.8 mm", "1.0 mm", "1.2 mm")]),
+]
+
+
 def make_all(out, quick=False, progress_bar=None):
     out = outdir(out)
     summary = {"fig03b": fig3b(out)}
     Bmax = {"compression": 0.25, "bending": 0.1, "compressive_bending": 0.25}
     npts = 6 if quick else 26
-    specs = [
-        ("fig06", "compression", "length_change", 1e6, "length change (um)",
-         [("particles.layout.gap", g) for g in ("0.5 R", "1.0 R", "2.0 R")]),
-        ("fig07", "bending", "bending_angle", 1.0, "bending angle (deg, ccw +)",
-         [("particles.layout.gap", g) for g in ("0.5 R", "1.0 R", "2.0 R")]),
-        ("fig08", "compressive_bending", "bending_angle", 1.0, "bending angle (deg, ccw +)",
-         [("matrix.width", w) for w in ("0.7 mm", "0.8 mm", "1.0 mm")]),
-    ]
+    specs = SPECS
     jobs = [(s, v) for s in specs for v in ([None] + ([] if quick else s[5]))]
     results = {}
     for spec, var in progress(jobs, "Figs. 6-8", enable=progress_bar):
