@@ -871,12 +871,22 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
         loading.append(pt)
     if not any(e["kind"] == "snap" for p in loading for e in p.events):
         return loading, list(loading)   # one stable branch: unloading retraces loading
-    unloading = [loading[-1]]
-    for Bt in list(targets[::-1])[1:]:
+    # unloading starts from the state at the largest field that converged (fields above it
+    # carry the loading path's no_convergence)
+    kl = max((k for k, p in enumerate(loading) if p.converged), default=None)
+    if kl is None:
+        return loading, list(loading)
+    unloading = [loading[kl]]
+    for Bt in list(targets[:kl])[::-1]:
         prev = unloading[-1]
         if not prev.converged:
-            unloading.append(PathPoint(**{**prev.__dict__, "B": float(Bt), "events": [
-                {"kind": "no_convergence", "B": float(Bt), "reported_state_B": prev.B}]}))
+            pt = PathPoint(B=float(Bt), q=prev.q.copy(), positions=prev.positions.copy(),
+                           forces=prev.forces.copy(), stable=prev.stable, min_gap=prev.min_gap,
+                           converged=False, observables=dict(prev.observables),
+                           events=[{"kind": "no_convergence", "B": float(Bt),
+                                    "reported_state_B": prev.B, "reason": NO_STABLE}])
+            pt._ev = getattr(prev, "_ev", None)
+            unloading.append(pt)
             continue
         q, ev, its, res, conv, events = step(unloading[-2] if len(unloading) > 1 else None, prev, Bt)
         pt = state(q, ev, Bt, its, res, conv, events)
@@ -888,7 +898,7 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
                                              "reported_state_B": prev.B, "reason": NO_STABLE}])
         pt._ev = ev
         unloading.append(pt)
-    return loading, unloading[::-1]
+    return loading, unloading[::-1] + loading[kl + 1:]
 
 
 def _no_jump(model, q0, q1, R):
