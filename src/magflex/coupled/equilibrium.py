@@ -862,12 +862,9 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
             pt = None
         if pt is None or not pt.converged:
             near = next((p for p in loading[::-1] if p.converged), seg[-1])
-            pt = PathPoint(B=float(Bt), q=near.q.copy(), positions=near.positions.copy(),
-                           forces=near.forces.copy(), stable=near.stable, min_gap=near.min_gap,
-                           converged=False, observables=dict(near.observables),
-                           events=[{"kind": "no_convergence", "B": float(Bt),
-                                    "reported_state_B": near.B, "reason": NO_STABLE}])
-        pt._ev = ev if pt.converged else getattr(near, "_ev", None)
+            pt = _failed_at(near, Bt, [])
+        else:
+            pt._ev = ev
         loading.append(pt)
     if not any(e["kind"] == "snap" for p in loading for e in p.events):
         return loading, list(loading)   # one stable branch: unloading retraces loading
@@ -880,25 +877,28 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
     for Bt in list(targets[:kl])[::-1]:
         prev = unloading[-1]
         if not prev.converged:
-            pt = PathPoint(B=float(Bt), q=prev.q.copy(), positions=prev.positions.copy(),
-                           forces=prev.forces.copy(), stable=prev.stable, min_gap=prev.min_gap,
-                           converged=False, observables=dict(prev.observables),
-                           events=[{"kind": "no_convergence", "B": float(Bt),
-                                    "reported_state_B": prev.B, "reason": NO_STABLE}])
-            pt._ev = getattr(prev, "_ev", None)
-            unloading.append(pt)
+            unloading.append(_failed_at(prev, Bt, []))
             continue
         q, ev, its, res, conv, events = step(unloading[-2] if len(unloading) > 1 else None, prev, Bt)
         pt = state(q, ev, Bt, its, res, conv, events)
         if not pt.converged:
-            pt = PathPoint(B=float(Bt), q=prev.q.copy(), positions=prev.positions.copy(),
-                           forces=prev.forces.copy(), stable=prev.stable, min_gap=prev.min_gap,
-                           converged=False, observables=dict(prev.observables),
-                           events=events + [{"kind": "no_convergence", "B": float(Bt),
-                                             "reported_state_B": prev.B, "reason": NO_STABLE}])
-        pt._ev = ev
+            pt = _failed_at(prev, Bt, events)
+        else:
+            pt._ev = ev
         unloading.append(pt)
     return loading, unloading[::-1] + loading[kl + 1:]
+
+
+def _failed_at(last, Bt, events):
+    """The report for a field Bt where no stable equilibrium was found: the last good
+    state ``last``, flagged (``converged=False``, ``no_convergence`` with the reason)."""
+    pt = PathPoint(B=float(Bt), q=last.q.copy(), positions=last.positions.copy(),
+                   forces=last.forces.copy(), stable=last.stable, min_gap=last.min_gap,
+                   converged=False, observables=dict(last.observables),
+                   events=list(events) + [{"kind": "no_convergence", "B": float(Bt),
+                                           "reported_state_B": last.B, "reason": NO_STABLE}])
+    pt._ev = getattr(last, "_ev", None)
+    return pt
 
 
 def _no_jump(model, q0, q1, R):
