@@ -704,10 +704,12 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=100):
         hist = []
         for k in range(max_iter):
             its += 1
-            ev = sysm.evaluate(q, B, frozen=frozen)
-            if frozen is None or k % 5 == 0:
-                frozen = ev if frozen is None else sysm.evaluate(q, B)
-                ev = frozen
+            # a fresh magnetic stiffness every 5th step, the frozen one in between (one
+            # evaluation per step either way)
+            refresh = frozen is None or k % 5 == 0
+            ev = sysm.evaluate(q, B, frozen=None if refresh else frozen)
+            if refresh:
+                frozen = ev
             res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
             if res_prev is not None and res_prev > 0:
                 ratio = res / res_prev
