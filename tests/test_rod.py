@@ -15,8 +15,11 @@ def one_particle(x=0.0):
 @pytest.mark.parametrize("angle_deg", [10.0, 60.0, 150.0])
 def test_cantilever_end_moment_is_a_circle(angle_deg):
     # exact elastica under an end moment: constant curvature M/EI, tip angle M L/EI
+    # (linear axial law: the exact elastica is that of a linear extensible rod; with the
+    # paper's Mooney-Rivlin law, a one-step Newton from the straight rod can also land an
+    # edge on the law's collapsed zero-stress state at lambda = 0.653)
     m = RodModel(one_particle(), "3 mm", "0.5 mm", "0.2 mm", bc="clamped", n_elements=80,
-                 rigid_particles=False)
+                 rigid_particles=False, axial_law="linear")
     k = np.radians(angle_deg) / m.L
     q = None
     for frac in np.linspace(0, 1, 6)[1:]:   # load steps: Newton from a straight rod fails past ~120 deg
@@ -32,7 +35,7 @@ def test_elastica_converges_at_second_order():
     errs = []
     for n in (20, 40, 80):
         m = RodModel(one_particle(), "3 mm", "0.5 mm", "0.2 mm", bc="clamped", n_elements=n,
-                     rigid_particles=False)
+                     rigid_particles=False, axial_law="linear")
         k = np.radians(60) / m.L
         q, _ = m.solve(m.end_moment_load(k * m.EI0))
         errs.append(np.linalg.norm(m.nodes(q)[-1] + [m.L / 2, 0] - np.array([np.sin(k * m.L), 1 - np.cos(k * m.L)]) / k))
@@ -43,7 +46,7 @@ def test_elastica_converges_at_second_order():
 @pytest.mark.parametrize("bc", ["clamped", "free", "clamped-both", "sliding"])
 def test_internal_force_is_energy_gradient_and_tangent_symmetric(bc):
     p = mf.Particles([[-0.5e-3, 0, 0], [0.0, 0.1e-3, 0]], radius=R)
-    m = RodModel(p, "3 mm", "0.7 mm", "0.2 mm", bc=bc, n_elements=30)
+    m = RodModel(p, "3 mm", "0.7 mm", "0.2 mm", bc=bc, n_elements=30, local_compliance="stokes")
     q = np.random.default_rng(0).normal(size=m.n) * 1e-5
     f, K = m.internal(q)
     h = 1e-9
@@ -54,7 +57,7 @@ def test_internal_force_is_energy_gradient_and_tangent_symmetric(bc):
 
 def test_particle_jacobian_matches_finite_differences():
     p = mf.Particles([[-0.5e-3, 0.15e-3, 0], [0.5e-3, -0.1e-3, 0]], radius=R)
-    m = RodModel(p, "3 mm", "0.8 mm", "0.2 mm", bc="clamped", n_elements=30)
+    m = RodModel(p, "3 mm", "0.8 mm", "0.2 mm", bc="clamped", n_elements=30, local_compliance="stokes")
     q = np.random.default_rng(1).normal(size=m.n) * 2e-5
     J = m.particle_jacobian(q)
     h = 1e-10
@@ -81,7 +84,8 @@ def test_rod_reports_leaving_the_stable_stretch_range(material, stretch, key):
     from magflex.design.materials import matrix_material
 
     p = mf.Particles.row(2, "1.0 R", radius="180 um", material="iron")
-    rod = RodModel(p, "3 mm", "0.6 mm", "0.5 mm", material=material, bc="clamped")
+    # (Stokes local compliance: the FEM calibration rejects C10 < 0, the tension case here)
+    rod = RodModel(p, "3 mm", "0.6 mm", "0.5 mm", material=material, bc="clamped", local_compliance="stokes")
     lo, hi = stable_range(matrix_material(material).C10, matrix_material(material).C01)
     limit = lo if key == "min_stretch" else hi
     # a uniform axial stretch of the whole rod (about the clamped end)
@@ -119,10 +123,88 @@ def test_stokes_local_compliance_is_in_series_with_the_rod():
     # (strip_length_change) does not
     obs = rod.observables(q)   # (the bare rod of the loop's last pass)
     assert obs["length_change"] == pytest.approx(gaps["none"], rel=1e-9)
-    rod = RodModel(p, "3 mm", "0.6 mm", "0.5 mm", bc="free")
+    rod = RodModel(p, "3 mm", "0.6 mm", "0.5 mm", bc="free", local_compliance="stokes")
     q, _ = rod.solve(lambda q: rod.generalized_load(q, F, np.zeros((2, 3))))
     obs = rod.observables(q)
     assert obs["length_change"] == pytest.approx(gaps["stokes"], rel=1e-9)
     assert abs(obs["strip_length_change"]) < 0.5 * abs(obs["length_change"])
     with pytest.raises(ValueError, match="local_compliance"):
         RodModel(p, "3 mm", "0.6 mm", "0.5 mm", local_compliance="lubrication")
+
+
+def _self_equilibrated_displacement(X0, X1):
+    """In-plane displacements of the particle centres with their rigid motion removed."""
+    from magflex.mechanics.rod import _rigid_basis
+
+    u = (X1 - X0)[:, :2].ravel()
+    Q = _rigid_basis(X0[:, :2])
+    return u - Q @ (Q.T @ u)
+
+
+def test_fem_calibrated_rod_matches_the_3d_fem_at_small_loads():
+    # three spheres (one off the axis) loaded by a self-equilibrated in-plane force pattern
+    # with x and y components: the rod with the FEM-calibrated local compliance must give the
+    # 3D FEM's particle displacements (rigid motion removed), both solved by their own
+    # nonlinear Newton; small load: geometric/material nonlinearity ~1e-4 relative.  The
+    # analytic Stokes model must be measurably off (> 10%) in this confined strip, so the
+    # comparison can fail.
+    from magflex.mechanics.fem import FEMMechanics, Strip, equilibrium
+
+    p = mf.Particles([[-0.6e-3, 0, 0], [0.0, 0.05e-3, 0], [0.6e-3, -0.03e-3, 0]], radius=R)
+    F = np.array([[2e-6, 0.5e-6, 0], [-1e-6, -1.5e-6, 0], [-1e-6, 1e-6, 0]])
+    F[:, 1] -= F[:, 1].mean()
+    # remove the net moment about the origin with a y-force couple on the outer particles
+    Mz = float(np.sum(p.positions[:, 0] * F[:, 1] - p.positions[:, 1] * F[:, 0]))
+    F[0, 1] += Mz / (2 * 0.6e-3)
+    F[2, 1] -= Mz / (2 * 0.6e-3)
+    assert abs(np.sum(p.positions[:, 0] * F[:, 1] - p.positions[:, 1] * F[:, 0])) < 1e-18
+    fem = FEMMechanics(Strip("3 mm", "0.6 mm", "0.5 mm"), p, dim=3, bc="free")
+    u3 = _self_equilibrated_displacement(p.positions, fem.particle_positions(equilibrium(fem, F=F)))
+    out = {}
+    for lc in ("fem", "stokes"):
+        rod = RodModel(p, "3 mm", "0.6 mm", "0.5 mm", bc="free", local_compliance=lc)
+        q, _ = rod.solve(lambda q: rod.generalized_load(q, F, np.zeros((3, 3))))
+        out[lc] = _self_equilibrated_displacement(p.positions, rod.particle_positions(q))
+    err = lambda u: np.linalg.norm(u - u3) / np.linalg.norm(u3)   # noqa: E731
+    assert err(out["fem"]) < 2e-3, err(out["fem"])   # same 3D mesh: exact up to nonlinearity
+    assert err(out["stokes"]) > 0.1, err(out["stokes"])
+    assert rod.calibration == {}
+    rod = RodModel(p, "3 mm", "0.6 mm", "0.5 mm", bc="clamped")
+    assert rod.calibration["clipped"] == 0 and len(rod.calibration["eigenvalues_m_per_N"]) == 3
+
+
+def test_fem_local_compliance_needs_a_meshable_design():
+    # spheres of 0.36 mm in a 0.2 mm thick strip: no 3D mesh; the error names the way out
+    p = mf.Particles.row(2, "1.0 R", radius=R, material="iron")
+    with pytest.raises(ValueError, match="local_compliance='stokes'"):
+        RodModel(p, "3 mm", "0.6 mm", "0.2 mm")
+
+
+@pytest.mark.parametrize("law", ["mooney-rivlin", "linear"])
+def test_axial_law_under_an_end_force(law):
+    # a clamped strip pulled by an axial end force F: uniform stretch with
+    # F = A c P(lambda), c = E / 3G, P the incompressible Mooney-Rivlin uniaxial nominal
+    # stress (or F = E A (lambda - 1)); the end moves by (lambda - 1) L.  The paper's law is
+    # 13% stiffer than linear at lambda = 1.3 (linear: lambda = 1.338), so the two cases
+    # cannot both pass by accident.
+    from scipy.optimize import brentq
+
+    m = RodModel(one_particle(-1.2e-3), "3 mm", "0.5 mm", "0.4 mm", bc="clamped", n_elements=40,
+                 rigid_particles=False, local_compliance="none", axial_law=law)
+    A = m.w * m.t
+    c = m.E / (3 * m.mat.G)
+    P = (lambda l: c * m.mat.uniaxial_nominal_stress(l)) if law == "mooney-rivlin" else (lambda l: m.E * (l - 1))
+    Fend = A * c * m.mat.uniaxial_nominal_stress(1.3)      # the same force for both laws
+
+    def load(q):
+        full = np.zeros_like(m.nodes(q))
+        full[-1, 0] = Fend
+        return full.ravel()[m.free]
+
+    q = None
+    for frac in (0.25, 0.5, 0.75, 1.0):
+        q, _ = m.solve(lambda q, f=frac: f * load(q), q=q)
+    lam = brentq(lambda l: A * P(l) - Fend, 1.0, 2.0)
+    assert m.nodes(q)[-1, 0] - m.L / 2 == pytest.approx((lam - 1) * m.L, rel=1e-6)
+    if law == "linear":
+        assert lam > 1.3 + 0.02       # the linear law is softer in tension: stretches more

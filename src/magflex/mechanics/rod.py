@@ -11,30 +11,51 @@ half-length Voronoi cell at the end node.  This converges to the extensible elas
 O(h^2) (checked against the exact circle under an end moment) and is exact for
 rotations of any size.
 
-Material: small local strains with E = 2 G (1 + nu) from the Mooney-Rivlin initial
-shear modulus; EA = E w t, EI = E t w^3 / 12 (w: in-plane width, t: thickness).
+Material: E = 2 G (1 + nu) from the Mooney-Rivlin initial shear modulus; EI = E t w^3 / 12
+(w: in-plane width, t: thickness), linear in the curvature.  Stretching
+(``axial_law="mooney-rivlin"``, the default) follows the matrix law's incompressible
+uniaxial response, energy A h W(lambda) per edge with
+    W(l) = c [C10 (l^2 + 2/l - 3) + C01 (2 l + 1/l^2 - 3)],  W'(l) = P(l) = c 2 (l - l^-2)(C10 + C01/l),
+c = E / 3G (so that the small-strain modulus is E): with the paper's C01 < 0 the strip softens
+in compression (secant modulus -21% at l = 0.85) and loses its stiffness at l = -C01/C10,
+as the FEM matrix does; ``"linear"`` gives E A (l - 1).  Measured on the compression example
+(4 spheres, surface gap R) against the 3D FEM: the linear law is 8-14% stiffer at 150-170 mT.
 Particles sit at (s_p, e_p): arclength s_p = x of the centre, offset e_p = y of the
 centre across the strip; their centres move with the rod's cross-section.  The rod is
 made rigid over each particle's diameter (the iron does not deform).  Magnetic forces
 and particle torques act on the nodes through the exact kinematics, including the
 geometric stiffness of the offset.
 
-Local compliance (``local_compliance="stokes"``, the default).  A rod sees only the
-cross-section's stretching and bending; it misses the local deformation of the matrix
-around each rigid sphere that carries its load into the strip (for two spheres at gap R
-pulled together in the paper's strip it gives a third of the 3D FEM gap change).  Linear
-incompressible elasticity is Stokes flow with displacement for velocity and G for
-viscosity, so each particle is tied to its rod attachment point A_p through its own
-in-plane offset u_p (two extra DOFs, expressed in the frame of its rod edge), with the
-energy 1/2 u^T M^-1 u, where M is the Rotne-Prager-Yamakawa mobility of the spheres in an
-unbounded medium: M_pp = I / (6 pi G R_p) (the exact Stokes drag: a rigid sphere in a large
-incompressible block, F = 6 pi G R u) and, for p != q at distance d,
-M_pq = [(1 + (R_p^2 + R_q^2)/(3 d^2)) I + (1 - (R_p^2 + R_q^2)/d^2) e e^T] / (8 pi G d).
-The offsets add the local (near-field) compliance, with the mutual mobility of near
-neighbours, in series with the rod.  Measured against the converged 3D FEM for two
-spheres pulled together in the 3 x 0.6 x 0.5 mm strip: rod alone -66%, with the local
-compliance -1% (``benchmarks/bench_plane_stress_vs_3d.py``).  Sphere rotations stay tied to
-their rod edge (no rotlet compliance); ``"none"`` gives the bare rod.  The local model is
+Local compliance.  A rod sees only the cross-section's stretching and bending; it misses
+the local deformation of the matrix around each rigid sphere that carries its load into the
+strip (for two spheres at gap R pulled together in the paper's strip the bare rod gives a
+third of the 3D FEM gap change).  Each particle is therefore tied to its rod attachment
+point A_p through its own in-plane offset u_p (two extra DOFs, in the frame of its rod edge)
+with the energy 1/2 u^T M^-1 u: the offsets add a local compliance M (2N x 2N, m/N) in series
+with the rod.  Two ways to get M (``local_compliance=``):
+
+* ``"fem"`` (the default): condensed from one *linear* 3D FEM solve of the same strip and
+  particles (mixed u-p, the default 3D mesh; ~2 s for the examples, cached per geometry).
+  Both models are taken free-free and compared on the self-equilibrated in-plane particle
+  loads S (the 2N - 3 load patterns with no net force and moment, orthogonal to the rigid
+  motions of the particle centres, so support gauges drop out): M = S (S^T (C_3D - C_rod) S) S^T
+  + (Stokes mobility on the rigid-motion subspace), with C the particle compliances of the 3D
+  FEM and of the bare rod.  Exact at small loads for these load patterns by construction; a
+  difference eigenvalue below 1% of the largest (a 3D mesh too coarse to be softer than the
+  rod) is raised to it and reported in ``calibration``.  Why: the spheres fill much of the
+  cross-section (diameter 0.36 mm in 0.6 x 0.5 mm), so the free surfaces make the matrix
+  around them far softer than in an unbounded medium; the analytic ``"stokes"`` model
+  misses this.  Measured on the compression example against the 3D FEM (0-170 mT):
+  ``"fem"`` -2 .. -9%, ``"stokes"`` -20 .. -29% (``benchmarks/bench_deform_3d.py``).
+* ``"stokes"``: analytic.  Linear incompressible elasticity is Stokes flow with displacement
+  for velocity and G for viscosity; M is the Rotne-Prager-Yamakawa mobility of the spheres in
+  an unbounded medium: M_pp = I / (6 pi G R_p) (the exact drag of a rigid sphere in a large
+  incompressible block, F = 6 pi G R u) and, for p != q at distance d,
+  M_pq = [(1 + (R_p^2 + R_q^2)/(3 d^2)) I + (1 - (R_p^2 + R_q^2)/d^2) e e^T] / (8 pi G d).
+  Right for spheres deep inside a large matrix; no FEM needed.
+* ``"none"``: the bare rod.
+
+Sphere rotations stay tied to their rod edge (no rotlet compliance).  The local model is
 linear: an offset beyond LOCAL_LIMIT = 0.25 R is reported (``local_compliance_limit``).
 """
 from __future__ import annotations
@@ -59,9 +80,9 @@ def _perp(v):
     return np.stack([-v[..., 1], v[..., 0]], axis=-1)
 
 
-def _stokes_stiffness(X, R, G):
-    """Inverse of the in-plane Rotne-Prager-Yamakawa mobility (2N x 2N, N/m) of spheres at
-    X (N, 2) with radii R in an unbounded incompressible solid of shear modulus G."""
+def _stokes_mobility(X, R, G):
+    """In-plane Rotne-Prager-Yamakawa mobility (2N x 2N, m/N) of spheres at X (N, 2) with
+    radii R in an unbounded incompressible solid of shear modulus G."""
     N = X.shape[0]
     M = np.zeros((2 * N, 2 * N))
     for p in range(N):
@@ -74,8 +95,81 @@ def _stokes_stiffness(X, R, G):
             B = ((1 + s2 / 3) * np.eye(2) + (1 - s2) * np.outer(e, e)) / (8 * np.pi * G * d)
             M[2 * p:2 * p + 2, 2 * q:2 * q + 2] = B
             M[2 * q:2 * q + 2, 2 * p:2 * p + 2] = B
-    K = np.linalg.inv(M)
-    return 0.5 * (K + K.T)
+    return M
+
+
+_FEM_CACHE: dict = {}
+_EIG_FLOOR = 0.01   # x the largest: floor of the calibrated local compliance's eigenvalues
+
+
+def _rigid_basis(X):
+    """Orthonormal basis (2N, 3) of the in-plane rigid motions of the points X (N, 2)."""
+    N = X.shape[0]
+    Rm = np.zeros((2 * N, 3))
+    Rm[0::2, 0] = 1.0
+    Rm[1::2, 1] = 1.0
+    c = X - X.mean(axis=0)
+    Rm[0::2, 2] = -c[:, 1]
+    Rm[1::2, 2] = c[:, 0]
+    return np.linalg.qr(Rm)[0]
+
+
+def _inplane_compliance(model, q0):
+    """Compliance (2N x 2N) of the particle centres' in-plane positions under in-plane forces
+    on them (all other generalized forces zero) of a model at q0."""
+    _, K = model.internal(q0)
+    P = model.particle_jacobian(q0)
+    N = P.shape[0] // 3
+    ip = np.array([3 * i + c for i in range(N) for c in (0, 1)])
+    P = P[ip]
+    C = P @ np.linalg.solve(K, P.T)
+    return 0.5 * (C + C.T)
+
+
+def _fem_mobility(rod, M_stokes, rigid_particles):
+    """Local mobility of the particles from a linear 3D FEM of the strip (see the module
+    docstring, ``local_compliance="fem"``).  Returns (M, calibration info)."""
+    import time
+
+    from .fem import FEMMechanics, Strip
+
+    p = rod.particles
+    X = p.positions[:, :2]
+    mat = rod.mat
+    key = (rod.L, rod.w, rod.t, mat.C10, mat.C01, mat.nu, rod.ne, bool(rigid_particles),
+           tuple(np.round(p.positions.ravel() / rod.L, 12)), tuple(np.round(p.radii / rod.L, 12)))
+    if key in _FEM_CACHE:
+        return _FEM_CACHE[key]
+    t0 = time.perf_counter()
+    try:
+        fem = FEMMechanics(Strip(rod.L, rod.w, rod.t), p, material=mat, dim=3, bc="free")
+    except MagflexInputError as exc:
+        raise MagflexInputError(
+            f"{exc}; local_compliance='fem' calibrates the rod with a 3D mesh of the strip: for "
+            "a design that cannot be meshed use local_compliance='stokes'") from None
+    C3 = _inplane_compliance(fem, fem.q0)
+    bare = RodModel(p, rod.L, rod.w, rod.t, material=mat, bc="free", n_elements=rod.ne,
+                    rigid_particles=rigid_particles, local_compliance="none", axial_law="linear")
+    Cr = _inplane_compliance(bare, bare.q0)
+    Qr = _rigid_basis(X)
+    Qfull = np.linalg.qr(np.hstack([Qr, np.eye(2 * len(p.radii))]))[0]
+    S = Qfull[:, 3:2 * len(p.radii)]                  # self-equilibrated load patterns
+    D = S.T @ (C3 - Cr) @ S
+    w, V = np.linalg.eigh(0.5 * (D + D.T))
+    floor = _EIG_FLOOR * float(w.max()) if w.size and w.max() > 0 else 1.0 / (6 * np.pi * mat.G * p.radii.max())
+    clipped = int(np.sum(w < floor))
+    w = np.maximum(w, floor)
+    M = S @ (V * w) @ V.T @ S.T + Qr @ (Qr.T @ M_stokes @ Qr) @ Qr.T
+    info = {"method": "fem", "ndof_3d": int(fem.fes.ndof), "time_s": time.perf_counter() - t0,
+            "eigenvalues_m_per_N": w.tolist(), "clipped": clipped}
+    if clipped:
+        import warnings
+
+        warnings.warn(f"rod local compliance: {clipped} of {w.size} calibrated modes were not softer "
+                      "in 3D than in the rod (a coarse 3D mesh?); raised to "
+                      f"{_EIG_FLOOR:g} x the largest", RuntimeWarning, stacklevel=3)
+    _FEM_CACHE[key] = (M, info)
+    return M, info
 
 
 class RodModel(MechanicsModel):
@@ -88,7 +182,8 @@ class RodModel(MechanicsModel):
     """
 
     def __init__(self, particles, length, width, thickness, material="silicone", bc="clamped",
-                 n_elements=80, rigid_particles=True, local_compliance="stokes"):
+                 n_elements=80, rigid_particles=True, local_compliance="fem",
+                 axial_law="mooney-rivlin"):
         self.particles = particles
         self.L = float(to_si(length, "length", "length"))
         self.w = float(to_si(width, "length", "width"))
@@ -102,6 +197,9 @@ class RodModel(MechanicsModel):
         self.mat = matrix_material(material)
         E = 2.0 * self.mat.G * (1.0 + self.mat.nu)
         self.E = E
+        if axial_law not in ("mooney-rivlin", "linear"):
+            fail("axial_law", "'mooney-rivlin' or 'linear'", axial_law)
+        self.axial_law = axial_law
         n = int(n_elements)
         if n < 4:
             fail("n_elements", "an integer >= 4", n_elements)
@@ -128,6 +226,7 @@ class RodModel(MechanicsModel):
                 EA[cover] *= _RIGID
                 EI_e[cover] *= _RIGID
         self.EA, self.EI_edge = EA, EI_e
+        self._soft = EA < 2 * E * self.w * self.t      # edges of matrix (not over a particle)
         self.EI0 = E * self.t * self.w ** 3 / 12.0
         # particle attachment: edge index and fraction
         self.k_p = np.clip((sp // self.h).astype(int), 0, n - 1)
@@ -146,11 +245,17 @@ class RodModel(MechanicsModel):
             fixed[n, 1] = True
         self.free = np.nonzero(~fixed.ravel())[0]
         self.nr = self.free.size                 # rod DOFs; then 2 offsets per particle
-        if local_compliance not in ("stokes", "none"):
-            fail("local_compliance", "'stokes' or 'none'", local_compliance)
+        if local_compliance not in ("fem", "stokes", "none"):
+            fail("local_compliance", "'fem', 'stokes' or 'none'", local_compliance)
         self.local_compliance = local_compliance
-        self.K_loc = (_stokes_stiffness(X[:, :2], R, self.mat.G) if local_compliance == "stokes"
-                      else np.zeros((0, 0)))
+        self.calibration = {}
+        self.K_loc = np.zeros((0, 0))
+        if local_compliance != "none":
+            M = _stokes_mobility(X[:, :2], R, self.mat.G)
+            if local_compliance == "fem" and len(R) >= 2:
+                M, self.calibration = _fem_mobility(self, M, rigid_particles)
+            K = np.linalg.inv(M)
+            self.K_loc = 0.5 * (K + K.T)
         self.n = self.nr + self.K_loc.shape[0]
         self.q0 = np.zeros(self.n)
         self.ghost_start = bc in ("clamped", "clamped-both", "sliding")
@@ -275,7 +380,7 @@ class RodModel(MechanicsModel):
         e = np.diff(r, axis=0)
         le = np.linalg.norm(e, axis=1)
         g = np.zeros_like(r)
-        fs = (self.EA * (le / self.h - 1.0) / le)[:, None] * e   # dE_s/de
+        fs = (self._axial_force(le / self.h) / le)[:, None] * e   # dE_s/de
         g[:-1] -= fs
         g[1:] += fs
         E = self._edges(r)
@@ -294,6 +399,27 @@ class RodModel(MechanicsModel):
         g[1:] += ge
         return g
 
+    def _axial_force(self, lam):
+        """Axial force (N) of each edge at stretch lam: EA (lam - 1), or A P(lam) with the
+        law's uniaxial nominal stress on matrix edges (rigid edges over particles stay linear)."""
+        N = self.EA * (lam - 1.0)
+        if self.axial_law == "mooney-rivlin":
+            s = self._soft
+            c = self.E / (3.0 * self.mat.G)
+            l = lam[s]
+            N[s] = self.w * self.t * c * 2.0 * (l - l ** -2) * (self.mat.C10 + self.mat.C01 / l)
+        return N
+
+    def _axial_energy(self, lam):
+        U = 0.5 * self.EA * self.h * (lam - 1.0) ** 2
+        if self.axial_law == "mooney-rivlin":
+            s = self._soft
+            c = self.E / (3.0 * self.mat.G)
+            l = lam[s]
+            U[s] = self.w * self.t * self.h * c * (self.mat.C10 * (l ** 2 + 2 / l - 3)
+                                                  + self.mat.C01 * (2 * l + l ** -2 - 3))
+        return U
+
     def _EI_nodes(self):
         """Bending stiffness at each turning-angle node (harmonic mean of its edges)."""
         EIe = self.EI_edge
@@ -307,7 +433,7 @@ class RodModel(MechanicsModel):
         r = self.nodes(q)
         e = np.diff(r, axis=0)
         le = np.linalg.norm(e, axis=1)
-        Es = 0.5 * np.sum(self.EA * self.h * (le / self.h - 1.0) ** 2)
+        Es = float(np.sum(self._axial_energy(le / self.h)))
         E = self._edges(r)
         a, b = E[:-1], E[1:]
         phi = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
@@ -383,7 +509,7 @@ class RodModel(MechanicsModel):
         (1 -+ |kappa| w/2) at the strip's edges."""
         r = self.nodes(q)
         lam = np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h
-        soft = self.EA < 2 * self.E * self.w * self.t
+        soft = self._soft
         kap = np.abs(self.curvature(q))
         off = 1 if self.ghost_start else 0
         kap_e = np.maximum(kap[off:off + self.ne], kap[off + 1:off + 1 + self.ne]) \
