@@ -208,3 +208,26 @@ def test_axial_law_under_an_end_force(law):
     assert m.nodes(q)[-1, 0] - m.L / 2 == pytest.approx((lam - 1) * m.L, rel=1e-6)
     if law == "linear":
         assert lam > 1.3 + 0.02       # the linear law is softer in tension: stretches more
+
+
+def test_fem_calibrated_bending_stiffness_over_particles():
+    # the FEM calibration fits EI over the particles to the 3D end rotation under a torque on
+    # the farthest particle; checked here with a different load: a transverse force on that
+    # particle (a linearly varying moment, reacted at the clamp) against the 3D FEM.  The
+    # rigid-particle rod is 34% too stiff, the unstiffened one 12% too soft; the calibrated
+    # one is within 2.6% (the section model: one factor for the whole particle length).
+    from magflex.mechanics.fem import FEMMechanics, Strip, equilibrium
+
+    p = mf.Particles.row(4, "1.0 R", radius=R, material="iron", center=[0.1e-3, 0, 0])
+    F = np.zeros((4, 3))
+    F[3, 1] = 2e-6
+    fem = FEMMechanics(Strip("3 mm", "0.6 mm", "0.5 mm"), p, dim=3, bc="clamped")
+    th3 = fem.observables(equilibrium(fem, F=F))["bending_angle"]
+    err = {}
+    for label, kw in (("fem", {}), ("rigid", {"local_compliance": "stokes"})):
+        rod = RodModel(p, "3 mm", "0.6 mm", "0.5 mm", bc="clamped", **kw)
+        q, _ = rod.solve(lambda q: rod.generalized_load(q, F, np.zeros((4, 3))))
+        err[label] = rod.end_angle(q) / th3 - 1
+    assert abs(err["fem"]) < 0.05, err
+    assert err["rigid"] < -0.2, err
+    assert 1.0 < rod.EI_edge.max() / rod.EI0 and rod.calibration == {}

@@ -369,6 +369,14 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
             evz = sysm.evaluate(qz, Bz, frozen=frozen)
             r = np.concatenate([evz["G"] / Fs, [t @ (z - yp)]])
             res = float(np.linalg.norm(r))
+            if its == 1:
+                res_first = res
+            elif its >= 4 and res > 0.5 * res_first:
+                # no progress in 3 steps (one of them with a fresh magnetic stiffness): the
+                # predictor is outside Newton's basin; a shorter step is cheaper than
+                # iterating on (measured near the compression fold: each failure took all
+                # max_newton iterations, ~20 magnetic solves)
+                raise RuntimeError("corrector is not converging")
             if res > 0.25 * prev_res and refreshed < 3 and its > 1:
                 evz = sysm.evaluate(qz, Bz)
                 frozen = evz
@@ -404,8 +412,11 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
             except (RuntimeError, OverlapError, np.linalg.LinAlgError, ValueError):
                 break
             fc = tangent(evc, t0)[model.n]
+            # converged when t_B vanishes or B moved by < 1e-6 B_max (0.25 uT at 250 mT:
+            # each pass is a full corrector, ~10 magnetic solves near a fold)
+            done = abs(fc) < 1e-8 or (Bf is not None and abs(Bc - Bf) < 1e-6 * Bs)
             Bf = Bc
-            if abs(fc) < 1e-8:
+            if done:
                 break
             a, fa, b, fb = b, fb, c, fc
         return Bf
@@ -789,16 +800,16 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
                 return q, (a._ev if u < 0.5 else b._ev)
         return None, None
 
-    def state(q, ev, Bt, its, res, conv, events):
+    def state(q, ev, Bt, its, res, conv, events, stable=None):
         X = ev["X"]
         g = _min_gap_pairs(X, sysm.R)[2] if X.shape[0] > 1 else np.array([np.inf])
         obs = None
-        stable = False
+        given, stable = stable, False
         if conv:
             try:
                 events.extend(dict(e, B=float(Bt)) for e in model.check(q))
                 obs = dict(model.observables(q))
-                stable = _n_negative(ev["Gq"]) == 0
+                stable = (_n_negative(ev["Gq"]) == 0) if given is None else given
             except (RuntimeError, np.linalg.LinAlgError):
                 conv = False
         if ev.get("contact"):
@@ -852,10 +863,12 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
     for Bt in targets:
         q, ev_near = on_segment(Bt)
         if q is not None:
+            # on the traced stable segment: Newton from the Hermite interpolant converges in
+            # one or two steps; the Jacobian kept is that of the last iterate with the
+            # magnetic stiffness of the nearest traced state (stability as traced: a fresh
+            # stiffness here cost 3 of the ~5 magnetic solves per target)
             q, ev, its, res, conv = _correct_at_B(sysm, q, float(Bt), tol, max_newton, ev_near)
-            if conv:
-                ev = sysm.evaluate(q, float(Bt))
-            pt = state(q, ev, Bt, its, res, conv, [])
+            pt = state(q, ev, Bt, its, res, conv, [], stable=True)
         elif loading and loading[-1].converged:
             q, ev, its, res, conv, events = step(loading[-2] if len(loading) > 1 else None,
                                                   loading[-1], Bt)

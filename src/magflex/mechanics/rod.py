@@ -17,14 +17,29 @@ Material: E = 2 G (1 + nu) from the Mooney-Rivlin initial shear modulus; EI = E 
 uniaxial response, energy A h W(lambda) per edge with
     W(l) = c [C10 (l^2 + 2/l - 3) + C01 (2 l + 1/l^2 - 3)],  W'(l) = P(l) = c 2 (l - l^-2)(C10 + C01/l),
 c = E / 3G (so that the small-strain modulus is E): with the paper's C01 < 0 the strip softens
-in compression (secant modulus -21% at l = 0.85) and loses its stiffness at l = -C01/C10,
-as the FEM matrix does; ``"linear"`` gives E A (l - 1).  Measured on the compression example
+in compression (secant modulus -21% at l = 0.85) and its stress returns to zero at
+l* = -C01/C10 (0.653); below l* the law's energy falls without bound (collapse, not material
+behaviour), so ``internal`` raises :class:`~magflex.mechanics.fem.MechanicsConvergenceError`
+(a RuntimeError) for a matrix edge compressed below l*, as the FEM matrix rejects such
+states (its ``stretch_floor``); ``"linear"`` gives E A (l - 1).  Measured on the compression example
 (4 spheres, surface gap R) against the 3D FEM: the linear law is 8-14% stiffer at 150-170 mT.
 Particles sit at (s_p, e_p): arclength s_p = x of the centre, offset e_p = y of the
-centre across the strip; their centres move with the rod's cross-section.  The rod is
-made rigid over each particle's diameter (the iron does not deform).  Magnetic forces
+centre across the strip; their centres move with the rod's cross-section.  Magnetic forces
 and particle torques act on the nodes through the exact kinematics, including the
 geometric stiffness of the offset.
+
+Sections over a particle (``rigid_particles``).  Axially the iron carries the load pole to
+pole: EA is made rigid (x 1e3; iron is ~1e7 stiffer, 1e3 keeps the conditioning) over each
+particle's diameter.  In bending it is not: the matrix beside the sphere (here 0.12 mm on
+each side of a 0.36 mm sphere in a 0.6 mm strip) shears past it, so a rigid section is far
+too stiff (measured: the cantilever's end rotation under a transverse force on a particle
+-34% against the 3D FEM) and an unstiffened one too soft (+12%).  With the default
+``rigid_particles=True`` and ``local_compliance="fem"`` the EI factor over the particles is
+fitted, in the same linear 3D FEM calibration, to the end rotation of the clamped strip
+under a torque on the particle farthest from the clamp (1.24-1.48 for the examples; then
+that force case is within 3%, the bending example's angle within 1.5% of the 3D FEM at
+20-100 mT).  Without the FEM: rigid in both (``True``), none (``False``), a factor, or a
+pair (EA factor, EI factor).
 
 Local compliance.  A rod sees only the cross-section's stretching and bending; it misses
 the local deformation of the matrix around each rigid sphere that carries its load into the
@@ -114,6 +129,31 @@ def _rigid_basis(X):
     return np.linalg.qr(Rm)[0]
 
 
+def _mirror_average(C, X, R):
+    """Average the particle compliance C (2N x 2N) over the strip's mirror symmetries
+    (x -> -x, y -> -y about its centre) that map the particle set onto itself.  The
+    continuum compliance has these symmetries; an unstructured 3D mesh breaks them at the
+    discretisation-error level (measured: transverse motions of 2e-7 of the row's extent for
+    a row on the axis pulled along it, enough to take the multipole solver off its exact
+    collinear path)."""
+    N = X.shape[0]
+    tol = 1e-9 * max(float(np.max(np.abs(X))), float(np.max(R)))
+    for axis in (0, 1):
+        Y = X.copy()
+        Y[:, axis] *= -1.0
+        d = np.linalg.norm(Y[:, None, :] - X[None, :, :], axis=2)
+        j = np.argmin(d, axis=1)
+        if not (np.all(d[np.arange(N), j] <= tol) and len(set(j.tolist())) == N
+                and np.allclose(R[j], R)):
+            continue
+        T = np.zeros((2 * N, 2 * N))
+        sign = np.array([-1.0, 1.0]) if axis == 0 else np.array([1.0, -1.0])
+        for i in range(N):
+            T[2 * j[i]:2 * j[i] + 2, 2 * i:2 * i + 2] = np.diag(sign)
+        C = 0.5 * (C + T @ C @ T.T)
+    return C
+
+
 def _inplane_compliance(model, q0):
     """Compliance (2N x 2N) of the particle centres' in-plane positions under in-plane forces
     on them (all other generalized forces zero) of a model at q0."""
@@ -126,50 +166,94 @@ def _inplane_compliance(model, q0):
     return 0.5 * (C + C.T)
 
 
-def _fem_mobility(rod, M_stokes, rigid_particles):
-    """Local mobility of the particles from a linear 3D FEM of the strip (see the module
-    docstring, ``local_compliance="fem"``).  Returns (M, calibration info)."""
+def _fem_calibration(rod, stiff, fa, fb, calibrate_ei):
+    """The rod's FEM calibration (module docstring, ``local_compliance="fem"``): one linear
+    3D FEM of the clamped strip gives (1) the stiffening factor of EI over the particles
+    (``calibrate_ei``) that makes the rod's end rotation under a torque on the particle
+    farthest from the clamp equal the 3D FEM's, and (2) the local mobility M of the particles
+    on the self-equilibrated in-plane load patterns.  Returns (fb, M or None, info)."""
     import time
+
+    from scipy.optimize import brentq
 
     from .fem import FEMMechanics, Strip
 
     p = rod.particles
+    N = len(p.radii)
     X = p.positions[:, :2]
     mat = rod.mat
-    key = (rod.L, rod.w, rod.t, mat.C10, mat.C01, mat.nu, rod.ne, bool(rigid_particles),
+    key = (rod.L, rod.w, rod.t, mat.C10, mat.C01, mat.nu, rod.ne, fa, fb, bool(calibrate_ei),
            tuple(np.round(p.positions.ravel() / rod.L, 12)), tuple(np.round(p.radii / rod.L, 12)))
     if key in _FEM_CACHE:
         return _FEM_CACHE[key]
     t0 = time.perf_counter()
     try:
-        fem = FEMMechanics(Strip(rod.L, rod.w, rod.t), p, material=mat, dim=3, bc="free")
+        fem = FEMMechanics(Strip(rod.L, rod.w, rod.t), p, material=mat, dim=3, bc="clamped")
     except MagflexInputError as exc:
         raise MagflexInputError(
             f"{exc}; local_compliance='fem' calibrates the rod with a 3D mesh of the strip: for "
             "a design that cannot be meshed use local_compliance='stokes'") from None
-    C3 = _inplane_compliance(fem, fem.q0)
-    bare = RodModel(p, rod.L, rod.w, rod.t, material=mat, bc="free", n_elements=rod.ne,
-                    rigid_particles=rigid_particles, local_compliance="none", axial_law="linear")
-    Cr = _inplane_compliance(bare, bare.q0)
-    Qr = _rigid_basis(X)
-    Qfull = np.linalg.qr(np.hstack([Qr, np.eye(2 * len(p.radii))]))[0]
-    S = Qfull[:, 3:2 * len(p.radii)]                  # self-equilibrated load patterns
-    D = S.T @ (C3 - Cr) @ S
-    w, V = np.linalg.eigh(0.5 * (D + D.T))
-    floor = _EIG_FLOOR * float(w.max()) if w.size and w.max() > 0 else 1.0 / (6 * np.pi * mat.G * p.radii.max())
-    clipped = int(np.sum(w < floor))
-    w = np.maximum(w, floor)
-    M = S @ (V * w) @ V.T @ S.T + Qr @ (Qr.T @ M_stokes @ Qr) @ Qr.T
-    info = {"method": "fem", "ndof_3d": int(fem.fes.ndof), "time_s": time.perf_counter() - t0,
-            "eigenvalues_m_per_N": w.tolist(), "clipped": clipped}
-    if clipped:
-        import warnings
+    _, K = fem.internal(fem.q0)
+    info = {"method": "fem", "ndof_3d": int(fem.fes.ndof)}
 
-        warnings.warn(f"rod local compliance: {clipped} of {w.size} calibrated modes were not softer "
-                      "in 3D than in the rod (a coarse 3D mesh?); raised to "
-                      f"{_EIG_FLOOR:g} x the largest", RuntimeWarning, stacklevel=3)
-    _FEM_CACHE[key] = (M, info)
-    return M, info
+    def bare(fb_, bc):
+        return RodModel(p, rod.L, rod.w, rod.t, material=mat, bc=bc, n_elements=rod.ne,
+                        rigid_particles=(fa, fb_), local_compliance="none", axial_law="linear")
+
+    if calibrate_ei:
+        # end rotation per unit torque (rad / N m) on the particle farthest from the clamp
+        i = int(np.argmax(p.positions[:, 0]))
+        T = np.zeros((N, 3))
+        T[i, 2] = 1.0
+        dq = np.linalg.solve(K, fem.generalized_load(fem.q0, np.zeros((N, 3)), T))
+        eps = 1e-5 / max(float(np.max(np.abs(dq))) / float(np.min(p.radii)), 1e-300)
+        theta3 = np.radians(fem.observables(eps * dq)["bending_angle"]) / eps
+
+        def theta_rod(f):
+            r = bare(f, "clamped")
+            _, Kr = r.internal(r.q0)
+            qr = np.linalg.solve(Kr, r._angle_jacobian(r.q0).T @ T[:, 2])
+            e = 1e-6 / max(float(np.max(np.abs(qr))) / r.L, 1e-300)
+            return np.radians(r.end_angle(e * qr)) / e
+
+        lo, hi = theta_rod(1.0), theta_rod(_RIGID)
+        if theta3 >= lo:
+            fb = 1.0
+        elif theta3 <= hi:
+            fb = _RIGID
+        else:
+            fb = float(np.exp(brentq(lambda u: theta_rod(np.exp(u)) - theta3, 0.0, np.log(_RIGID),
+                                     xtol=1e-4)))
+        info.update(EI_factor=fb, end_rotation_3d_rad_per_Nm=float(theta3),
+                    end_rotation_rod_range=(float(hi), float(lo)))
+    M = None
+    if N >= 2:
+        P = fem.particle_jacobian(fem.q0)
+        ip = np.array([3 * k + c for k in range(N) for c in (0, 1)])
+        C3 = P[ip] @ np.linalg.solve(K, P[ip].T)
+        rf = bare(fb, "free")
+        Cr = _inplane_compliance(rf, rf.q0)
+        Qr = _rigid_basis(X)
+        Pi = np.eye(2 * N) - Qr @ Qr.T          # onto the self-equilibrated patterns
+        # (a clamp is statically determinate: on these patterns the clamped strip's
+        # compliance is the free one's, up to a rigid motion that Pi removes)
+        Dfull = _mirror_average(Pi @ (C3 - Cr) @ Pi, X, p.radii)
+        S = np.linalg.qr(np.hstack([Qr, np.eye(2 * N)]))[0][:, 3:2 * N]
+        w, V = np.linalg.eigh(0.5 * (S.T @ Dfull @ S + (S.T @ Dfull @ S).T))
+        floor = _EIG_FLOOR * float(w.max()) if w.max() > 0 else 1.0 / (6 * np.pi * mat.G * p.radii.max())
+        clipped = int(np.sum(w < floor))
+        w = np.maximum(w, floor)
+        M = S @ (V * w) @ V.T @ S.T + Qr @ (Qr.T @ _stokes_mobility(X, p.radii, mat.G) @ Qr) @ Qr.T
+        info.update(eigenvalues_m_per_N=w.tolist(), clipped=clipped)
+        if clipped:
+            import warnings
+
+            warnings.warn(f"rod local compliance: {clipped} of {w.size} calibrated modes were not "
+                          "softer in 3D than in the rod (a coarse 3D mesh?); raised to "
+                          f"{_EIG_FLOOR:g} x the largest", RuntimeWarning, stacklevel=3)
+    info["time_s"] = time.perf_counter() - t0
+    _FEM_CACHE[key] = (fb, M, info)
+    return fb, M, info
 
 
 class RodModel(MechanicsModel):
@@ -220,13 +304,28 @@ class RodModel(MechanicsModel):
         sp = X[:, 0] + self.L / 2          # arclength of each particle centre
         EA = np.full(n, E * self.w * self.t)
         EI_e = np.full(n, E * self.t * self.w ** 3 / 12.0)
-        if rigid_particles:
-            for x, r in zip(sp, R):
-                cover = np.abs(s_mid - x) < r
-                EA[cover] *= _RIGID
-                EI_e[cover] *= _RIGID
+        rp = rigid_particles if isinstance(rigid_particles, (tuple, list)) else (rigid_particles,) * 2
+        fa, fb = ((_RIGID if v is True else 1.0 if v is False else float(v)) for v in rp)
+        if not min(fa, fb) >= 1.0:
+            fail("rigid_particles", "True, False, a stiffening factor >= 1 or a pair of them",
+                 rigid_particles)
+        stiff = np.zeros(n, bool)     # edges over a particle
+        for x, r in zip(sp, R):
+            stiff |= np.abs(s_mid - x) < r
+        if local_compliance not in ("fem", "stokes", "none"):
+            fail("local_compliance", "'fem', 'stokes' or 'none'", local_compliance)
+        self.local_compliance = local_compliance
+        self.calibration = {}
+        M = None
+        calibrate_ei = rigid_particles is True and local_compliance == "fem"
+        if local_compliance == "fem" and (len(R) >= 2 or calibrate_ei):
+            fb, M, self.calibration = _fem_calibration(self, stiff, fa, fb, calibrate_ei)
+        if max(fa, fb) == 1.0:
+            stiff[:] = False
+        EA[stiff] *= fa
+        EI_e[stiff] *= fb
         self.EA, self.EI_edge = EA, EI_e
-        self._soft = EA < 2 * E * self.w * self.t      # edges of matrix (not over a particle)
+        self._soft = ~stiff if fa > 1.0 else np.ones(n, bool)   # matrix edges (axial law)
         self.EI0 = E * self.t * self.w ** 3 / 12.0
         # particle attachment: edge index and fraction
         self.k_p = np.clip((sp // self.h).astype(int), 0, n - 1)
@@ -245,15 +344,10 @@ class RodModel(MechanicsModel):
             fixed[n, 1] = True
         self.free = np.nonzero(~fixed.ravel())[0]
         self.nr = self.free.size                 # rod DOFs; then 2 offsets per particle
-        if local_compliance not in ("fem", "stokes", "none"):
-            fail("local_compliance", "'fem', 'stokes' or 'none'", local_compliance)
-        self.local_compliance = local_compliance
-        self.calibration = {}
         self.K_loc = np.zeros((0, 0))
         if local_compliance != "none":
-            M = _stokes_mobility(X[:, :2], R, self.mat.G)
-            if local_compliance == "fem" and len(R) >= 2:
-                M, self.calibration = _fem_mobility(self, M, rigid_particles)
+            if M is None:
+                M = _stokes_mobility(X[:, :2], R, self.mat.G)
             K = np.linalg.inv(M)
             self.K_loc = 0.5 * (K + K.T)
         self.n = self.nr + self.K_loc.shape[0]
@@ -261,6 +355,8 @@ class RodModel(MechanicsModel):
         self.ghost_start = bc in ("clamped", "clamped-both", "sliding")
         self.ghost_end = bc == "clamped-both"
         self._lc, self._lt = stable_range(self.mat.C10, self.mat.C01)
+        self.stretch_floor = (-self.mat.C01 / self.mat.C10
+                              if axial_law == "mooney-rivlin" and self.mat.C01 < 0 < self.mat.C10 else None)
 
     # -- kinematics -----------------------------------------------------------------------
     def nodes(self, q):
@@ -456,7 +552,16 @@ class RodModel(MechanicsModel):
         structure used: node i's gradient depends on nodes i-2..i+2 only, so DOFs whose
         nodes are 5 apart are perturbed together (10 gradient pairs instead of 2n)."""
         q = np.asarray(q, float)
-        f = self._gradient_full(self.nodes(q)).ravel()[self.free]
+        r = self.nodes(q)
+        if self.stretch_floor is not None:
+            lam = np.linalg.norm(np.diff(r, axis=0), axis=1)[self._soft] / self.h
+            if lam.size and lam.min() < self.stretch_floor:
+                from .fem import MechanicsConvergenceError
+
+                raise MechanicsConvergenceError(
+                    f"rod: matrix compressed to a stretch of {lam.min():.4f}, below the "
+                    f"Mooney-Rivlin law's zero-stress stretch {self.stretch_floor:.4f} (collapse)")
+        f = self._gradient_full(r).ravel()[self.free]
         ul = q[self.nr:]
         if self.n > self.nr:
             f = np.concatenate([f, self.K_loc @ ul])
