@@ -122,10 +122,11 @@ class MagneticLoad:
     def dF_dB(self, X, B, F):
         if self.linear or self.force_law is not None:
             return 2.0 * F / B if B != 0 else np.zeros_like(F)
+        # one-sided difference with the F already computed at B: O(dB) = 1e-4 relative error
+        # in a Jacobian column (Newton and the tangent need no more), one solve instead of two
         dB = 1e-4 * max(B, 1e-3)
         Fp = self(X, B + dB, need_stiffness=False)[0]
-        Fm = self(X, max(B - dB, 0.0), need_stiffness=False)[0]
-        return (Fp - Fm) / (B + dB - max(B - dB, 0.0))
+        return (Fp - F) / dB
 
 
 @dataclass
@@ -412,9 +413,9 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
             except (RuntimeError, OverlapError, np.linalg.LinAlgError, ValueError):
                 break
             fc = tangent(evc, t0)[model.n]
-            # converged when t_B vanishes or B moved by < 1e-6 B_max (0.25 uT at 250 mT:
+            # converged when t_B vanishes or B moved by < 1e-5 B_max (2.5 uT at 250 mT:
             # each pass is a full corrector, ~10 magnetic solves near a fold)
-            done = abs(fc) < 1e-8 or (Bf is not None and abs(Bc - Bf) < 1e-6 * Bs)
+            done = abs(fc) < 1e-8 or (Bf is not None and abs(Bc - Bf) < 1e-5 * Bs)
             Bf = Bc
             if done:
                 break

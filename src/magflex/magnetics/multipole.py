@@ -15,7 +15,8 @@ B_n = -n (mu - 1)/(n mu + n + 1) (all orders m), so the unknowns solve
   the largest force) between two degrees; the last change is reported as the error
   estimate.  Convergence is geometric, so the estimate is conservative.
 * Saturating materials: each sphere gets a uniform secant permeability evaluated at
-  its mean interior field, iterated to a fixed point.  This is an approximation: it
+  its mean interior field, iterated to a fixed point (until every sphere's dipole response
+  (mu - 1)/(mu + 2) changes by less than ``saturation_tol``, relative).  This is an approximation: it
   ignores the local saturation of the poles at close gaps (compare method="fem").
 
 Forces: F_z = -mu0 H^2 R^2 sum_k (2k+1) c_{k+1,m} Re(A_{k+1,m} conj(a_{k,m})) with
@@ -384,7 +385,13 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
             mu_new = np.array([m.mu_secant(h) if not m.linear else m.mu_r_initial
                                for m, h in zip(mats, Hin)], dtype=float)
             its_sat += 1
-            change = float(np.max(np.abs(mu_new - mu) / mu))
+            # stop on the change of each sphere's dipole response beta = (mu-1)/(mu+2): the
+            # answer depends on mu only through the responses B_n, whose relative
+            # sensitivity (2n+1) dmu / ((mu-1)(n mu+n+1)) is largest at n = 1 (beta's).  For
+            # iron at mu ~ 650 a 1e-6 change of beta is a 2e-4 change of mu: far fewer
+            # iterations than a test on mu itself, for the same forces
+            beta, beta_new = (mu - 1) / (mu + 2), (mu_new - 1) / (mu_new + 2)
+            change = float(np.max(np.abs(beta_new - beta) / np.maximum(beta, 1e-300)))
             if change < saturation_tol:
                 mu = mu_new
                 return a, A, res, its, ok, mu, its_sat, True

@@ -244,6 +244,10 @@ def _fem_calibration(rod, stiff, fa, fb, calibrate_ei):
         clipped = int(np.sum(w < floor))
         w = np.maximum(w, floor)
         M = S @ (V * w) @ V.T @ S.T + Qr @ (Qr.T @ _stokes_mobility(X, p.radii, mat.G) @ Qr) @ Qr.T
+        # once more: the basis products leave round-off couplings that a mirror symmetry
+        # forbids; exact zeros keep a symmetric path exactly symmetric (round-off seeds of
+        # asymmetric motion otherwise grow along the path towards a fold)
+        M = _mirror_average(0.5 * (M + M.T), X, p.radii)
         info.update(eigenvalues_m_per_N=w.tolist(), clipped=clipped)
         if clipped:
             import warnings
