@@ -43,16 +43,27 @@ def test_elastica_converges_at_second_order():
     assert np.all(rates > 1.8)  # second order (a first-order clamp would give ~1)
 
 
-@pytest.mark.parametrize("bc", ["clamped", "free", "clamped-both", "sliding"])
-def test_internal_force_is_energy_gradient_and_tangent_symmetric(bc):
+@pytest.mark.parametrize("bc, coupled", [("clamped", False), ("free", False), ("clamped-both", False),
+                                         ("sliding", False), ("clamped", True), ("free", True)])
+def test_internal_force_is_energy_gradient_and_tangent_symmetric(bc, coupled):
+    # coupled: calibrated (Mooney-Rivlin) particle sections with a shifted neutral axis,
+    # whose stretch-bending coupling widens the tangent's band (the coloured differences)
     p = mf.Particles([[-0.5e-3, 0, 0], [0.0, 0.1e-3, 0]], radius=R)
-    m = RodModel(p, "3 mm", "0.7 mm", "0.2 mm", bc=bc, n_elements=30, local_compliance="stokes")
+    m = RodModel(p, "3 mm", "0.7 mm", "0.2 mm", bc=bc, n_elements=30, local_compliance="stokes",
+                 rigid_particles=(2.0, 1.3) if coupled else True)
+    if coupled:
+        m._set_neutral_axis(0.4)
+        assert m._yc is not None and np.count_nonzero(m._yc) > 0
     q = np.random.default_rng(0).normal(size=m.n) * 1e-5
     f, K = m.internal(q)
     h = 1e-9
     g = np.array([(m.energy(q + h * e) - m.energy(q - h * e)) / (2 * h) for e in np.eye(m.n)])
     assert np.allclose(f, g, rtol=0, atol=1e-7 * np.abs(g).max())   # O(h^2) FD of the energy
     assert np.allclose(K, K.T)
+    # the coloured tangent is the full Jacobian of f (a band too narrow drops entries)
+    v = np.random.default_rng(1).normal(size=m.n) * 1e-9   # (rigid edges: O(v^2) terms are 1e3x)
+    Kv = (m.internal(q + v, tangent=False)[0] - m.internal(q - v, tangent=False)[0]) / 2
+    assert np.allclose(K @ v, Kv, rtol=0, atol=1e-5 * np.abs(Kv).max())
 
 
 def test_particle_jacobian_matches_finite_differences():
@@ -231,3 +242,28 @@ def test_fem_calibrated_bending_stiffness_over_particles():
     assert abs(err["fem"]) < 0.05, err
     assert err["rigid"] < -0.2, err
     assert 1.0 < rod.EI_edge.max() / rod.EI0 and rod.calibration == {}
+
+
+def test_eccentric_row_stretch_bending_coupling():
+    # a row along one side of the strip (the compressive-bending example): the calibration
+    # fits EI (end rotation under a torque), EA and the neutral-axis shift (end axial motion
+    # under an axial force and under the torque) on the far particle.  The end rotation under
+    # the axial force is not fitted: it checks the coupling model against the 3D FEM (the
+    # force acts 0.2 mm off the axis).  Without the shift the rod bends ~35% too much.
+    p = mf.Particles.row(4, "1.0 R", radius=R, material="iron", center=[0.1e-3, 0.2e-3, 0])
+    rod = RodModel(p, "3 mm", "0.8 mm", "0.5 mm", bc="clamped")
+    c = rod.calibration
+    assert 0.1 < c["neutral_axis_shift"] < 0.9 and c["clipped"] == 0
+    th3, thr = c["end_response_3d"]["Fx"][0], c["end_response_rod"]["Fx"][0]
+    assert abs(thr / th3 - 1) < 0.05, (thr, th3)
+    # the fitted responses are met (least squares on two equations in two unknowns)
+    for kind, k in (("T", 0), ("T", 1), ("Fx", 1)):
+        assert c["end_response_rod"][kind][k] == pytest.approx(c["end_response_3d"][kind][k], rel=1e-3)
+    # the same rod without the shift: the off-axis force's rotation is far off
+    r0 = RodModel(p, "3 mm", "0.8 mm", "0.5 mm", bc="clamped", local_compliance="none",
+                  rigid_particles=(c["EA_factor"], c["EI_factor"]), axial_law="linear")
+    F = np.zeros((4, 3))
+    F[int(np.argmax(p.positions[:, 0])), 0] = 1e-6
+    _, K0 = r0.internal(r0.q0)
+    q0 = np.linalg.solve(K0, r0.generalized_load(r0.q0, F, np.zeros((4, 3))))
+    assert np.radians(r0.end_angle(q0)) / 1e-6 / th3 > 1.2

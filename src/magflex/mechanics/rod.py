@@ -28,18 +28,25 @@ centre across the strip; their centres move with the rod's cross-section.  Magne
 and particle torques act on the nodes through the exact kinematics, including the
 geometric stiffness of the offset.
 
-Sections over a particle (``rigid_particles``).  Axially the iron carries the load pole to
-pole: EA is made rigid (x 1e3; iron is ~1e7 stiffer, 1e3 keeps the conditioning) over each
-particle's diameter.  In bending it is not: the matrix beside the sphere (here 0.12 mm on
-each side of a 0.36 mm sphere in a 0.6 mm strip) shears past it, so a rigid section is far
-too stiff (measured: the cantilever's end rotation under a transverse force on a particle
--34% against the 3D FEM) and an unstiffened one too soft (+12%).  With the default
-``rigid_particles=True`` and ``local_compliance="fem"`` the EI factor over the particles is
-fitted, in the same linear 3D FEM calibration, to the end rotation of the clamped strip
-under a torque on the particle farthest from the clamp (1.24-1.48 for the examples; then
-that force case is within 3%, the bending example's angle within 1.5% of the 3D FEM at
-20-100 mT).  Without the FEM: rigid in both (``True``), none (``False``), a factor, or a
-pair (EA factor, EI factor).
+Sections over a particle (``rigid_particles``).  The iron does not deform, but the
+section it sits in does: the matrix beside a sphere (0.12 mm on each side of a 0.36 mm
+sphere in the 0.6 mm strip) shears past it.  A rigid section is far too stiff (measured:
+the cantilever's end rotation under a transverse force on a particle -34% against the 3D
+FEM), an unstiffened one too soft (+12%).  With the defaults (``rigid_particles=True``,
+``local_compliance="fem"``) the sections over the particles are fitted, in the same linear
+3D FEM calibration of the clamped strip, to the end responses to loads on the particle
+farthest from the clamp: the EI factor to the end rotation under a torque (which, with no
+axial force, depends on EI alone); the EA factor to the end's axial motion under an axial
+force; and, for particles off the axis (e_p != 0), a neutral-axis shift y_c = zeta e_p
+towards the iron, fitted with EA (least squares) to the end's axial motion under the torque
+as well.  The shift couples stretching and bending as an eccentric stiff inclusion does:
+such an edge's axial strain is taken at y_c, lambda - 1 - y_c kappa (kappa: the edge's mean
+curvature).  Found for the examples: EA x 1.9-2.5, EI x 1.24-1.48, zeta = 0.43 for the
+row along one side (compressive bending).  Checked with responses that are not fitted: the
+end rotation under a transverse particle force within 3% (``test_rod.py``), under an axial
+force on the off-axis row within 1% (without the shift: +35%).  These sections follow the
+matrix law (EA scaled).  Without the FEM: rigid (``True``: x 1e3, linear; iron is ~1e7
+stiffer, 1e3 keeps the conditioning), none (``False``), a factor, or a pair (EA, EI).
 
 Local compliance.  A rod sees only the cross-section's stretching and bending; it misses
 the local deformation of the matrix around each rigid sphere that carries its load into the
@@ -50,9 +57,10 @@ with the energy 1/2 u^T M^-1 u: the offsets add a local compliance M (2N x 2N, m
 with the rod.  Two ways to get M (``local_compliance=``):
 
 * ``"fem"`` (the default): condensed from one *linear* 3D FEM solve of the same strip and
-  particles (mixed u-p, the default 3D mesh; ~2 s for the examples, cached per geometry).
-  Both models are taken free-free and compared on the self-equilibrated in-plane particle
-  loads S (the 2N - 3 load patterns with no net force and moment, orthogonal to the rigid
+  particles (mixed u-p, the default 3D mesh, clamped at x_min; 2-3 s for the examples,
+  cached per geometry within a process; ``calibration`` holds the fitted values and the
+  3D and rod end responses).  The two models are compared on the self-equilibrated in-plane
+  particle loads S (the 2N - 3 load patterns with no net force and moment, orthogonal to the rigid
   motions of the particle centres, so support gauges drop out): M = S (S^T (C_3D - C_rod) S) S^T
   + (Stokes mobility on the rigid-motion subspace), with C the particle compliances of the 3D
   FEM and of the bare rod.  Exact at small loads for these load patterns by construction; a
@@ -60,8 +68,9 @@ with the rod.  Two ways to get M (``local_compliance=``):
   rod) is raised to it and reported in ``calibration``.  Why: the spheres fill much of the
   cross-section (diameter 0.36 mm in 0.6 x 0.5 mm), so the free surfaces make the matrix
   around them far softer than in an unbounded medium; the analytic ``"stokes"`` model
-  misses this.  Measured on the compression example against the 3D FEM (0-170 mT):
-  ``"fem"`` -2 .. -9%, ``"stokes"`` -20 .. -29% (``benchmarks/bench_deform_3d.py``).
+  misses this.  Measured against the 3D FEM (``benchmarks/bench_rod_vs_3d.py``): the
+  compression example's length change 100-170 mT ``"fem"`` -2 .. -7%, ``"stokes"`` (with
+  rigid sections) -20 .. -29%.
 * ``"stokes"``: analytic.  Linear incompressible elasticity is Stokes flow with displacement
   for velocity and G for viscosity; M is the Rotne-Prager-Yamakawa mobility of the spheres in
   an unbounded medium: M_pp = I / (6 pi G R_p) (the exact drag of a rigid sphere in a large
@@ -166,12 +175,13 @@ def _inplane_compliance(model, q0):
     return 0.5 * (C + C.T)
 
 
-def _fem_calibration(rod, stiff, fa, fb, calibrate_ei):
+def _fem_calibration(rod, fa, fb, calibrate):
     """The rod's FEM calibration (module docstring, ``local_compliance="fem"``): one linear
-    3D FEM of the clamped strip gives (1) the stiffening factor of EI over the particles
-    (``calibrate_ei``) that makes the rod's end rotation under a torque on the particle
-    farthest from the clamp equal the 3D FEM's, and (2) the local mobility M of the particles
-    on the self-equilibrated in-plane load patterns.  Returns (fb, M or None, info)."""
+    3D FEM of the clamped strip gives (1, ``calibrate``) the stiffening factors of EI and EA
+    over the particles that make the rod's end rotation under a torque, and its end
+    displacement under an axial force, on the particle farthest from the clamp equal the 3D
+    FEM's, and (2) the local mobility M of the particles on the self-equilibrated in-plane
+    load patterns.  Returns (fa, fb, M or None, info)."""
     import time
 
     from scipy.optimize import brentq
@@ -182,7 +192,7 @@ def _fem_calibration(rod, stiff, fa, fb, calibrate_ei):
     N = len(p.radii)
     X = p.positions[:, :2]
     mat = rod.mat
-    key = (rod.L, rod.w, rod.t, mat.C10, mat.C01, mat.nu, rod.ne, fa, fb, bool(calibrate_ei),
+    key = (rod.L, rod.w, rod.t, mat.C10, mat.C01, mat.nu, rod.ne, fa, fb, bool(calibrate),
            tuple(np.round(p.positions.ravel() / rod.L, 12)), tuple(np.round(p.radii / rod.L, 12)))
     if key in _FEM_CACHE:
         return _FEM_CACHE[key]
@@ -196,42 +206,77 @@ def _fem_calibration(rod, stiff, fa, fb, calibrate_ei):
     _, K = fem.internal(fem.q0)
     info = {"method": "fem", "ndof_3d": int(fem.fes.ndof)}
 
-    def bare(fb_, bc):
-        return RodModel(p, rod.L, rod.w, rod.t, material=mat, bc=bc, n_elements=rod.ne,
-                        rigid_particles=(fa, fb_), local_compliance="none", axial_law="linear")
+    def bare(fa_, fb_, bc, zeta=0.0):
+        r = RodModel(p, rod.L, rod.w, rod.t, material=mat, bc=bc, n_elements=rod.ne,
+                     rigid_particles=(fa_, fb_), local_compliance="none", axial_law="linear")
+        if zeta:
+            r._set_neutral_axis(zeta)
+        return r
 
-    if calibrate_ei:
-        # end rotation per unit torque (rad / N m) on the particle farthest from the clamp
+    zeta = 0.0
+    if calibrate:
+        # end responses to a torque T and an axial force Fx on the particle farthest from
+        # the clamp: rotation (rad / N m, rad / N) and axial displacement (m / N m, m / N)
         i = int(np.argmax(p.positions[:, 0]))
-        T = np.zeros((N, 3))
-        T[i, 2] = 1.0
-        dq = np.linalg.solve(K, fem.generalized_load(fem.q0, np.zeros((N, 3)), T))
-        eps = 1e-5 / max(float(np.max(np.abs(dq))) / float(np.min(p.radii)), 1e-300)
-        theta3 = np.radians(fem.observables(eps * dq)["bending_angle"]) / eps
+        loads = {"T": (np.zeros((N, 3)), np.zeros((N, 3))), "Fx": (np.zeros((N, 3)), np.zeros((N, 3)))}
+        loads["T"][1][i, 2] = 1.0
+        loads["Fx"][0][i, 0] = 1.0
 
-        def theta_rod(f):
-            r = bare(f, "clamped")
+        def fem_response(kind):
+            dq = np.linalg.solve(K, fem.generalized_load(fem.q0, *loads[kind]))
+            eps = 1e-5 / max(float(np.max(np.abs(dq))) / float(np.min(p.radii)), 1e-300)
+            o = fem.observables(eps * dq)
+            return np.array([np.radians(o["bending_angle"]), o["length_change"]]) / eps
+
+        def rod_response(kind, fa_, fb_, zeta_=0.0):
+            r = bare(fa_, fb_, "clamped", zeta_)
             _, Kr = r.internal(r.q0)
-            qr = np.linalg.solve(Kr, r._angle_jacobian(r.q0).T @ T[:, 2])
+            qr = np.linalg.solve(Kr, r.generalized_load(r.q0, *loads[kind]))
             e = 1e-6 / max(float(np.max(np.abs(qr))) / r.L, 1e-300)
-            return np.radians(r.end_angle(e * qr)) / e
+            o = r.observables(e * qr)
+            return np.array([np.radians(o["bending_angle"]), o["strip_length_change"]]) / e
 
-        lo, hi = theta_rod(1.0), theta_rod(_RIGID)
-        if theta3 >= lo:
-            fb = 1.0
-        elif theta3 <= hi:
-            fb = _RIGID
+        def fit(target, f):
+            """Factor in [1, _RIGID] whose rod response f equals target (monotone)."""
+            lo, hi = f(1.0), f(_RIGID)
+            if target >= lo:
+                return 1.0
+            if target <= hi:
+                return _RIGID
+            return float(np.exp(brentq(lambda u: f(np.exp(u)) - target, 0.0, np.log(_RIGID),
+                                       xtol=1e-4)))
+
+        T3, F3 = fem_response("T"), fem_response("Fx")
+        # at linear order the end rotation under a torque (no axial force) depends on EI
+        # about the neutral axis alone
+        fb = fit(T3[0], lambda f: rod_response("T", fa, f)[0])
+        eccentric = bool(np.any(np.abs(p.positions[:, 1]) > 1e-9 * rod.w))
+        if eccentric:
+            # EA and the neutral-axis shift from the end's axial motion under the axial
+            # force and under the torque (the stretch-bending coupling of an eccentric
+            # stiff section), by least squares in (log fa, zeta) within bounds
+            from scipy.optimize import least_squares
+
+            def resid(v):
+                fa_, z = float(np.exp(v[0])), float(v[1])
+                return [rod_response("Fx", fa_, fb, z)[1] / F3[1] - 1.0,
+                        rod_response("T", fa_, fb, z)[1] / T3[1] - 1.0]
+
+            sol = least_squares(resid, [np.log(2.0), 0.2], bounds=([0.0, 0.0], [np.log(_RIGID), 1.0]),
+                                xtol=1e-6)
+            fa, zeta = float(np.exp(sol.x[0])), float(sol.x[1])
         else:
-            fb = float(np.exp(brentq(lambda u: theta_rod(np.exp(u)) - theta3, 0.0, np.log(_RIGID),
-                                     xtol=1e-4)))
-        info.update(EI_factor=fb, end_rotation_3d_rad_per_Nm=float(theta3),
-                    end_rotation_rod_range=(float(hi), float(lo)))
+            fa = fit(F3[1], lambda f: rod_response("Fx", f, fb)[1])
+        Tr, Fr = rod_response("T", fa, fb, zeta), rod_response("Fx", fa, fb, zeta)
+        info.update(EA_factor=fa, EI_factor=fb, neutral_axis_shift=zeta,
+                    end_response_3d={"T": T3.tolist(), "Fx": F3.tolist()},
+                    end_response_rod={"T": Tr.tolist(), "Fx": Fr.tolist()})
     M = None
     if N >= 2:
         P = fem.particle_jacobian(fem.q0)
         ip = np.array([3 * k + c for k in range(N) for c in (0, 1)])
         C3 = P[ip] @ np.linalg.solve(K, P[ip].T)
-        rf = bare(fb, "free")
+        rf = bare(fa, fb, "free", zeta)
         Cr = _inplane_compliance(rf, rf.q0)
         Qr = _rigid_basis(X)
         Pi = np.eye(2 * N) - Qr @ Qr.T          # onto the self-equilibrated patterns
@@ -256,8 +301,8 @@ def _fem_calibration(rod, stiff, fa, fb, calibrate_ei):
                           "softer in 3D than in the rod (a coarse 3D mesh?); raised to "
                           f"{_EIG_FLOOR:g} x the largest", RuntimeWarning, stacklevel=3)
     info["time_s"] = time.perf_counter() - t0
-    _FEM_CACHE[key] = (fb, M, info)
-    return fb, M, info
+    _FEM_CACHE[key] = (fa, fb, M, info)
+    return fa, fb, M, info
 
 
 class RodModel(MechanicsModel):
@@ -314,22 +359,28 @@ class RodModel(MechanicsModel):
             fail("rigid_particles", "True, False, a stiffening factor >= 1 or a pair of them",
                  rigid_particles)
         stiff = np.zeros(n, bool)     # edges over a particle
-        for x, r in zip(sp, R):
-            stiff |= np.abs(s_mid - x) < r
+        self._owner = np.full(n, -1)  # the particle each edge lies over (-1: none)
+        for k, (x, r) in enumerate(zip(sp, R)):
+            cover = np.abs(s_mid - x) < r
+            stiff |= cover
+            self._owner[cover] = k
         if local_compliance not in ("fem", "stokes", "none"):
             fail("local_compliance", "'fem', 'stokes' or 'none'", local_compliance)
         self.local_compliance = local_compliance
         self.calibration = {}
         M = None
-        calibrate_ei = rigid_particles is True and local_compliance == "fem"
-        if local_compliance == "fem" and (len(R) >= 2 or calibrate_ei):
-            fb, M, self.calibration = _fem_calibration(self, stiff, fa, fb, calibrate_ei)
+        calibrate = rigid_particles is True and local_compliance == "fem"
+        if local_compliance == "fem" and (len(R) >= 2 or calibrate):
+            fa, fb, M, self.calibration = _fem_calibration(self, fa, fb, calibrate)
         if max(fa, fb) == 1.0:
             stiff[:] = False
         EA[stiff] *= fa
         EI_e[stiff] *= fb
         self.EA, self.EI_edge = EA, EI_e
-        self._soft = ~stiff if fa > 1.0 else np.ones(n, bool)   # matrix edges (axial law)
+        self._soft = ~stiff if fa > 1.0 else np.ones(n, bool)   # matrix edges
+        # edges that follow the Mooney-Rivlin law (EA scaled): all but rigid particle edges
+        self._mr = self._soft | (stiff & (fa < _RIGID))
+        self._c = E / (3.0 * self.mat.G)
         self.EI0 = E * self.t * self.w ** 3 / 12.0
         # particle attachment: edge index and fraction
         self.k_p = np.clip((sp // self.h).astype(int), 0, n - 1)
@@ -361,6 +412,18 @@ class RodModel(MechanicsModel):
         self._lc, self._lt = stable_range(self.mat.C10, self.mat.C01)
         self.stretch_floor = (-self.mat.C01 / self.mat.C10
                               if axial_law == "mooney-rivlin" and self.mat.C01 < 0 < self.mat.C10 else None)
+        # real edge k's turning angles: index k + off - 1 and k + off (where they exist)
+        off = 1 if self.ghost_start else 0
+        n_ang = self.ne - 1 + int(self.ghost_start) + int(self.ghost_end)
+        ka, kb = np.arange(n) + off - 1, np.arange(n) + off
+        va, vb = (ka >= 0) & (ka < n_ang), (kb >= 0) & (kb < n_ang)
+        cnt = np.maximum(va.astype(int) + vb, 1)
+        self._ka, self._kb = np.clip(ka, 0, max(n_ang - 1, 0)), np.clip(kb, 0, max(n_ang - 1, 0))
+        self._wa, self._wb = va / cnt, vb / cnt
+        self._yc = None
+        self.neutral_axis_shift = 0.0
+        if calibrate and self.calibration.get("neutral_axis_shift"):
+            self._set_neutral_axis(self.calibration["neutral_axis_shift"])
 
     # -- kinematics -----------------------------------------------------------------------
     def nodes(self, q):
@@ -475,19 +538,54 @@ class RodModel(MechanicsModel):
         return Kf[np.ix_(keep, keep)]
 
     # -- energy ---------------------------------------------------------------------------
+    def _set_neutral_axis(self, zeta):
+        """Over a particle at offset e_p the stiff section's neutral axis lies at
+        y_c = zeta e_p (0 <= zeta <= 1, towards the iron): the edge's axial strain is taken
+        there, delta = lambda - 1 - y_c kappa (kappa: the edge's mean curvature), which
+        couples stretching and bending as an eccentric stiff inclusion does."""
+        yc = np.zeros(self.ne)
+        own = self._owner >= 0
+        if self.EA.max() > self.E * self.w * self.t:     # (particle edges are stiffened)
+            yc[own] = float(zeta) * self.e_p[self._owner[own]]
+        self.neutral_axis_shift = float(zeta)
+        self._yc = yc if np.any(yc != 0) else None
+        if hasattr(self, "_colors"):
+            del self._colors
+
+    def _stretch_eff(self, lam, phi):
+        """Axial stretch at each edge's neutral axis: lambda - y_c kappa (y_c = 0: lambda)."""
+        if self._yc is None:
+            return lam
+        kap = (self._wa * phi[self._ka] + self._wb * phi[self._kb]) / self.h
+        return lam - self._yc * kap
+
+    def _axial(self, lam, phi):
+        """(axial force per edge N, dE/dphi from the stretch-bending coupling or None)."""
+        N = self._axial_force(self._stretch_eff(lam, phi))
+        if self._yc is None:
+            return N, None
+        c = self._yc != 0
+        dphi = np.zeros_like(phi)
+        np.add.at(dphi, self._ka[c], -N[c] * self._yc[c] * self._wa[c])
+        np.add.at(dphi, self._kb[c], -N[c] * self._yc[c] * self._wb[c])
+        return N, dphi
+
     def _gradient_full(self, r):
         """dE/dr (n+1, 2) for node coordinates r."""
         e = np.diff(r, axis=0)
         le = np.linalg.norm(e, axis=1)
         g = np.zeros_like(r)
-        fs = (self._axial_force(le / self.h) / le)[:, None] * e   # dE_s/de
-        g[:-1] -= fs
-        g[1:] += fs
         E = self._edges(r)
         a, b = E[:-1], E[1:]
         phi = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
+        N, dphi = self._axial(le / self.h, phi)
+        fs = (N / le)[:, None] * e   # dE_s/de
+        g[:-1] -= fs
+        g[1:] += fs
         EI = self._EI_nodes()
         m = EI * phi / self._vor()                # dE_b/dphi
+        if dphi is not None:
+            m = m + dphi
         # phi = theta_b - theta_a, d theta/de = perp(e)/|e|^2
         gE = np.zeros_like(E)
         gE[:-1] -= m[:, None] * _perp(a) / np.sum(a * a, axis=1)[:, None]
@@ -500,24 +598,23 @@ class RodModel(MechanicsModel):
         return g
 
     def _axial_force(self, lam):
-        """Axial force (N) of each edge at stretch lam: EA (lam - 1), or A P(lam) with the
-        law's uniaxial nominal stress on matrix edges (rigid edges over particles stay linear)."""
+        """Axial force (N) of each edge at (effective) stretch lam: EA (lam - 1), or with the
+        Mooney-Rivlin law (EA / E) c P(lam) on the matrix edges and the calibrated (not
+        rigid) particle edges; rigid edges over particles stay linear."""
         N = self.EA * (lam - 1.0)
         if self.axial_law == "mooney-rivlin":
-            s = self._soft
-            c = self.E / (3.0 * self.mat.G)
+            s = self._mr
             l = lam[s]
-            N[s] = self.w * self.t * c * 2.0 * (l - l ** -2) * (self.mat.C10 + self.mat.C01 / l)
+            N[s] = (self.EA[s] / self.E) * self._c * 2.0 * (l - l ** -2) * (self.mat.C10 + self.mat.C01 / l)
         return N
 
     def _axial_energy(self, lam):
         U = 0.5 * self.EA * self.h * (lam - 1.0) ** 2
         if self.axial_law == "mooney-rivlin":
-            s = self._soft
-            c = self.E / (3.0 * self.mat.G)
+            s = self._mr
             l = lam[s]
-            U[s] = self.w * self.t * self.h * c * (self.mat.C10 * (l ** 2 + 2 / l - 3)
-                                                  + self.mat.C01 * (2 * l + l ** -2 - 3))
+            U[s] = (self.EA[s] / self.E) * self.h * self._c * (
+                self.mat.C10 * (l ** 2 + 2 / l - 3) + self.mat.C01 * (2 * l + l ** -2 - 3))
         return U
 
     def _EI_nodes(self):
@@ -533,10 +630,10 @@ class RodModel(MechanicsModel):
         r = self.nodes(q)
         e = np.diff(r, axis=0)
         le = np.linalg.norm(e, axis=1)
-        Es = float(np.sum(self._axial_energy(le / self.h)))
         E = self._edges(r)
         a, b = E[:-1], E[1:]
         phi = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
+        Es = float(np.sum(self._axial_energy(self._stretch_eff(le / self.h, phi))))
         ul = np.asarray(q, float)[self.nr:]
         return Es + 0.5 * np.sum(self._EI_nodes() * phi ** 2 / self._vor()) + 0.5 * ul @ self.K_loc @ ul
 
@@ -553,12 +650,16 @@ class RodModel(MechanicsModel):
 
     def internal(self, q, tangent=True):
         """(f_int, K).  K by central differences of the exact gradient, with the band
-        structure used: node i's gradient depends on nodes i-2..i+2 only, so DOFs whose
-        nodes are 5 apart are perturbed together (10 gradient pairs instead of 2n)."""
+        structure used: node i's gradient depends on nodes i-2..i+2 only (i-3..i+3 with the
+        stretch-bending coupling), so DOFs whose nodes are 5 (7) apart are perturbed
+        together (10 (14) gradient pairs instead of 2n)."""
         q = np.asarray(q, float)
         r = self.nodes(q)
         if self.stretch_floor is not None:
-            lam = np.linalg.norm(np.diff(r, axis=0), axis=1)[self._soft] / self.h
+            E_ = self._edges(r)
+            a_, b_ = E_[:-1], E_[1:]
+            phi = np.arctan2(a_[:, 0] * b_[:, 1] - a_[:, 1] * b_[:, 0], np.sum(a_ * b_, axis=1))
+            lam = self._stretch_eff(np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h, phi)[self._mr]
             if lam.size and lam.min() < self.stretch_floor:
                 from .fem import MechanicsConvergenceError
 
@@ -574,10 +675,13 @@ class RodModel(MechanicsModel):
         nr = self.nr
         if not hasattr(self, "_colors"):
             node = self.free // 2
-            near = np.abs(node[:, None] - node[None, :]) <= 2   # band: nodes within 2
+            # with the stretch-bending coupling an edge's energy reaches one node further
+            band = 2 if self._yc is None else 3
+            near = np.abs(node[:, None] - node[None, :]) <= band   # nodes within the band
             self._colors = []
-            for color in range(10):
-                sel = np.nonzero((node % 5) * 2 + self.free % 2 == color)[0]
+            period = 2 * band + 1
+            for color in range(2 * period):
+                sel = np.nonzero((node % period) * 2 + self.free % 2 == color)[0]
                 if sel.size:
                     # the column each row belongs to within this colour (at most one)
                     owner = np.full(nr, -1)
