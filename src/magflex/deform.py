@@ -44,6 +44,12 @@ def build_model(design, model: str | None = None):
     raise MagflexInputError(f"Input model must be 'rod', 'fem' or 'fem3d'; instead received {kind!r}")
 
 
+def _jsonable(d):
+    """A model's calibration record as plain JSON types (the rod's FEM calibration: fitted
+    section factors, neutral-axis shift, 3D and rod end responses; SI units)."""
+    return json.loads(json.dumps(d, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
+
+
 def _signature(design, sweep, kind, method, gap_floor):
     raw = json.dumps({"design": design.raw, "sweep": np.asarray(sweep).tolist(), "model": kind,
                       "method": method, "gap_floor": str(gap_floor)}, sort_keys=True, default=str)
@@ -106,6 +112,7 @@ def run(design, sweep, out="out", model=None, method=None, gap_floor=None, progr
                "hysteresis_T": path.hysteresis, "steps": steps, "unloading": unl,
                "resumed_from_points": len(previous) if previous else 0,
                "time_s": path.info["time_s"], "magnetic_evaluations": path.info["magnetic_evaluations"],
+               "model_calibration": _jsonable(getattr(mech, "calibration", {})),
                "units": {"B": "T", "length_change": "m", "bending_angle": "deg",
                          "particle_positions": "m", "min_gap": "m"}}
     write_json(folder / "steps.json", summary)

@@ -275,7 +275,9 @@ def trace(model, load: MagneticLoad, B_max, B_targets=None, gap_floor="0.02 R",
     ``max_unstable``: stop tracing after this many consecutive unstable states (default:
     no limit).  The load-controlled paths do not need the unstable branches (a snap is
     settled into its stable state); tracing them into contact can cost minutes, but gives
-    the exact release fold.
+    the exact release fold.  Independently, the trace ends after BEYOND_LAW_STATES (3)
+    consecutive unstable states whose matrix is outside its law's stable stretch range
+    (``stretch_instability``): the fitted law, not the material, collapses there.
     """
     from threadpoolctl import threadpool_limits
 
@@ -452,6 +454,7 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
         s, ds = 0.0, ds0
     message, ok = "", True
     contact_prev = False
+    beyond = 0
     bar = _progress(range(max_points), "continuation", enable=progress)
     done_after_stable = False
     for _ in bar:
@@ -506,7 +509,14 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
             events.append(e)
             pt.events.append(e)
         contact_prev = ev["contact"]
-        for e in model.check(q):
+        checks = model.check(q)
+        # unstable states whose matrix is beyond its law's stable stretch range are not
+        # material behaviour (the fitted law collapses there): a few of them in a row end
+        # the trace (measured: the rod's compression path otherwise follows the law's
+        # collapse back down to B = 0, 22 states that no load path can reach)
+        beyond = beyond + 1 if (nneg_new > 0 and any(e["kind"] == "stretch_instability"
+                                                     for e in checks)) else 0
+        for e in checks:
             if not any(x["kind"] == e["kind"] for x in events):
                 e = dict(e, B=B)
                 events.append(e)
@@ -524,6 +534,10 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
                 break
             done_after_stable = True
         elif B < -1e-12:
+            break
+        elif beyond >= BEYOND_LAW_STATES:
+            message = (f"traced {len(points)} states: stopped after {beyond} unstable states "
+                       f"beyond the matrix law's stable stretch range at B = {B:.4g} T")
             break
         elif max_unstable is not None and len(points) > max_unstable and \
                 not any(p.stable for p in points[-max_unstable:]):
@@ -674,6 +688,8 @@ def _hermite_at_B(a, b, Bt, scales):
     u = 0.5 * (lo + hi)
     return y(u)[:-1] * ell, u
 
+
+BEYOND_LAW_STATES = 3   # unstable states past the law's stable stretch range that end a trace
 
 NO_STABLE = ("no stable equilibrium reached under load control from the previous state "
              "(Newton, then settling by pseudo-transient continuation); e.g. the matrix is "

@@ -718,8 +718,9 @@ class RodModel(MechanicsModel):
         return np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1)) / self.h
 
     def fibre_stretch_range(self, q):
-        """(smallest, largest) fibre stretch outside the particles: axial stretch times
-        (1 -+ |kappa| w/2) at the strip's edges."""
+        """(smallest, largest) fibre stretch: on matrix edges the axial stretch times
+        (1 -+ |kappa| w/2) at the strip's edges; on calibrated sections over particles
+        (which follow the matrix law) the stretch at their neutral axis."""
         r = self.nodes(q)
         lam = np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h
         soft = self._soft
@@ -731,6 +732,15 @@ class RodModel(MechanicsModel):
             return 1.0, 1.0
         lo = lam * (1.0 - kap_e * self.w / 2)
         hi = lam * (1.0 + kap_e * self.w / 2)
+        # calibrated (matrix-law) sections over particles: their neutral-axis stretch
+        part = self._mr & ~soft
+        if np.any(part):
+            E = self._edges(r)
+            a, b = E[:-1], E[1:]
+            phi = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
+            le = self._stretch_eff(lam, phi)
+            lo[part], hi[part] = le[part], le[part]
+            soft = soft | part
         return float(np.min(lo[soft])), float(np.max(hi[soft]))
 
     def min_stretch(self, q):
