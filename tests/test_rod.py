@@ -54,7 +54,7 @@ def test_internal_force_is_energy_gradient_and_tangent_symmetric(bc, coupled):
     if coupled:
         m._set_neutral_axis(0.4)
         assert m._yc is not None and np.count_nonzero(m._yc) > 0
-    q = np.random.default_rng(0).normal(size=m.n) * 1e-5
+    q = np.random.default_rng(0).normal(size=m.n) * 2e-6   # (fibre strains ~7%: inside the law)
     f, K = m.internal(q)
     h = 1e-9
     g = np.array([(m.energy(q + h * e) - m.energy(q - h * e)) / (2 * h) for e in np.eye(m.n)])

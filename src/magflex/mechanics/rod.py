@@ -123,6 +123,11 @@ def _stokes_mobility(X, R, G):
 
 
 _FEM_CACHE: dict = {}
+# fibres across the width (5-point Gauss-Legendre, y = y_g w/2), in mirror pairs so that a
+# straight strip's fibre moment is exactly zero (round-off asymmetry grows along a path)
+_YG, _WG = np.polynomial.legendre.leggauss(5)
+_YG = np.array([-_YG[4], -_YG[3], 0.0, _YG[3], _YG[4]])
+_WG = np.array([_WG[4], _WG[3], _WG[2], _WG[3], _WG[4]])
 _EIG_FLOOR = 0.01   # x the largest: floor of the calibrated local compliance's eigenvalues
 
 
@@ -316,7 +321,7 @@ class RodModel(MechanicsModel):
 
     def __init__(self, particles, length, width, thickness, material="silicone", bc="clamped",
                  n_elements=80, rigid_particles=True, local_compliance="fem",
-                 axial_law="mooney-rivlin"):
+                 axial_law="mooney-rivlin", fibres=True):
         self.particles = particles
         self.L = float(to_si(length, "length", "length"))
         self.w = float(to_si(width, "length", "width"))
@@ -420,8 +425,15 @@ class RodModel(MechanicsModel):
         cnt = np.maximum(va.astype(int) + vb, 1)
         self._ka, self._kb = np.clip(ka, 0, max(n_ang - 1, 0)), np.clip(kb, 0, max(n_ang - 1, 0))
         self._wa, self._wb = va / cnt, vb / cnt
+        self._S = np.zeros((n, max(n_ang, 1)))     # kappa_e = (S phi)_e / h
+        np.add.at(self._S, (np.arange(n), self._ka), self._wa)
+        np.add.at(self._S, (np.arange(n), self._kb), self._wb)
         self._yc = None
         self.neutral_axis_shift = 0.0
+        # matrix edges integrate the law over the width (5 Gauss fibres) when it is nonlinear
+        self._fibre = (self._soft & self._mr) if (fibres and axial_law == "mooney-rivlin") else None
+        if self._fibre is not None and not np.any(self._fibre):
+            self._fibre = None
         if calibrate and self.calibration.get("neutral_axis_shift"):
             self._set_neutral_axis(self.calibration["neutral_axis_shift"])
 
@@ -441,11 +453,13 @@ class RodModel(MechanicsModel):
         return np.asarray(q[self.nr:], float).reshape(-1, 2)
 
     def _edges(self, r):
-        e = np.diff(r, axis=0)
+        """Edge vectors (..., n [+ ghosts], 2) of node arrays r (..., n + 1, 2)."""
+        e = np.diff(r, axis=-2)
+        ghost = np.broadcast_to(np.array([self.h, 0.0]), e.shape[:-2] + (1, 2))
         if self.ghost_start:
-            e = np.vstack([[self.h, 0.0], e])
+            e = np.concatenate([ghost, e], axis=-2)
         if self.ghost_end:
-            e = np.vstack([e, [self.h, 0.0]])
+            e = np.concatenate([e, ghost], axis=-2)
         return e
 
     def particle_positions(self, q):
@@ -552,49 +566,73 @@ class RodModel(MechanicsModel):
         if hasattr(self, "_colors"):
             del self._colors
 
+    def _kappa_edges(self, phi):
+        """Mean curvature of each edge (1/m) from the turning angles at its two ends."""
+        return phi @ self._S.T / self.h
+
     def _stretch_eff(self, lam, phi):
         """Axial stretch at each edge's neutral axis: lambda - y_c kappa (y_c = 0: lambda)."""
         if self._yc is None:
             return lam
-        kap = (self._wa * phi[self._ka] + self._wb * phi[self._kb]) / self.h
-        return lam - self._yc * kap
+        return lam - self._yc * self._kappa_edges(phi)
+
+    def _fibre_stretches(self, lam, phi):
+        """(..., nf, 5) stretches lambda - y_g kappa at the Gauss points y_g across the width
+        of the matrix edges (``self._fibre``)."""
+        f = self._fibre
+        return lam[..., f, None] - _YG * (self.w / 2) * self._kappa_edges(phi)[..., f, None]
 
     def _axial(self, lam, phi):
-        """(axial force per edge N, dE/dphi from the stretch-bending coupling or None)."""
+        """(axial force per edge N = (1/h) dE/dlambda, dE/dphi of the stretch-bending terms
+        or None), batched over leading axes.  Matrix edges with the Mooney-Rivlin law
+        integrate it over the width (fibres), less the linear bending the nodes already
+        carry; calibrated particle edges take their strain at the shifted neutral axis."""
         N = self._axial_force(self._stretch_eff(lam, phi))
-        if self._yc is None:
+        if self._yc is None and self._fibre is None:
             return N, None
-        c = self._yc != 0
-        dphi = np.zeros_like(phi)
-        np.add.at(dphi, self._ka[c], -N[c] * self._yc[c] * self._wa[c])
-        np.add.at(dphi, self._kb[c], -N[c] * self._yc[c] * self._wb[c])
-        return N, dphi
+        v = np.zeros_like(N)          # (1/h) dE/dkappa per edge
+        if self._yc is not None:
+            c = self._yc != 0
+            v[..., c] -= N[..., c] * self._yc[c]
+        if self._fibre is not None:
+            f = self._fibre
+            lg = self._fibre_stretches(lam, phi)
+            P = self._c * 2.0 * (lg - lg ** -2) * (self.mat.C10 + self.mat.C01 / lg)
+            half = self.t * self.w / 2
+            N[..., f] = half * (_WG[2] * P[..., 2] + _WG[3] * (P[..., 1] + P[..., 3])
+                                + _WG[4] * (P[..., 0] + P[..., 4]))
+            # the fibres' moment (mirror pairs: exactly 0 for kappa = 0) less the node
+            # bending's linear part
+            y3, y4 = _YG[3] * self.w / 2, _YG[4] * self.w / 2
+            v[..., f] += (half * (_WG[3] * y3 * (P[..., 1] - P[..., 3]) + _WG[4] * y4 * (P[..., 0] - P[..., 4]))
+                          - self.EI_edge[f] * self._kappa_edges(phi)[..., f])
+        return N, v @ self._S      # d kappa_k / d phi_j = S[k, j] / h
 
     def _gradient_full(self, r):
-        """dE/dr (n+1, 2) for node coordinates r."""
-        e = np.diff(r, axis=0)
-        le = np.linalg.norm(e, axis=1)
+        """dE/dr (..., n+1, 2) for node coordinates r (..., n+1, 2): batched over leading
+        axes (the tangent evaluates all its coloured perturbations in one call)."""
+        e = np.diff(r, axis=-2)
+        le = np.linalg.norm(e, axis=-1)
         g = np.zeros_like(r)
         E = self._edges(r)
-        a, b = E[:-1], E[1:]
-        phi = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
+        a, b = E[..., :-1, :], E[..., 1:, :]
+        phi = np.arctan2(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0], np.sum(a * b, axis=-1))
         N, dphi = self._axial(le / self.h, phi)
-        fs = (N / le)[:, None] * e   # dE_s/de
-        g[:-1] -= fs
-        g[1:] += fs
-        EI = self._EI_nodes()
-        m = EI * phi / self._vor()                # dE_b/dphi
+        fs = (N / le)[..., None] * e   # dE_s/de
+        g[..., :-1, :] -= fs
+        g[..., 1:, :] += fs
+        m = self._EI_nodes() * phi / self._vor()                # dE_b/dphi
         if dphi is not None:
             m = m + dphi
         # phi = theta_b - theta_a, d theta/de = perp(e)/|e|^2
         gE = np.zeros_like(E)
-        gE[:-1] -= m[:, None] * _perp(a) / np.sum(a * a, axis=1)[:, None]
-        gE[1:] += m[:, None] * _perp(b) / np.sum(b * b, axis=1)[:, None]
+        gE[..., :-1, :] -= m[..., None] * _perp(a) / np.sum(a * a, axis=-1)[..., None]
+        gE[..., 1:, :] += m[..., None] * _perp(b) / np.sum(b * b, axis=-1)[..., None]
         # edges -> nodes (ghost edges are fixed)
         off = 1 if self.ghost_start else 0
-        ge = gE[off:off + self.ne]
-        g[:-1] -= ge
-        g[1:] += ge
+        ge = gE[..., off:off + self.ne, :]
+        g[..., :-1, :] -= ge
+        g[..., 1:, :] += ge
         return g
 
     def _axial_force(self, lam):
@@ -604,8 +642,8 @@ class RodModel(MechanicsModel):
         N = self.EA * (lam - 1.0)
         if self.axial_law == "mooney-rivlin":
             s = self._mr
-            l = lam[s]
-            N[s] = (self.EA[s] / self.E) * self._c * 2.0 * (l - l ** -2) * (self.mat.C10 + self.mat.C01 / l)
+            l = lam[..., s]
+            N[..., s] = (self.EA[s] / self.E) * self._c * 2.0 * (l - l ** -2) * (self.mat.C10 + self.mat.C01 / l)
         return N
 
     def _axial_energy(self, lam):
@@ -633,7 +671,15 @@ class RodModel(MechanicsModel):
         E = self._edges(r)
         a, b = E[:-1], E[1:]
         phi = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
-        Es = float(np.sum(self._axial_energy(self._stretch_eff(le / self.h, phi))))
+        lam = le / self.h
+        U = self._axial_energy(self._stretch_eff(lam, phi))
+        if self._fibre is not None:
+            f = self._fibre
+            lg = self._fibre_stretches(lam, phi)
+            W = self._c * (self.mat.C10 * (lg ** 2 + 2 / lg - 3) + self.mat.C01 * (2 * lg + lg ** -2 - 3))
+            U[f] = (self.h * self.t * self.w / 2 * (W @ _WG)
+                    - 0.5 * self.h * self.EI_edge[f] * self._kappa_edges(phi)[f] ** 2)
+        Es = float(np.sum(U))
         ul = np.asarray(q, float)[self.nr:]
         return Es + 0.5 * np.sum(self._EI_nodes() * phi ** 2 / self._vor()) + 0.5 * ul @ self.K_loc @ ul
 
@@ -649,7 +695,8 @@ class RodModel(MechanicsModel):
         return v
 
     def internal(self, q, tangent=True):
-        """(f_int, K).  K by central differences of the exact gradient, with the band
+        """(f_int, K).  K by central differences of the exact gradient (all perturbations in
+        one batched gradient evaluation), with the band
         structure used: node i's gradient depends on nodes i-2..i+2 only (i-3..i+3 with the
         stretch-bending coupling), so DOFs whose nodes are 5 (7) apart are perturbed
         together (10 (14) gradient pairs instead of 2n)."""
@@ -659,7 +706,10 @@ class RodModel(MechanicsModel):
             E_ = self._edges(r)
             a_, b_ = E_[:-1], E_[1:]
             phi = np.arctan2(a_[:, 0] * b_[:, 1] - a_[:, 1] * b_[:, 0], np.sum(a_ * b_, axis=1))
-            lam = self._stretch_eff(np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h, phi)[self._mr]
+            lam_e = np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h
+            lam = self._stretch_eff(lam_e, phi)[self._mr]
+            if self._fibre is not None:
+                lam = np.concatenate([lam, self._fibre_stretches(lam_e, phi).ravel()])
             if lam.size and lam.min() < self.stretch_floor:
                 from .fem import MechanicsConvergenceError
 
@@ -676,7 +726,7 @@ class RodModel(MechanicsModel):
         if not hasattr(self, "_colors"):
             node = self.free // 2
             # with the stretch-bending coupling an edge's energy reaches one node further
-            band = 2 if self._yc is None else 3
+            band = 2 if (self._yc is None and self._fibre is None) else 3
             near = np.abs(node[:, None] - node[None, :]) <= band   # nodes within the band
             self._colors = []
             period = 2 * band + 1
@@ -690,12 +740,15 @@ class RodModel(MechanicsModel):
                     self._colors.append((sel, np.nonzero(owner >= 0)[0], owner[owner >= 0]))
         K = np.zeros((self.n, self.n))
         h = 1e-7 * self.L
-        for sel, rows, cols in self._colors:
-            dq = np.zeros(self.n)
-            dq[sel] = h
-            df = (self._gradient_full(self.nodes(q + dq)).ravel()[self.free]
-                  - self._gradient_full(self.nodes(q - dq)).ravel()[self.free]) / (2 * h)
-            K[rows, cols] = df[rows]
+        nc = len(self._colors)
+        D = np.zeros((nc, self.n))
+        for k, (sel, _, _) in enumerate(self._colors):
+            D[k, sel] = h
+        R = np.broadcast_to(self.nodes0.ravel(), (2 * nc, self.nodes0.size)).copy()
+        R[:, self.free] += np.concatenate([q + D, q - D])[:, :nr]
+        G = self._gradient_full(R.reshape(2 * nc, -1, 2)).reshape(2 * nc, -1)[:, self.free]
+        for k, (sel, rows, cols) in enumerate(self._colors):
+            K[rows, cols] = ((G[k] - G[nc + k]) / (2 * h))[rows]
         K = 0.5 * (K + K.T)
         K[nr:, nr:] = self.K_loc
         return f, K
