@@ -12,17 +12,22 @@ O(h^2) (checked against the exact circle under an end moment) and is exact for
 rotations of any size.
 
 Material: E = 2 G (1 + nu) from the Mooney-Rivlin initial shear modulus; EI = E t w^3 / 12
-(w: in-plane width, t: thickness), linear in the curvature.  Stretching
-(``axial_law="mooney-rivlin"``, the default) follows the matrix law's incompressible
-uniaxial response, energy A h W(lambda) per edge with
+(w: in-plane width, t: thickness).  With ``axial_law="mooney-rivlin"`` (the default) the
+matrix follows the law's incompressible uniaxial response,
     W(l) = c [C10 (l^2 + 2/l - 3) + C01 (2 l + 1/l^2 - 3)],  W'(l) = P(l) = c 2 (l - l^-2)(C10 + C01/l),
-c = E / 3G (so that the small-strain modulus is E): with the paper's C01 < 0 the strip softens
-in compression (secant modulus -21% at l = 0.85) and its stress returns to zero at
-l* = -C01/C10 (0.653); below l* the law's energy falls without bound (collapse, not material
-behaviour), so ``internal`` raises :class:`~magflex.mechanics.fem.MechanicsConvergenceError`
-(a RuntimeError) for a matrix edge compressed below l*, as the FEM matrix rejects such
-states (its ``stretch_floor``); ``"linear"`` gives E A (l - 1).  Measured on the compression example
-(4 spheres, surface gap R) against the 3D FEM: the linear law is 8-14% stiffer at 150-170 mT.
+c = E / 3G (so that the small-strain modulus is E), integrated over the width of each matrix
+edge at 5 Gauss fibres (``fibres=True``): the edge's energy is h t int W(lambda - y kappa_e) dy
+less the linear 1/2 EI kappa_e^2 h that the node bending energy already carries (kappa_e: the
+mean curvature of the edge's two turning angles), so that at small strains the model is the
+linear one and at large strains the compressed side of a bent strip softens.  With the
+paper's C01 < 0 the law softens in compression (secant modulus -21% at l = 0.85) and its
+stress returns to zero at l* = -C01/C10 (0.653); below l* the law's energy falls without
+bound (collapse, not material behaviour), so ``internal`` raises
+:class:`~magflex.mechanics.fem.MechanicsConvergenceError` (a RuntimeError) for a fibre
+compressed below l*, as the FEM matrix rejects such states (its ``stretch_floor``).
+``"linear"`` gives E A (l - 1) and E I.  Measured against the 3D FEM: the linear law is
+8-14% stiffer in compression at 150-170 mT; without the fibres the row along one side
+(compressive bending) is 9-11% stiffer at 150 mT, with them 6%.
 Particles sit at (s_p, e_p): arclength s_p = x of the centre, offset e_p = y of the
 centre across the strip; their centres move with the rod's cross-section.  Magnetic forces
 and particle torques act on the nodes through the exact kinematics, including the
