@@ -397,7 +397,7 @@ class MovingMeshMagnetics:
             with ngs.TaskManager():
                 a.Assemble()
                 a.Apply(gfu.vec, res)
-                du, _, _ = self._linear(a, pa, res)
+                du = self._linear(a, pa, res)[0]
                 gfu.vec.data -= du
         Escale = self.volume   # int_particles |H_applied / Hs|^2 dV (uniform field)
 
@@ -413,35 +413,9 @@ class MovingMeshMagnetics:
 
         gfn = ngs.GridFunction(fes)
         e_old, e_new = energy(gfu), energy(gfn)
-        conv, msg, hist = False, "", []
-        for k in range(1, self.max_newton + 1):
-            with ngs.TaskManager():
-                K.AssembleLinearization(gfu.vec)
-                K.Apply(gfu.vec, res)
-                du, its, ok = self._linear(K, pre, res)
-            lam2 = float(ngs.InnerProduct(du, res))
-            if not np.isfinite(lam2):
-                msg = f"Newton step {k} produced a non-finite update"
-                break
-            resid = math.sqrt(max(lam2, 0.0) / Escale)
-            alpha = 1.0
-            for _ in range(30 if resid > 1e-4 else 0):
-                gfn.vec.data = gfu.vec - alpha * du
-                dE = float(ngs.Integrate(e_new - e_old, mesh, order=2 * self.order + 2))
-                if dE <= -1e-4 * alpha * lam2:
-                    break
-                alpha *= 0.5
-            gfu.vec.data -= alpha * du
-            hist.append((k, resid, alpha, its))
-            if not ok:
-                msg = f"the linear solve in Newton step {k} did not converge"
-                break
-            if resid < self.newton_tol:
-                conv = True
-                msg = f"Newton converged in {k} steps: residual {resid:.2e} < {self.newton_tol:g}"
-                break
-        else:
-            msg = f"Newton did not converge in {self.max_newton} steps (residual {resid:.2e})"
+        conv, msg, hist, _ = self.mfem.coenergy_newton(
+            ngs, K, gfu, gfn, e_old, e_new, mesh, Escale, lambda A, r: self._linear(A, pre, r),
+            self.max_newton, self.newton_tol, 2 * self.order + 2)
         self._warm = conv
         # Maxwell stress, volume form, radial C2 cutoff about the current centre of a fixed
         # width per sphere (98% of its reference shell width), integrated over all of the
@@ -484,19 +458,7 @@ class MovingMeshMagnetics:
 
     def _linear(self, a, pre, rhs):
         """du with a du = rhs (condensed system + harmonic extension), CG + BDDC."""
-        from ngsolve.krylovspace import CGSolver
-
-        r = rhs.CreateVector()
-        r.data = rhs
-        r.data += a.harmonic_extension_trans * r
-        du = rhs.CreateVector()
-        inv = CGSolver(a.mat, pre.mat, tol=self.linear_tol, maxiter=2000)
-        du.data = inv * r
-        rs = inv.residuals
-        ok = bool(not len(rs) or not rs[0] or rs[-1] / rs[0] <= 10 * self.linear_tol)
-        du.data += a.harmonic_extension * du
-        du.data += a.inner_solve * rhs
-        return du, inv.iterations, ok
+        return self.mfem.condensed_solve(a, rhs, pre, self.linear_tol)
 
 
 # ---------------------------------------------------------------------------------------

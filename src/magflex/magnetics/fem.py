@@ -362,6 +362,75 @@ def _mesh_axi(z, R, L, hsurf, w, pairs, hgap_fac, grading=0.25):
 # ---------------------------------------------------------------------------------------
 # entry point
 # ---------------------------------------------------------------------------------------
+def condensed_solve(a, rhs, pre=None, tol=1e-10, direct_freedofs=None):
+    """du with a du = rhs for a statically condensed bilinear form ``a`` (``rhs``: the full
+    residual vector): the coupling dofs by CG with the preconditioner ``pre`` (or sparse
+    Cholesky on ``direct_freedofs``), then the harmonic extension and the inner solve.
+    Returns (du, iterations, ok, relative residual)."""
+    r = rhs.CreateVector()
+    r.data = rhs
+    r.data += a.harmonic_extension_trans * r
+    du = rhs.CreateVector()
+    if direct_freedofs is not None:
+        inv = a.mat.Inverse(direct_freedofs, inverse="sparsecholesky")
+        du.data = inv * r
+        its, ok, res = 1, True, 0.0
+    else:
+        from ngsolve.krylovspace import CGSolver
+
+        inv = CGSolver(a.mat, pre.mat, tol=tol, maxiter=2000)
+        du.data = inv * r
+        its = inv.iterations
+        rs = inv.residuals
+        res = float(rs[-1] / rs[0]) if len(rs) and rs[0] else 0.0
+        ok = bool(res <= 10 * tol)
+    du.data += a.harmonic_extension * du
+    du.data += a.inner_solve * rhs
+    return du, its, ok, res
+
+
+def coenergy_newton(ngs, K, gfu, gfn, e_old, e_new, mesh, Escale, solve, max_newton, newton_tol,
+                    intorder, weight=1.0):
+    """Newton on the (convex) magnetic co-energy for the potential ``gfu`` (updated in place).
+
+    ``K``: the nonlinear form (Apply = residual, AssembleLinearization = its exact
+    derivative); ``e_old``/``e_new``: energy densities of ``gfu``/``gfn`` (``gfn`` is scratch);
+    ``solve(K, res)`` -> (du, its, ok, relative residual).  Armijo line search on the energy
+    (a pointwise difference: no cancellation); close to the solution (residual < 1e-4, the
+    quadratic range) full steps are taken, since the energy decrease is then below the
+    quadrature round-off.  Converged when sqrt(du . res / Escale) < newton_tol.
+    Returns (converged, message, history [(step, residual, alpha, linear its)], linear its)."""
+    res = gfu.vec.CreateVector()
+    hist, lin, resid = [], 0, float("nan")
+    for k in range(1, max_newton + 1):
+        with ngs.TaskManager():
+            K.AssembleLinearization(gfu.vec)
+            K.Apply(gfu.vec, res)
+            du, its, ok, lres = solve(K, res)
+        lin += its
+        lam2 = float(ngs.InnerProduct(du, res))
+        if not np.isfinite(lam2):
+            return False, f"Newton step {k} produced a non-finite update", hist, lin
+        resid = math.sqrt(max(lam2, 0.0) / Escale)
+        alpha = 1.0
+        for _ in range(30 if resid > 1e-4 else 0):
+            gfn.vec.data = gfu.vec - alpha * du
+            dE = float(ngs.Integrate((e_new - e_old) * weight, mesh, order=intorder))
+            if dE <= -1e-4 * alpha * lam2:
+                break
+            alpha *= 0.5
+        gfn.vec.data = gfu.vec - alpha * du
+        gfu.vec.data = gfn.vec
+        hist.append((k, resid, alpha, its))
+        if not ok:
+            return (False, f"the linear solve in Newton step {k} did not converge (residual {lres:.2e})",
+                    hist, lin)
+        if resid < newton_tol:
+            return True, f"Newton converged in {k} steps: residual {resid:.2e} < {newton_tol:g}", hist, lin
+    return (False, f"Newton did not converge in {max_newton} steps: residual {resid:.2e} > "
+            f"newton_tol {newton_tol:g}", hist, lin)
+
+
 def solve(particles, field, order: int = 3, maxh=None, box: float | None = None, force: str = "stress",
           newton_tol: float = 1e-8, max_newton: int = 30, geometry: str = "auto",
           shell: float = 0.4, linear_tol: float = 1e-10):
@@ -492,26 +561,7 @@ def solve(particles, field, order: int = 3, maxh=None, box: float | None = None,
     state = {"its": 0, "res": 0.0, "ok": True, "msg": ""}
 
     def linear_solve(a, rhs, pre=None):
-        """Solve a (condensed) system a.mat du = rhs (full residual vector); returns du."""
-        r = rhs.CreateVector()
-        r.data = rhs
-        r.data += a.harmonic_extension_trans * r
-        du = rhs.CreateVector()
-        if use_axi:
-            inv = a.mat.Inverse(fes.FreeDofs(True), inverse="sparsecholesky")
-            du.data = inv * r
-            its, ok, res = 1, True, 0.0
-        else:
-            from ngsolve.krylovspace import CGSolver
-            inv = CGSolver(a.mat, pre.mat, tol=linear_tol, maxiter=2000)
-            du.data = inv * r
-            its = inv.iterations
-            rs = inv.residuals
-            res = float(rs[-1] / rs[0]) if len(rs) and rs[0] else 0.0
-            ok = bool(res <= 10 * linear_tol)
-        du.data += a.harmonic_extension * du
-        du.data += a.inner_solve * rhs
-        return du, its, ok, res
+        return condensed_solve(a, rhs, pre, linear_tol, fes.FreeDofs(True) if use_axi else None)
 
     # 1) linear solve (exact for linear materials, initial guess otherwise) -------------
     chi_lin = {}
@@ -554,7 +604,6 @@ def solve(particles, field, order: int = 3, maxh=None, box: float | None = None,
         K += gu * ngs.grad(v) * weight * ngs.dx(definedon=air_region)
         for i, law in enumerate(laws):
             K += (1 + law.chi_s(Hu, Hu)) * gu * ngs.grad(v) * weight * ngs.dx(definedon=pregions[i])
-        resvec = gfu.vec.CreateVector()
         Kpre = None if use_axi else ngs.Preconditioner(K, "bddc")
 
         def energy_density(gf):
@@ -569,46 +618,16 @@ def solve(particles, field, order: int = 3, maxh=None, box: float | None = None,
         e_old, e_new = energy_density(gfu), energy_density(gfn)
         Escale = sum(float(ngs.Integrate(ngs.InnerProduct(Ha, Ha) * weight, mesh,
                                          definedon=pregions[i])) for i in range(N))
-        converged_nl, msg = False, ""
         total_lin = its
         try:
-            for k in range(1, max_newton + 1):
-                with ngs.TaskManager():
-                    K.AssembleLinearization(gfu.vec)
-                    K.Apply(gfu.vec, resvec)
-                    du, its, ok, lres = linear_solve(K, resvec, Kpre)
-                total_lin += its
-                lam2 = float(ngs.InnerProduct(du, resvec))
-                if not np.isfinite(lam2):
-                    msg = f"Newton step {k} produced a non-finite update"
-                    break
-                resid = math.sqrt(max(lam2, 0.0) / Escale)
-                # Armijo line search on the energy (pointwise difference: no cancellation);
-                # close to the solution (quadratic range) full steps are taken, since the
-                # energy decrease is then below the quadrature round-off
-                alpha = 1.0
-                for _ in range(30 if resid > 1e-4 else 0):
-                    gfn.vec.data = gfu.vec - alpha * du
-                    dE = float(ngs.Integrate((e_new - e_old) * weight, mesh, order=intorder))
-                    if dE <= -1e-4 * alpha * lam2:
-                        break
-                    alpha *= 0.5
-                gfn.vec.data = gfu.vec - alpha * du
-                gfu.vec.data = gfn.vec
-                newton_hist.append((k, resid, alpha, its))
-                state.update(res=resid)
-                if not ok:
-                    msg = f"the linear solve in Newton step {k} did not converge (residual {lres:.2e})"
-                    break
-                if resid < newton_tol:
-                    converged_nl = True
-                    msg = f"Newton converged in {k} steps: residual {resid:.2e} < {newton_tol:g}"
-                    break
-            else:
-                msg = (f"Newton did not converge in {max_newton} steps: residual "
-                       f"{state['res']:.2e} > newton_tol {newton_tol:g}")
+            converged_nl, msg, newton_hist, lin = coenergy_newton(
+                ngs, K, gfu, gfn, e_old, e_new, mesh, Escale,
+                lambda A, r: linear_solve(A, r, Kpre), max_newton, newton_tol, intorder, weight)
+            total_lin += lin
+            if newton_hist:
+                state.update(res=newton_hist[-1][1])
         except Exception as exc:  # numerical breakdown: report, do not raise
-            msg = f"Newton iteration failed: {exc}"
+            converged_nl, msg = False, f"Newton iteration failed: {exc}"
         state.update(its=len(newton_hist), ok=converged_nl, msg=msg, lin_its=total_lin)
     t_solve = time.perf_counter() - ts
 
