@@ -107,7 +107,7 @@ def sweep(label, mech, B_max=Bmax):
     return res
 
 
-# the rod only below the FEM folds (its own 0-250 mT sweep, with pull-in into contact, is in
+# the rod only below the FEM folds (its own 0-250 mT sweep, through its fold, is in
 # bench_deform.py)
 results = [sweep("rod", build_model(d, "rod"), B_max=0.16), sweep("fem (2D)", build_model(d, "fem"))]
 if args.smoke:

@@ -5,7 +5,9 @@ gaps 0.5R, R and 2R, pulled together by equal and opposite dead forces of 0.2 mN
 magnetic attraction at about 150 mT for gap R): the change of the gap from
 * the 3D model (mixed u-p, spheres; maxh 120 um: within 0.3% of 80 um at gap R),
 * the 2D plane-stress model (each sphere a rigid cylinder through the sheet),
-* the rod with the Stokes local compliance (default) and the bare rod.
+* the rod with the analytic Stokes local compliance and the bare rod (the default FEM-calibrated
+  rod takes its local compliance from the 3D FEM at the default mesh: see tests/test_rod.py and
+  bench_rod_vs_3d.py).
 """
 import sys
 import time
