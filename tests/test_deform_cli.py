@@ -35,6 +35,22 @@ def test_deform_json_steps_and_files(tmp_path, capsys):
     assert rc == 0 and again["resumed_from_points"] > 2
     assert np.allclose([s["length_change"] for s in again["steps"]],
                        [s["length_change"] for s in steps], rtol=1e-6, atol=1e-12)
+    # the signature includes the rod's 3D calibration: recomputed (a new process) it still
+    # matches; a model with other calibrated sections starts afresh instead of resuming
+    from magflex.mechanics import rod as rodm
+
+    rodm._FEM_CACHE.clear()
+    assert main(["deform", str(EXAMPLES / "compression.toml"), "--field", "0:100 mT:3",
+                 "--out", str(tmp_path), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["resumed_from_points"] > 2
+    (key, (fa, fb, M, info)), = rodm._FEM_CACHE.items()
+    rodm._FEM_CACHE[key] = (fa, 1.1 * fb, M, dict(info, EI_factor=1.1 * fb))
+    try:
+        assert main(["deform", str(EXAMPLES / "compression.toml"), "--field", "0:100 mT:3",
+                     "--out", str(tmp_path), "--json"]) == 0
+        assert json.loads(capsys.readouterr().out)["resumed_from_points"] == 0
+    finally:
+        rodm._FEM_CACHE.clear()
 
 
 def test_deform_rejects_a_bad_sweep(capsys):

@@ -50,9 +50,23 @@ def _jsonable(d):
     return json.loads(json.dumps(d, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
 
 
-def _signature(design, sweep, kind, method, gap_floor):
+def _signature(design, sweep, kind, method, gap_floor, mech=None):
+    """Fingerprint of a sweep: a run resumes only the output of the same one.  It includes
+    the built model's class, size and calibration, so that states traced by another version
+    of a model (e.g. a rod with other calibrated sections) are not resumed."""
+    def rounded(v):   # (threaded FEM assembly can change the last bits between runs)
+        if isinstance(v, dict):
+            return {k: rounded(x) for k, x in v.items() if k != "time_s"}
+        if isinstance(v, list):
+            return [rounded(x) for x in v]
+        return float(f"{v:.6g}") if isinstance(v, float) else v
+
+    model_id = None if mech is None else {
+        "class": type(mech).__name__, "n": int(mech.n),
+        "calibration": rounded(_jsonable(getattr(mech, "calibration", {})))}
     raw = json.dumps({"design": design.raw, "sweep": np.asarray(sweep).tolist(), "model": kind,
-                      "method": method, "gap_floor": str(gap_floor)}, sort_keys=True, default=str)
+                      "method": method, "gap_floor": str(gap_floor), "model_id": model_id},
+                     sort_keys=True, default=str)
     return hashlib.sha256(raw.encode()).hexdigest()[:16]
 
 
@@ -85,7 +99,7 @@ def run(design, sweep, out="out", model=None, method=None, gap_floor=None, progr
         raise MagflexInputError("`deform` sweeps a uniform field: the design's [field] must have no gradient")
     load = MagneticLoad(design.particles, direction=direction, method=method, options=opts)
     folder = outdir(Path(out) / (design.name or "design"))
-    sig = _signature(design, sweep, kind, method, gap_floor)
+    sig = _signature(design, sweep, kind, method, gap_floor, mech)
     jl = folder / "trace.jsonl"
     previous = None
     if resume and jl.exists():
