@@ -173,10 +173,11 @@ def _mirror_average(C, X, R):
     return C
 
 
-def _inplane_compliance(model, q0):
+def _inplane_compliance(model, q0, K=None):
     """Compliance (2N x 2N) of the particle centres' in-plane positions under in-plane forces
-    on them (all other generalized forces zero) of a model at q0."""
-    _, K = model.internal(q0)
+    on them (all other generalized forces zero) of a model at q0 (K: its tangent there)."""
+    if K is None:
+        K = model.internal(q0)[1]
     P = model.particle_jacobian(q0)
     N = P.shape[0] // 3
     ip = np.array([3 * i + c for i in range(N) for c in (0, 1)])
@@ -283,9 +284,7 @@ def _fem_calibration(rod, fa, fb, calibrate):
                     end_response_rod={"T": Tr.tolist(), "Fx": Fr.tolist()})
     M = None
     if N >= 2:
-        P = fem.particle_jacobian(fem.q0)
-        ip = np.array([3 * k + c for k in range(N) for c in (0, 1)])
-        C3 = P[ip] @ np.linalg.solve(K, P[ip].T)
+        C3 = _inplane_compliance(fem, fem.q0, K)
         rf = bare(fa, fb, "free", zeta)
         Cr = _inplane_compliance(rf, rf.q0)
         Qr = _rigid_basis(X)
@@ -571,6 +570,14 @@ class RodModel(MechanicsModel):
         if hasattr(self, "_colors"):
             del self._colors
 
+    def _turning_angles(self, r, E=None):
+        """Turning angle (..., n_ang) at each interior node (and at clamps, against the
+        ghost edge) of node arrays r (..., n + 1, 2): phi = theta_(k+1) - theta_k.
+        (``E``: the edges of r, if already at hand.)"""
+        E = self._edges(r) if E is None else E
+        a, b = E[..., :-1, :], E[..., 1:, :]
+        return np.arctan2(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0], np.sum(a * b, axis=-1))
+
     def _kappa_edges(self, phi):
         """Mean curvature of each edge (1/m) from the turning angles at its two ends."""
         return phi @ self._S.T / self.h
@@ -621,7 +628,7 @@ class RodModel(MechanicsModel):
         g = np.zeros_like(r)
         E = self._edges(r)
         a, b = E[..., :-1, :], E[..., 1:, :]
-        phi = np.arctan2(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0], np.sum(a * b, axis=-1))
+        phi = self._turning_angles(r, E)
         N, dphi = self._axial(le / self.h, phi)
         fs = (N / le)[..., None] * e   # dE_s/de
         g[..., :-1, :] -= fs
@@ -671,12 +678,8 @@ class RodModel(MechanicsModel):
 
     def energy(self, q):
         r = self.nodes(q)
-        e = np.diff(r, axis=0)
-        le = np.linalg.norm(e, axis=1)
-        E = self._edges(r)
-        a, b = E[:-1], E[1:]
-        phi = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
-        lam = le / self.h
+        lam = np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h
+        phi = self._turning_angles(r)
         U = self._axial_energy(self._stretch_eff(lam, phi))
         if self._fibre is not None:
             f = self._fibre
@@ -708,9 +711,7 @@ class RodModel(MechanicsModel):
         q = np.asarray(q, float)
         r = self.nodes(q)
         if self.stretch_floor is not None:
-            E_ = self._edges(r)
-            a_, b_ = E_[:-1], E_[1:]
-            phi = np.arctan2(a_[:, 0] * b_[:, 1] - a_[:, 1] * b_[:, 0], np.sum(a_ * b_, axis=1))
+            phi = self._turning_angles(r)
             lam_e = np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h
             lam = self._stretch_eff(lam_e, phi)[self._mr]
             if self._fibre is not None:
@@ -771,9 +772,7 @@ class RodModel(MechanicsModel):
         return float(np.degrees(t1 + 0.5 * (t1 - t2)))
 
     def curvature(self, q):
-        E = self._edges(self.nodes(q))
-        a, b = E[:-1], E[1:]
-        return np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1)) / self.h
+        return self._turning_angles(self.nodes(q)) / self.h
 
     def fibre_stretch_range(self, q):
         """(smallest, largest) fibre stretch: on matrix edges the axial stretch times
@@ -793,10 +792,7 @@ class RodModel(MechanicsModel):
         # calibrated (matrix-law) sections over particles: their neutral-axis stretch
         part = self._mr & ~soft
         if np.any(part):
-            E = self._edges(r)
-            a, b = E[:-1], E[1:]
-            phi = np.arctan2(a[:, 0] * b[:, 1] - a[:, 1] * b[:, 0], np.sum(a * b, axis=1))
-            le = self._stretch_eff(lam, phi)
+            le = self._stretch_eff(lam, self._turning_angles(r))
             lo[part], hi[part] = le[part], le[part]
             soft = soft | part
         return float(np.min(lo[soft])), float(np.max(hi[soft]))
