@@ -343,14 +343,10 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
         t /= np.linalg.norm(t)
         return t if t @ t_prev >= 0 else -t
 
-    def stable_of(ev):
-        H = 0.5 * (ev["Gq"] + ev["Gq"].T)
-        return int(np.sum(np.linalg.eigvalsh(H) < -1e-10 * np.abs(H).max()))
-
     def make_point(q, B, ev, s, tB, its, res, conv=True):
         X = ev["X"]
         _, _, g, _ = _min_gap_pairs(X, model.particles.radii) if X.shape[0] > 1 else (0, 0, np.array([np.inf]), 0)
-        nneg = stable_of(ev)
+        nneg = _n_negative(ev["Gq"])
         obs = dict(model.observables(q))
         pt = PathPoint(B=B, q=q.copy(), positions=X.copy(), forces=ev["F"].copy(), stable=nneg == 0,
                        min_gap=float(np.min(g)), s=s, tB=tB, iterations=its, residual=res,
@@ -436,7 +432,7 @@ def _trace(model, load, B_max, B_targets, gap_floor, contact_stiffness, ds0, ds_
         q, B = last.q.copy(), last.B
         ev = sysm.evaluate(q, B)
         t = tangent(ev, t)
-        nneg = stable_of(ev)
+        nneg = _n_negative(ev["Gq"])
         s, ds = last.s, ds0
     else:
         # start: zero field, reference state, tangent straight up in B

@@ -435,6 +435,7 @@ class RodModel(MechanicsModel):
         self._yc = None
         self.neutral_axis_shift = 0.0
         # matrix edges integrate the law over the width (5 Gauss fibres) when it is nonlinear
+        # (less the plain-matrix linear bending EI0, which the node bending energy carries)
         self._fibre = (self._soft & self._mr) if (fibres and axial_law == "mooney-rivlin") else None
         if self._fibre is not None and not np.any(self._fibre):
             self._fibre = None
@@ -617,7 +618,7 @@ class RodModel(MechanicsModel):
             # bending's linear part
             y3, y4 = _YG[3] * self.w / 2, _YG[4] * self.w / 2
             v[..., f] += (half * (_WG[3] * y3 * (P[..., 1] - P[..., 3]) + _WG[4] * y4 * (P[..., 0] - P[..., 4]))
-                          - self.EI_edge[f] * self._kappa_edges(phi)[..., f])
+                          - self.EI0 * self._kappa_edges(phi)[..., f])
         return N, v @ self._S      # d kappa_k / d phi_j = S[k, j] / h
 
     def _gradient_full(self, r):
@@ -686,7 +687,7 @@ class RodModel(MechanicsModel):
             lg = self._fibre_stretches(lam, phi)
             W = self._c * (self.mat.C10 * (lg ** 2 + 2 / lg - 3) + self.mat.C01 * (2 * lg + lg ** -2 - 3))
             U[f] = (self.h * self.t * self.w / 2 * (W @ _WG)
-                    - 0.5 * self.h * self.EI_edge[f] * self._kappa_edges(phi)[f] ** 2)
+                    - 0.5 * self.h * self.EI0 * self._kappa_edges(phi)[f] ** 2)
         Es = float(np.sum(U))
         ul = np.asarray(q, float)[self.nr:]
         return Es + 0.5 * np.sum(self._EI_nodes() * phi ** 2 / self._vor()) + 0.5 * ul @ self.K_loc @ ul
