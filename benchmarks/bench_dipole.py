@@ -63,7 +63,7 @@ def run_case(n, precision):
                its=res.iterations, converged=res.converged, setup=res.info["setup_s"],
                krylov=res.info["solve_s"], obs=res.info["observables_s"], err_m=None, err_F=None)
     if n <= 1000:
-        from magflex.magnetics.dipole import solve_dense
+        from magflex.validation.dipole_dense import solve_dense
         m_ref, F_ref = solve_dense(pos, np.full(len(pos), R), np.full(len(pos), 1000.0), f.H(pos))
         out["err_m"] = float(np.abs(res.moments - m_ref).max() / np.abs(m_ref).max())
         out["err_F"] = float(np.abs(res.forces - F_ref).max() / np.abs(F_ref).max())

@@ -8,7 +8,7 @@ u-p Taylor-Hood P2/P1, finite strain, rigid particles (mesh: see MECH below, pri
 
 (a) ours: :func:`magflex.coupled.trace` (pseudo-arclength continuation, modified Newton
     with the exact multipole magnetic stiffness), multipole forces at rtol 1e-5.
-(b) reference: :func:`magflex.coupled.staggered.staggered` -- for each field a segregated
+(b) reference: :func:`magflex.validation.staggered.staggered` -- for each field a segregated
     iteration (Aitken-relaxed) of NGSolve 3D magnetostatics with the air meshed around the
     spheres at their current (deformed) positions (box 20x the row, curved elements,
     nonlinear B-H by Newton, Maxwell-stress forces) and the FEM mechanics under those
@@ -86,11 +86,11 @@ def part_ours(fields, mech):
 def part_reference(fields, mech, order, rtol, air_mesh):
     import magflex as mf
     from magflex.coupled import MagneticLoad
-    from magflex.coupled.staggered import staggered
+    from magflex.validation.staggered import staggered
 
     t0 = time.perf_counter()
     d, model = build(mech)
-    opts = {"order": order, "newton_tol": 1e-6}
+    opts = {"order": order, "rtol": 1e-6}
     if air_mesh == "remesh":
         opts["geometry"] = "3d"
     load = MagneticLoad(d.particles, direction=d.field.direction, method="fem", options=opts)
@@ -145,7 +145,7 @@ def part_staggered_multipole(fields, mech, rtol):
     """The same partitioned scheme with our multipole forces: separates the cost of the
     scheme from the cost of the FEM magnetics."""
     from magflex.coupled import MagneticLoad
-    from magflex.coupled.staggered import staggered
+    from magflex.validation.staggered import staggered
 
     t0 = time.perf_counter()
     d, model = build(mech)
@@ -163,7 +163,7 @@ def part_staggered_multipole(fields, mech, rtol):
 def part_mesh_check(fields, q_ours, forces_ours):
     """Mechanics mesh error: length change of the benchmark mesh and a finer one under the
     same (multipole) forces of (a)'s states, as dead loads."""
-    from magflex.mechanics.fem import equilibrium
+    from magflex.validation.mechanics import equilibrium
 
     out = []
     for mech in (MECH, MECH_FINE):

@@ -55,7 +55,7 @@ def case_2d():
                  "internal_warm_s": f"{tw:.3f}", "newton_its": its, "peak_RSS_MB": f"{rss_mb():.0f}",
                  "note": ""})
     # full coupled sweep (26 reported fields) with the multipole magnetics
-    from magflex.coupled.equilibrium import MagneticLoad, trace
+    from magflex.coupled import MagneticLoad, trace
 
     m2 = FEMMechanics(Strip("6 mm", "1 mm", "0.5 mm"), p, dim=2, bc="clamped")
     load = MagneticLoad(p, direction=(1, 0, 0))

@@ -19,7 +19,8 @@ sys.path.insert(0, str(Path(__file__).parent))
 from _table import rss_mb, table  # noqa: E402
 
 import magflex as mf  # noqa: E402
-from magflex.mechanics.fem import FEMMechanics, Strip, equilibrium  # noqa: E402
+from magflex.mechanics.fem import FEMMechanics, Strip  # noqa: E402
+from magflex.validation.mechanics import equilibrium  # noqa: E402
 from magflex.mechanics.rod import RodModel  # noqa: E402
 
 R = 180e-6

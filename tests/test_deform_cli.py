@@ -37,7 +37,7 @@ def test_deform_json_steps_and_files(tmp_path, capsys):
                        [s["length_change"] for s in steps], rtol=1e-6, atol=1e-12)
     # the signature includes the rod's 3D calibration: recomputed (a new process) it still
     # matches; a model with other calibrated sections starts afresh instead of resuming
-    from magflex.mechanics import rod as rodm
+    from magflex.mechanics.rod import calibration as rodm
 
     rodm._FEM_CACHE.clear()
     assert main(["deform", str(EXAMPLES / "compression.toml"), "--field", "0:100 mT:3",

@@ -16,6 +16,7 @@ from magflex.errors import MagflexInputError
 from magflex.fields import GradientField, UniformField
 from magflex.magnetics import solve
 from magflex.magnetics import dipole
+from magflex.validation.dipole_dense import solve_dense
 from magflex.units import MU0
 
 R = 180e-6
@@ -49,7 +50,7 @@ def cloud(n, phi=0.08, min_gap=0.1, seed=0, r=R):
 
 
 def dense_reference(pos, radii, mu, H, G=None):
-    return dipole.solve_dense(pos, radii, mu, H, G)
+    return solve_dense(pos, radii, mu, H, G)
 
 
 def rel(a, b):
@@ -76,7 +77,7 @@ def test_isolated_saturating_sphere():
         # uniformly magnetised sphere: interior field h satisfies h + M(h)/3 = H0
         h = brentq(lambda x: x + mat.M(x) / 3 - B / MU0, 0, B / MU0, xtol=1e-14, rtol=1e-15)
         m_exact = 4 / 3 * np.pi * R ** 3 * mat.M(h)
-        # the per-sphere Newton solve converges to 1e-14; saturation_tol 1e-6 only applies
+        # the per-sphere Newton solve converges to 1e-14; saturation_rtol 1e-6 only applies
         # to the (here trivial) mutual loop, so 1e-9 is a safe bound
         np.testing.assert_allclose(res.moments[0, 2], m_exact, rtol=1e-9)
         assert res.converged
@@ -90,7 +91,7 @@ def test_two_spheres_closed_form(gap_R):
     p = Particles([[0, 0, 0], [d, 0, 0]], radius=R, material=LinearMaterial(mu_r=mu))
     k = a / (4 * np.pi * d ** 3)
     # parallel: mutual induction m = a (H0 + 2 m/(4 pi d^3)); force -3 mu0 m^2/(2 pi d^4)
-    res = solve(p, UniformField(B0, direction=(1, 0, 0)), method="dipole", tol=1e-13)
+    res = solve(p, UniformField(B0, direction=(1, 0, 0)), method="dipole", rtol=1e-13)
     m_par = a * H0 / (1 - 2 * k)
     np.testing.assert_allclose(res.moments[:, 0], m_par, rtol=1e-11)
     F = -3 * MU0 * m_par ** 2 / (2 * np.pi * d ** 4)
@@ -98,7 +99,7 @@ def test_two_spheres_closed_form(gap_R):
     np.testing.assert_allclose(res.forces[1, 0], F, rtol=1e-10)
     np.testing.assert_allclose(res.forces[0, 0], -F, rtol=1e-10)
     # perpendicular: m = a (H0 - m/(4 pi d^3)); repulsion +3 mu0 m^2/(4 pi d^4)
-    res = solve(p, UniformField(B0, direction=(0, 0, 1)), method="dipole", tol=1e-13)
+    res = solve(p, UniformField(B0, direction=(0, 0, 1)), method="dipole", rtol=1e-13)
     m_perp = a * H0 / (1 + k)
     np.testing.assert_allclose(res.moments[:, 2], m_perp, rtol=1e-11)
     np.testing.assert_allclose(res.forces[1, 0], 3 * MU0 * m_perp ** 2 / (4 * np.pi * d ** 4),
@@ -133,9 +134,9 @@ def test_force_is_coenergy_derivative():
     f = UniformField("100 mT", direction=(0.3, -0.2, 1))
 
     def W(x):
-        return solve(Particles(x, radius=R, material=mat), f, method="dipole", tol=1e-14).coenergy
+        return solve(Particles(x, radius=R, material=mat), f, method="dipole", rtol=1e-14).coenergy
 
-    res = solve(Particles(pos, radius=R, material=mat), f, method="dipole", tol=1e-14)
+    res = solve(Particles(pos, radius=R, material=mat), f, method="dipole", rtol=1e-14)
     h = 1e-4 * R
     Fmax = np.abs(res.forces).max()
     for i in (0, 3):
@@ -152,11 +153,11 @@ def test_rotation_invariance():
     pos = cloud(25, seed=4)
     p = Particles(pos, radius=R, material="iron-linear")
     d = np.array([0.1, 0.3, 1.0])
-    res = solve(p, UniformField("50 mT", direction=d), method="dipole", tol=1e-12)
+    res = solve(p, UniformField("50 mT", direction=d), method="dipole", rtol=1e-12)
     Q = Rotation.from_rotvec([0.4, -1.1, 0.7]).as_matrix()
     c = np.array([1e-3, -2e-3, 5e-4])
     pr = Particles(pos @ Q.T + c, radius=R, material="iron-linear")
-    rr = solve(pr, UniformField("50 mT", direction=Q @ d), method="dipole", tol=1e-12)
+    rr = solve(pr, UniformField("50 mT", direction=Q @ d), method="dipole", rtol=1e-12)
     # the physics is frame independent; differences are the 1e-12 solve tolerance
     assert rel(rr.moments, res.moments @ Q.T) < 1e-10
     assert rel(rr.forces, res.forces @ Q.T) < 1e-10
@@ -198,10 +199,10 @@ def test_dense_reference_and_chunking():
                             origin=pos.mean(axis=0))
     m_ref, F_ref = dense_reference(pos, radii, np.array([m.mu_r for m in mats]),
                                    f.H(pos), f.grad_H(pos))
-    base = solve(p, f, method="dipole", tol=1e-12, chunk=60)  # one block = unchunked
+    base = solve(p, f, method="dipole", rtol=1e-12, chunk=60)  # one block = unchunked
     for kw in (dict(chunk=7), dict(chunk=1), dict(chunk=13, near_field=0.0),
                dict(chunk=13, memory_limit="5 MB")):  # last one: blocks recomputed, not stored
-        r = solve(p, f, method="dipole", tol=1e-12, **kw)
+        r = solve(p, f, method="dipole", rtol=1e-12, **kw)
         # same operator in a different block order: round-off only
         assert rel(r.moments, base.moments) < 1e-11, kw
         assert rel(r.forces, base.forces) < 1e-11, kw
@@ -220,7 +221,7 @@ def test_float32_far_field_accuracy():
     assert r.info["precision"] == "float32" and r.converged
     assert rel(r.moments, m_ref) < 5e-5 and rel(r.forces, F_ref) < 5e-5
     # explicit tight tol: mixed-precision refinement against float64 residuals
-    r = solve(p, f, method="dipole", precision="float32", chunk=64, tol=1e-10)
+    r = solve(p, f, method="dipole", precision="float32", chunk=64, rtol=1e-10)
     assert r.converged and r.info["refinements"] >= 1 and r.residual <= 1e-9
     # left: float32 storage of the far weights (1e-7 per pair) bounds the agreement
     assert rel(r.moments, m_ref) < 1e-6 and rel(r.forces, F_ref) < 1e-6
@@ -251,7 +252,7 @@ def test_zero_field():
     assert res.converged and not np.any(res.moments) and res.coenergy == 0.0
 
 
-@pytest.mark.parametrize("kw", [dict(tol=0.0), dict(tol=2.0), dict(precision="half"),
+@pytest.mark.parametrize("kw", [dict(rtol=0.0), dict(rtol=2.0), dict(precision="half"),
                                 dict(memory_limit="lots"), dict(memory_limit=-1),
                                 dict(chunk=0), dict(max_iter=0), dict(near_field=-1.0),
                                 dict(progress="yes"), dict(max_refine=-1),

@@ -224,7 +224,7 @@ def test_zero_field():
     ({"maxh": -1e-5}, "maxh"),
     ({"maxh": "20 s"}, "maxh"),
     ({"box": 1.0}, "box"),
-    ({"newton_tol": 0.0}, "newton_tol"),
+    ({"rtol": 0.0}, "rtol"),
     ({"max_newton": 0}, "max_newton"),
     ({"shell": 0.9}, "shell"),
     ({"unknown_option": 1}, "not understood"),

@@ -105,7 +105,7 @@ def test_design_unknown_material_key_has_path():
 
 
 def test_design_wrong_unit_has_path():
-    with pytest.raises(mf.DesignFileError, match=r"'field'.*100 mm"):
+    with pytest.raises(mf.DesignFileError, match=r"'field\.B'.*100 mm"):
         design_from_dict(_with("field", "B", "100 mm"))
 
 

@@ -9,6 +9,8 @@ import magflex as mf
 from magflex.design.materials import MooneyRivlin
 
 fem = pytest.importorskip("magflex.mechanics.fem")
+from magflex.mechanics.fit import stable_range  # noqa: E402
+from magflex.validation.mechanics import equilibrium, uniaxial_test  # noqa: E402
 pytest.importorskip("ngsolve")
 
 R = 180e-6
@@ -41,13 +43,13 @@ def compressible_uniaxial(lam, mat):
 def test_uniaxial_mooney_rivlin_homogeneous_bar():
     lam = np.array([0.8, 0.9, 1.2, 1.5])
     P_true, mu_true = compressible_uniaxial(lam, SILICONE)
-    P3, mu3 = fem.uniaxial_test(lam, SILICONE, dim=3)           # mixed Taylor-Hood
+    P3, mu3 = uniaxial_test(lam, SILICONE, dim=3)           # mixed Taylor-Hood
     # the homogeneous state lies in the FE space: FE = exact compressible answer up to the
     # Newton tolerance and the central differences of the truth (~1e-7 relative)
     np.testing.assert_allclose(P3, P_true, rtol=1e-5)
     np.testing.assert_allclose(mu3, mu_true, rtol=1e-6)
     # same state through the plane-stress energy (sigma33 = 0 solved for lambda3)
-    P2, _ = fem.uniaxial_test(lam, SILICONE, dim=2)
+    P2, _ = uniaxial_test(lam, SILICONE, dim=2)
     np.testing.assert_allclose(P2, P_true, rtol=1e-5)
     # closed form P = 2(l - l^-2)(C10 + C01/l) is the incompressible limit: at nu = 0.49
     # (K/G = 50) the compressible bar differs by a few % at 50% strain ...
@@ -55,11 +57,11 @@ def test_uniaxial_mooney_rivlin_homogeneous_bar():
     assert np.max(np.abs(P3 / closed - 1)) < 0.03
     # ... and at nu = 0.4999 (K/G = 5000) by O(G/K) = 2e-4
     near = MooneyRivlin(SILICONE.C10, SILICONE.C01, nu=0.4999)
-    P4, mu4 = fem.uniaxial_test(lam, near, dim=3)
+    P4, mu4 = uniaxial_test(lam, near, dim=3)
     np.testing.assert_allclose(P4, closed, rtol=1e-3)
     np.testing.assert_allclose(mu4, lam ** -0.5, rtol=1e-3)
     # incompressible plane-stress reduction (lambda3 = 1/det F2) reproduces it exactly
-    P5, _ = fem.uniaxial_test(lam, SILICONE, dim=2, variant="incompressible")
+    P5, _ = uniaxial_test(lam, SILICONE, dim=2, variant="incompressible")
     np.testing.assert_allclose(P5, closed, rtol=1e-9)
 
 
@@ -167,7 +169,7 @@ def test_cantilever_end_moment_vs_elastica(theta):
     EI = E * T * W ** 3 / 12
     arm = xp + L / 2
     M = theta * EI / arm
-    q = fem.equilibrium(m, T=[[0.0, 0.0, M]], steps=1 if theta < 0.1 else 2)
+    q = equilibrium(m, T=[[0.0, 0.0, M]], steps=1 if theta < 0.1 else 2)
     assert abs(q[2] / theta - 1) < 0.02
     # the end face beyond the particle is unloaded: it rotates with the particle (ccw +)
     obs = m.observables(q)
@@ -241,7 +243,7 @@ def test_compression_observables_and_instability_event(tmp_path):
     q2[0], q2[3] = 0.045 * R, -0.045 * R  # the gap layer is squeezed below lambda_c = 0.787
     obs2 = m.observables(q2)
     ev = m.check(q2)
-    lc = fem.stable_range(SILICONE.C10, SILICONE.C01)[0]
+    lc = stable_range(SILICONE.C10, SILICONE.C01)[0]
     assert obs2["min_stretch"] < lc and ev and ev[0]["kind"] == "stretch_instability"
     assert ev[0]["min_stretch"] == obs2["min_stretch"]
     # exports

@@ -145,7 +145,7 @@ def test_stokes_local_compliance_is_in_series_with_the_rod():
 
 def _self_equilibrated_displacement(X0, X1):
     """In-plane displacements of the particle centres with their rigid motion removed."""
-    from magflex.mechanics.rod import _rigid_basis
+    from magflex.mechanics.rod.local import rigid_basis as _rigid_basis
 
     u = (X1 - X0)[:, :2].ravel()
     Q = _rigid_basis(X0[:, :2])
@@ -159,7 +159,8 @@ def test_fem_calibrated_rod_matches_the_3d_fem_at_small_loads():
     # nonlinear Newton; small load: geometric/material nonlinearity ~1e-4 relative.  The
     # analytic Stokes model must be measurably off (> 10%) in this confined strip, so the
     # comparison can fail.
-    from magflex.mechanics.fem import FEMMechanics, Strip, equilibrium
+    from magflex.mechanics.fem import FEMMechanics, Strip
+    from magflex.validation.mechanics import equilibrium
 
     p = mf.Particles([[-0.6e-3, 0, 0], [0.0, 0.05e-3, 0], [0.6e-3, -0.03e-3, 0]], radius=R)
     F = np.array([[2e-6, 0.5e-6, 0], [-1e-6, -1.5e-6, 0], [-1e-6, 1e-6, 0]])
@@ -227,7 +228,8 @@ def test_fem_calibrated_bending_stiffness_over_particles():
     # particle (a linearly varying moment, reacted at the clamp) against the 3D FEM.  The
     # rigid-particle rod is 34% too stiff, the unstiffened one 12% too soft; the calibrated
     # one is within 2.6% (the section model: one factor for the whole particle length).
-    from magflex.mechanics.fem import FEMMechanics, Strip, equilibrium
+    from magflex.mechanics.fem import FEMMechanics, Strip
+    from magflex.validation.mechanics import equilibrium
 
     p = mf.Particles.row(4, "1.0 R", radius=R, material="iron", center=[0.1e-3, 0, 0])
     F = np.zeros((4, 3))

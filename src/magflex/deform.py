@@ -14,8 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from .coupled import MagneticLoad, PathPoint, trace
+from .coupled.system import DEFAULT_GAP_FLOOR
 from .errors import MagflexInputError
-from .figures.common import outdir, pyplot, write_csv, write_json
+from .io import outdir, write_csv, write_json
 
 
 def build_model(design, model: str | None = None):
@@ -88,10 +89,14 @@ def _point_from_json(d):
 def run(design, sweep, out="out", model=None, method=None, gap_floor=None, progress=None,
         resume=True, vtu=True, plot=True):
     """Run a field sweep (T values) on a design; returns (path, summary dict)."""
+    if isinstance(sweep, str):
+        from .units import parse_sweep
+
+        sweep = parse_sweep(sweep)
     sweep = np.asarray(sweep, dtype=float)
     kind = model or design.matrix.get("model", "rod")
     method = method or design.deform.get("method", design.solver.get("method", "multipole"))
-    gap_floor = gap_floor or design.deform.get("gap_floor", "0.05 R")
+    gap_floor = gap_floor or design.deform.get("gap_floor", DEFAULT_GAP_FLOOR)
     opts = {k: v for k, v in design.solver.items() if k != "method"} if method == design.solver.get("method", "multipole") else {}
     mech = build_model(design, kind)
     direction = getattr(design.field, "direction", np.array([1.0, 0, 0]))
@@ -136,7 +141,7 @@ def run(design, sweep, out="out", model=None, method=None, gap_floor=None, progr
     if vtu:
         ok = [k for k, p in enumerate(path.loading) if p.converged]   # (B = 0 always is)
         for k in sorted({ok[0], ok[len(ok) // 2], ok[-1]}):
-            export_vtu(mech, path.loading[k].q, folder / f"deformed_{k:02d}.vtu")
+            mech.export_vtu(path.loading[k].q, folder / f"deformed_{k:02d}.vtu")
     if plot:
         plot_path(mech, path, folder / "deformation.png", title=design.name)
     return path, summary
@@ -152,58 +157,9 @@ def _step(p, X0):
     return d
 
 
-def export_vtu(mech, q, path):
-    """ParaView file of the deformed matrix: the model's own writer, or the rod as a
-    quad strip with a displacement field."""
-    if hasattr(mech, "export_vtu"):
-        return mech.export_vtu(q, path)
-    from .mechanics.rod import RodModel
-
-    if not isinstance(mech, RodModel):
-        return None
-    r0, r = mech.nodes(mech.q0), mech.nodes(q)
-    out0, out = _strip_points(mech, mech.q0), _strip_points(mech, q)
-    n = r.shape[0]
-    pts = np.column_stack([out, np.zeros(len(out))])
-    disp = np.column_stack([out - out0, np.zeros(len(out))])
-    cells = [(i, i + 1, n + i + 1, n + i) for i in range(n - 1)]
-    write_vtu_quads(path, pts, cells, {"displacement": disp})
-    return path
-
-
-def _strip_points(mech, q):
-    r = mech.nodes(q)
-    e = np.diff(r, axis=0)
-    t = np.vstack([e[0], (e[:-1] + e[1:]) / 2, e[-1]])
-    t /= np.linalg.norm(t, axis=1)[:, None]
-    nrm = np.stack([-t[:, 1], t[:, 0]], axis=1)
-    return np.vstack([r - nrm * mech.w / 2, r + nrm * mech.w / 2])
-
-
-def write_vtu_quads(path, points, quads, point_data):
-    """Minimal ASCII VTK UnstructuredGrid of quads (cell type 9) with vector point data."""
-    P = np.asarray(points, float)
-    lines = ['<?xml version="1.0"?>', '<VTKFile type="UnstructuredGrid" version="0.1" byte_order="LittleEndian">',
-             "<UnstructuredGrid>", f'<Piece NumberOfPoints="{len(P)}" NumberOfCells="{len(quads)}">',
-             "<PointData>"]
-    for name, arr in point_data.items():
-        arr = np.asarray(arr, float)
-        lines.append(f'<DataArray type="Float64" Name="{name}" NumberOfComponents="{arr.shape[1]}" format="ascii">')
-        lines.append(" ".join(f"{v:.9g}" for v in arr.ravel()))
-        lines.append("</DataArray>")
-    lines += ["</PointData>", "<Points>", '<DataArray type="Float64" NumberOfComponents="3" format="ascii">',
-              " ".join(f"{v:.9g}" for v in P.ravel()), "</DataArray>", "</Points>", "<Cells>",
-              '<DataArray type="Int64" Name="connectivity" format="ascii">',
-              " ".join(str(i) for c in quads for i in c), "</DataArray>",
-              '<DataArray type="Int64" Name="offsets" format="ascii">',
-              " ".join(str(4 * (k + 1)) for k in range(len(quads))), "</DataArray>",
-              '<DataArray type="UInt8" Name="types" format="ascii">', " ".join("9" for _ in quads),
-              "</DataArray>", "</Cells>", "</Piece>", "</UnstructuredGrid>", "</VTKFile>"]
-    Path(path).write_text("\n".join(lines))
-    return path
-
-
 def plot_path(mech, path, png, title=""):
+    from .figures.common import pyplot
+
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     for branch, ls in (("loading", "-o"), ("unloading", "--s")):
@@ -226,13 +182,9 @@ def plot_path(mech, path, png, title=""):
     colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
     for k, p in enumerate(sel):
         col = colors[k % len(colors)]
-        if hasattr(mech, "outline"):
-            o = mech.outline(p.q) * 1e3
-            ax.plot(o[:, 0], o[:, 1], lw=1, color=col, label=f"{p.B * 1e3:.0f} mT")
-        elif hasattr(mech, "deformed_outline"):
-            segs = np.asarray(mech.deformed_outline(p.q)["outer"]) * 1e3
-            for j, sg in enumerate(segs):
-                ax.plot(sg[:, 0], sg[:, 1], lw=0.8, color=col, label=f"{p.B * 1e3:.0f} mT" if j == 0 else None)
+        for j, line in enumerate(mech.outline(p.q)):
+            o = np.asarray(line) * 1e3
+            ax.plot(o[:, 0], o[:, 1], lw=0.8, color=col, label=f"{p.B * 1e3:.0f} mT" if j == 0 else None)
         R = mech.particles.radii
         for X, r in zip(p.positions * 1e3, R * 1e3):
             ax.add_patch(plt.Circle((X[0], X[1]), r, fill=False, color=col, lw=0.8))

@@ -27,5 +27,26 @@ class OverlapError(MagflexInputError):
 
 
 class SolverError(RuntimeError):
-    """A solver could not produce a result (not raised for non-convergence,
-    which is reported in the result object instead)."""
+    """A solver could not produce a result.  Public solvers report non-convergence in
+    their result object instead of raising; inside a solver, the failures it expects and
+    handles are :class:`ConvergenceError` and its subclasses."""
+
+
+class ConvergenceError(SolverError):
+    """An iteration did not converge (caught by the solver that called it: a shorter step,
+    a restart, or a result flagged ``converged=False``)."""
+
+
+class MechanicsConvergenceError(ConvergenceError):
+    """Newton's method for the matrix equilibrium did not converge, or found only a state
+    outside the material law's admissible range."""
+
+
+class MissingDependencyError(ImportError):
+    """An optional dependency is not installed; the message names the extra to install
+    (``pip install "magflex[fem]"``)."""
+
+    def __init__(self, package: str, extra: str, purpose: str):
+        self.package, self.extra = package, extra
+        super().__init__(f"{purpose} needs {package}, which is not installed: "
+                         f'pip install "magflex[{extra}]"')

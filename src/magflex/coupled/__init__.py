@@ -1,5 +1,7 @@
-"""Coupled magneto-elastic equilibrium: Newton with the magnetic stiffness, load and
-pseudo-arclength continuation in the field, events (limit points, contact, instability)."""
-from .equilibrium import EquilibriumPath, MagneticLoad, PathPoint, trace
+"""Coupled magneto-elastic equilibrium: Newton with the magnetic stiffness, pseudo-arclength
+continuation in the field, events (limit points, contact, instability) and load control."""
+from .continuation import trace
+from .load import MagneticLoad
+from .path import EquilibriumPath, PathPoint
 
 __all__ = ["trace", "MagneticLoad", "EquilibriumPath", "PathPoint"]

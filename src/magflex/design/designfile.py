@@ -1,4 +1,5 @@
 """TOML design files.  Units are strings; unknown keys are errors naming their path.
+Every key, its kind, range and default: :mod:`magflex.design.schema` (``reference()``).
 
 Minimal form::
 
@@ -42,15 +43,17 @@ from ..errors import DesignFileError, MagflexInputError
 from ..fields import AppliedField, GradientField, UniformField
 from .materials import MooneyRivlin, matrix_material
 from .particles import Particles
+from .schema import check_design, check_raw, keys_of
 
-TOP_KEYS = {"name", "description", "particles", "field", "solver", "matrix", "deform"}
-PARTICLE_KEYS = {"radius", "material", "unit", "positions", "layout", "csv"}
-LAYOUT_KEYS = {"kind", "count", "gap", "direction", "center"}
-FIELD_KEYS = {"B", "H", "direction", "gradient", "origin"}
-SOLVER_KEYS = {"method", "rtol", "degree", "max_degree", "order", "maxh", "tol"}
-MATRIX_KEYS = {"material", "shape", "length", "width", "thickness", "bc", "model", "n_elements",
-               "maxh", "order", "outline", "unit"}
-DEFORM_KEYS = {"field", "gap_floor", "method", "rtol"}
+# the keys each table may hold: the schema (magflex.design.schema.SCHEMA) is the one table
+# of keys, kinds and ranges
+TOP_KEYS = keys_of("")
+PARTICLE_KEYS = keys_of("particles")
+LAYOUT_KEYS = keys_of("particles.layout")
+FIELD_KEYS = keys_of("field")
+SOLVER_KEYS = keys_of("solver")
+MATRIX_KEYS = keys_of("matrix")
+DEFORM_KEYS = keys_of("deform")
 
 
 @dataclass
@@ -66,15 +69,6 @@ class Design:
     name: str = ""
     path: Path | None = None
     raw: dict = field(default_factory=dict)
-
-
-def _check_keys(d, allowed, where):
-    if not isinstance(d, dict):
-        raise DesignFileError(where, f"must be a table; found {type(d).__name__} {d!r}")
-    for k in d:
-        if k not in allowed:
-            raise DesignFileError(f"{where}.{k}" if where else k,
-                                  f"unknown key; expected one of {sorted(allowed)}")
 
 
 def _wrap(where):
@@ -103,25 +97,22 @@ def load_design(path) -> Design:
 
 
 def design_from_dict(raw: dict, base: Path | None = None, path: Path | None = None) -> Design:
+    """Validate a parsed design file (every key, type, unit and range: see
+    :mod:`magflex.design.schema`) and build its :class:`Design`."""
     base = Path(base or ".")
-    _check_keys(raw, TOP_KEYS, "")
-    if "particles" not in raw:
-        raise DesignFileError("particles", "missing table [particles]")
-    if "field" not in raw:
-        raise DesignFileError("field", "missing table [field]")
+    check_raw(raw, base=base)
     particles = _particles(raw["particles"], base)
     fld = _field(raw["field"])
     solver = raw.get("solver", {})
-    _check_keys(solver, SOLVER_KEYS, "solver")
     mat, matrix = None, {}
     if "matrix" in raw:
-        _check_keys(raw["matrix"], MATRIX_KEYS, "matrix")
         matrix = _matrix(raw["matrix"])
         mat = matrix["material"]
     deform = raw.get("deform", {})
-    _check_keys(deform, DEFORM_KEYS, "deform")
-    return Design(particles, fld, dict(solver), mat, matrix, dict(deform),
-                  str(raw.get("name", path.stem if path else "")), path, raw)
+    design = Design(particles, fld, dict(solver), mat, matrix, dict(deform),
+                    str(raw.get("name", path.stem if path else "")), path, raw)
+    check_design(design)
+    return design
 
 
 def _matrix(d) -> dict:
@@ -131,10 +122,6 @@ def _matrix(d) -> dict:
            "model": d.get("model", "rod")}
     with _wrap("matrix.material"):
         out["material"] = matrix_material(d.get("material", "silicone"))
-    if out["shape"] not in ("strip", "outline"):
-        raise DesignFileError("matrix.shape", f"must be 'strip' or 'outline'; found {out['shape']!r}")
-    if out["model"] not in ("rod", "fem", "fem3d"):
-        raise DesignFileError("matrix.model", f"must be 'rod', 'fem' or 'fem3d'; found {out['model']!r}")
     for k in ("length", "width", "thickness", "maxh"):
         if k in d:
             with _wrap(f"matrix.{k}"):
@@ -146,19 +133,10 @@ def _matrix(d) -> dict:
         with _wrap("matrix.unit"):
             scale = to_si(f"1 {d.get('unit', 'm')}", "length", "unit")
         out["outline"] = [[float(x) * scale, float(y) * scale] for x, y in d["outline"]]
-    if out["shape"] == "strip":
-        for k in ("length", "width", "thickness"):
-            if k not in out:
-                raise DesignFileError(f"matrix.{k}", "missing (a strip needs length, width and thickness)")
     return out
 
 
 def _particles(d, base) -> Particles:
-    _check_keys(d, PARTICLE_KEYS, "particles")
-    sources = [k for k in ("positions", "layout", "csv") if k in d]
-    if len(sources) != 1:
-        raise DesignFileError("particles", "give exactly one of positions, layout or csv; "
-                              f"found {sources or 'none'}")
     radius = d.get("radius", "180 um")
     material = d.get("material", "iron")
     with _wrap("particles.material"):
@@ -167,13 +145,7 @@ def _particles(d, base) -> Particles:
             material = dict(material, bh_table=str(base / material["bh_table"]))
         magnetic_material(material, "particles.material")
     if "layout" in d:
-        lay = d["layout"]
-        _check_keys(lay, LAYOUT_KEYS, "particles.layout")
-        if lay.get("kind", "row") != "row":  # centre of the row in `unit`
-            raise DesignFileError("particles.layout.kind", f"must be 'row'; found {lay.get('kind')!r}")
-        for k in ("count", "gap"):
-            if k not in lay:
-                raise DesignFileError(f"particles.layout.{k}", "missing")
+        lay = d["layout"]   # (its center is in `unit`)
         with _wrap("particles.layout"):
             from ..units import to_si
             scale = to_si(f"1 {d.get('unit', 'm')}", "length", "unit")
@@ -190,14 +162,9 @@ def _particles(d, base) -> Particles:
 
 
 def _field(d) -> AppliedField:
-    _check_keys(d, FIELD_KEYS, "field")
     with _wrap("field"):
         if "gradient" in d:
-            if "H" in d:
-                raise DesignFileError("field.H", "with a gradient give B, not H")
             return GradientField(d.get("B", "0 T"), d.get("direction", (1, 0, 0)), d["gradient"],
                                  d.get("origin", (0, 0, 0)))
-        if "origin" in d:
-            raise DesignFileError("field.origin", "only meaningful with a gradient")
         return UniformField(B=d.get("B"), H=d.get("H"), direction=d.get("direction", (1, 0, 0))) \
             if ("B" in d or "H" in d) else UniformField(B=None, H=None)

@@ -19,7 +19,6 @@ the paper's "constant permeability well below saturation" assumption).
 from __future__ import annotations
 
 import csv
-import math
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -29,6 +28,14 @@ from scipy.interpolate import PchipInterpolator
 from ..errors import MagflexInputError
 from ..units import MU0, to_si
 from ..validate import fail
+
+
+def _set_si(obj, attr, dimension):
+    """Convert a (frozen) dataclass field given with units (``"1.71 MA/m"``) to SI."""
+    v = getattr(obj, attr)
+    if isinstance(v, bool) or np.ndim(v) != 0:
+        fail(attr, f"a scalar {dimension.replace('_', ' ')} (a number in SI or a string with units)", v)
+    object.__setattr__(obj, attr, float(to_si(v, dimension, attr)))
 
 
 class MagneticMaterial:
@@ -76,7 +83,9 @@ class LinearMaterial(MagneticMaterial):
     linear: bool = field(default=True, init=False)
 
     def __post_init__(self):
-        if not np.isfinite(self.mu_r) or self.mu_r < 1.0:
+        _set_si(self, "density", "density")
+        if not isinstance(self.mu_r, (int, float, np.floating)) or isinstance(self.mu_r, bool) \
+                or not np.isfinite(self.mu_r) or self.mu_r < 1.0:
             fail("mu_r", "a finite relative permeability >= 1 (soft magnetic or non-magnetic)",
                  self.mu_r)
 
@@ -100,7 +109,10 @@ class FrohlichKennelly(MagneticMaterial):
     density: float = 7870.0
 
     def __post_init__(self):
-        if not np.isfinite(self.chi0) or self.chi0 <= 0:
+        _set_si(self, "Ms", "magnetization")
+        _set_si(self, "density", "density")
+        if not isinstance(self.chi0, (int, float, np.floating)) or isinstance(self.chi0, bool) \
+                or not np.isfinite(self.chi0) or self.chi0 <= 0:
             fail("chi0", "a positive initial susceptibility", self.chi0)
         if not np.isfinite(self.Ms) or self.Ms <= 0:
             fail("Ms", "a positive saturation magnetization in A/m", self.Ms)
@@ -202,6 +214,9 @@ class MooneyRivlin:
     name: str = "mooney-rivlin"
 
     def __post_init__(self):
+        for name in ("C10", "C01"):
+            _set_si(self, name, "pressure")
+        _set_si(self, "density", "density")
         if not (np.isfinite(self.C10) and np.isfinite(self.C01)) or self.C10 + self.C01 <= 0:
             fail("C10 + C01", "positive (initial shear modulus G = 2(C10 + C01) > 0)",
                  (self.C10, self.C01))

@@ -6,9 +6,8 @@ from pathlib import Path
 
 import numpy as np
 import pint
-from scipy.spatial import cKDTree
-
 from ..errors import OverlapError
+from ..geometry import close_pairs, min_gap
 from ..units import to_si
 from ..validate import array, fail, unit_vector
 from .materials import MagneticMaterial, magnetic_material
@@ -106,8 +105,7 @@ class Particles:
         """Smallest surface-to-surface gap (m); inf for one particle."""
         if len(self) < 2:
             return np.inf
-        return float(np.min(pair_gaps(self.positions, self.radii)[2])) if len(self) <= 2000 else \
-            _tree_min_gap(self.positions, self.radii)
+        return min_gap(self.positions, self.radii)
 
     def moved(self, positions) -> "Particles":
         """A copy at new centres (m), same radii and materials."""
@@ -134,33 +132,14 @@ def parse_gap(gap, R: float) -> float:
     return float(D)
 
 
-def pair_gaps(pos: np.ndarray, radii: np.ndarray):
-    """All pairs i < j with their surface gaps (dense; for modest N)."""
-    i, j = np.triu_indices(pos.shape[0], k=1)
-    d = np.linalg.norm(pos[i] - pos[j], axis=1)
-    return i, j, d - radii[i] - radii[j]
-
-
-def _tree_min_gap(pos, radii):
-    tree = cKDTree(pos)
-    d, idx = tree.query(pos, k=2)
-    return float(np.min(d[:, 1] - radii - radii[idx[:, 1]]))
-
-
 def check_overlap(pos: np.ndarray, radii: np.ndarray) -> None:
     """Raise :class:`OverlapError` naming the worst touching/overlapping pair."""
     n = pos.shape[0]
     if n < 2:
         return
-    if n <= 2000:
-        i, j, g = pair_gaps(pos, radii)
-    else:
-        tree = cKDTree(pos)
-        pairs = tree.query_pairs(2.0 * float(radii.max()), output_type="ndarray")
-        if pairs.size == 0:
-            return
-        i, j = pairs[:, 0], pairs[:, 1]
-        g = np.linalg.norm(pos[i] - pos[j], axis=1) - radii[i] - radii[j]
+    i, j, g = close_pairs(pos, radii, reach=2e-9 * float(radii.max()))
+    if g.size == 0:
+        return
     # touching = gap below 1e-9 of the radius: the series and meshes need a real gap
     bad = g <= 1e-9 * np.minimum(radii[i], radii[j])
     if np.any(bad):

@@ -20,10 +20,12 @@ import numpy as np
 
 from ..design.designfile import design_from_dict, load_design
 from ..design.materials import MATRIX_PRESETS
+from ..examples import FOLDER
 from ..mechanics.fit import stable_range
-from .common import outdir, progress, pyplot, write_csv, write_json
+from ..io import outdir, progress, write_csv, write_json
+from .common import pyplot
 
-EXAMPLES = Path(__file__).resolve().parents[3] / "examples"
+EXAMPLES = FOLDER   # the built-in examples (package data)
 
 
 def fig3b(out):
@@ -79,18 +81,16 @@ def _sweep(design, Bs, quick):
     # (the summary then says so, and the fields past the last traced state are flagged)
     # the unstable branches after a pull-in are not traced into contact (minutes each, see
     # the README); the load-controlled paths settle the snaps into their stable states
-    path = trace(mech, load, B_max=float(Bs.max()), B_targets=Bs, gap_floor="0.05 R", newton_rtol=1e-4,
+    path = trace(mech, load, B_max=float(Bs.max()), B_targets=Bs, newton_rtol=1e-4,
                  max_points=40 if quick else 2000, max_unstable=12)
     return mech, path
 
 
 def _picture(mech, q, png, vtu, title):
-    from ..deform import _strip_points, export_vtu
-
     plt = pyplot()
     from matplotlib.collections import PolyCollection
 
-    P0, P = _strip_points(mech, mech.q0), _strip_points(mech, q)
+    P0, P = np.vstack(mech.band(mech.q0)), np.vstack(mech.band(q))
     n = P.shape[0] // 2
     u = np.linalg.norm(P - P0, axis=1) * 1e6
     quads = [[P[i], P[i + 1], P[n + i + 1], P[n + i]] for i in range(n - 1)]
@@ -98,7 +98,7 @@ def _picture(mech, q, png, vtu, title):
     fig, ax = plt.subplots(figsize=(7, 3.2))
     pc = PolyCollection(np.array(quads) * 1e3, array=np.array(val), cmap="viridis", edgecolor="none")
     ax.add_collection(pc)
-    o0 = mech.outline(mech.q0) * 1e3
+    o0 = mech.outline(mech.q0)[0] * 1e3
     ax.plot(o0[:, 0], o0[:, 1], "k--", lw=0.6, label="reference")
     X = mech.particle_positions(q) * 1e3
     for x, r in zip(X, mech.particles.radii * 1e3):
@@ -110,7 +110,7 @@ def _picture(mech, q, png, vtu, title):
     fig.tight_layout()
     fig.savefig(png, dpi=130)
     plt.close(fig)
-    export_vtu(mech, q, vtu)
+    mech.export_vtu(q, vtu)
 
 
 # (figure, example, observable, scale, y label, variants of Figs. 6-8 (b))

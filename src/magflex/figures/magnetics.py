@@ -25,7 +25,8 @@ import numpy as np
 from ..design.particles import Particles
 from ..fields import UniformField
 from ..magnetics import solve
-from .common import outdir, progress, pyplot, write_csv, write_json
+from ..io import outdir, progress, write_csv, write_json
+from .common import pyplot
 
 R = 180e-6
 MATERIALS = ("iron-linear", "iron")

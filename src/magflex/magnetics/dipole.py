@@ -37,7 +37,7 @@ its interior field h solves ``h + M(h)/3 = |H_loc,i|`` (demagnetising factor 1/3
 which is the secant rule ``H_in = 3 H_loc/(mu_eff + 2)``, ``mu_eff = 1 + M(h)/h``
 solved exactly per sphere (safeguarded Newton).  The outer loop alternates linear
 solves (warm-started) with this per-sphere update until the largest relative change
-of ``mu_eff`` is below ``saturation_tol``.  Like the multipole solver it ignores
+of ``mu_eff`` is below ``saturation_rtol``.  Like the multipole solver it ignores
 saturation concentrated at the poles of close pairs.
 
 Numerics and performance
@@ -140,11 +140,11 @@ def _check_particles(particles):
     return pos, R, mats
 
 
-def _check_options(tol, max_iter, chunk, progress, precision, near_field, saturation_tol,
+def _check_options(rtol, max_iter, chunk, progress, precision, near_field, saturation_rtol,
                    max_saturation_iter):
-    if isinstance(tol, bool) or not isinstance(tol, (int, float, np.floating)) or \
-            not (0.0 < float(tol) < 1.0):
-        fail("tol", "a relative tolerance between 0 and 1 (e.g. 1e-10)", tol)
+    if isinstance(rtol, bool) or not isinstance(rtol, (int, float, np.floating)) or \
+            not (0.0 < float(rtol) < 1.0):
+        fail("rtol", "a relative tolerance between 0 and 1 (e.g. 1e-10)", rtol)
     for name, v in (("max_iter", max_iter), ("max_saturation_iter", max_saturation_iter)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
             fail(name, "a positive integer", v)
@@ -158,9 +158,9 @@ def _check_options(tol, max_iter, chunk, progress, precision, near_field, satura
     if isinstance(near_field, bool) or not isinstance(near_field, (int, float, np.floating)) \
             or not (np.isfinite(near_field) and near_field >= 0):
         fail("near_field", "a non-negative distance in units of the largest radius", near_field)
-    if isinstance(saturation_tol, bool) or not isinstance(saturation_tol, (int, float, np.floating)) \
-            or not (0.0 < float(saturation_tol) < 1.0):
-        fail("saturation_tol", "a relative tolerance between 0 and 1", saturation_tol)
+    if isinstance(saturation_rtol, bool) or not isinstance(saturation_rtol, (int, float, np.floating)) \
+            or not (0.0 < float(saturation_rtol) < 1.0):
+        fail("saturation_rtol", "a relative tolerance between 0 and 1", saturation_rtol)
 
 
 # ---------------------------------------------------------------------------------------
@@ -416,15 +416,15 @@ def _effective_mu(mats, groups, Hloc_mag):
 # ---------------------------------------------------------------------------------------
 # entry point
 # ---------------------------------------------------------------------------------------
-def solve(particles, field, tol: float | None = None, max_iter: int = 500,
+def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
           chunk: int | None = None, memory_limit="2 GB", progress: bool | None = None,
           precision: str = "auto", near_field: float = 8.0, max_refine: int = 5,
-          saturation_tol: float = 1e-6, max_saturation_iter: int = 100) -> MagneticResult:
+          saturation_rtol: float = 1e-6, max_saturation_iter: int = 100) -> MagneticResult:
     """Self-consistent mutual point dipoles; see the module docstring.
 
     Parameters
     ----------
-    tol : target relative residual ``|S H_loc - v| / |S H_applied|`` of the symmetrised
+    rtol : target relative residual ``|S H_loc - v| / |S H_applied|`` of the symmetrised
         system (equal to ``|m - alpha H_loc| / |alpha H_applied|`` for equal spheres).
         Default 1e-10 with float64, ``FLOAT32_TOL_FLOOR`` (2e-6) with float32.  A float32
         solve asked for less than the floor refines the float32 Krylov solution against
@@ -439,13 +439,13 @@ def solve(particles, field, tol: float | None = None, max_iter: int = 500,
     precision : "auto" (float64 up to N = 4000, float32 above), "float64", "float32".
     near_field : centre distance, in units of the largest radius, below which pairs are
         applied exactly in float64 (sparse) instead of through the expanded far field.
-    saturation_tol, max_saturation_iter : effective-permeability fixed point.
+    saturation_rtol, max_saturation_iter : effective-permeability fixed point.
     """
     t0 = time.perf_counter()
     pos, R, mats = _check_particles(particles)
     field = as_field(field)
-    _check_options(1e-10 if tol is None else tol, max_iter, chunk, progress, precision,
-                   near_field, saturation_tol, max_saturation_iter)
+    _check_options(1e-10 if rtol is None else rtol, max_iter, chunk, progress, precision,
+                   near_field, saturation_rtol, max_saturation_iter)
     if isinstance(max_refine, bool) or not isinstance(max_refine, (int, np.integer)) \
             or max_refine < 0:
         fail("max_refine", "a non-negative integer", max_refine)
@@ -455,16 +455,16 @@ def solve(particles, field, tol: float | None = None, max_iter: int = 500,
         tracemalloc.start()
     mem0 = tracemalloc.get_traced_memory()[0]
     try:
-        return _solve(pos, R, mats, field, None if tol is None else float(tol), int(max_iter),
+        return _solve(pos, R, mats, field, None if rtol is None else float(rtol), int(max_iter),
                       chunk, budget, progress, precision, float(near_field), int(max_refine),
-                      float(saturation_tol), int(max_saturation_iter), t0, mem0)
+                      float(saturation_rtol), int(max_saturation_iter), t0, mem0)
     finally:
         if own_trace:
             tracemalloc.stop()
 
 
-def _solve(pos, R, mats, field, tol, max_iter, chunk, budget, progress, precision, near_field,
-           max_refine, saturation_tol, max_saturation_iter, t0, mem0):
+def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precision, near_field,
+           max_refine, saturation_rtol, max_saturation_iter, t0, mem0):
     N = pos.shape[0]
     H0 = np.asarray(field.H(pos), dtype=float).reshape(N, 3)
     G0 = np.asarray(field.grad_H(pos), dtype=float).reshape(N, 3, 3)
@@ -495,7 +495,7 @@ def _solve(pos, R, mats, field, tol, max_iter, chunk, budget, progress, precisio
             f"for N = {N} with chunk = {chunk}; instead received {budget / 1e6:.3g} MB "
             f"(lower chunk or raise memory_limit)")
     store = N * N * item + work <= budget
-    target = tol if tol is not None else (FLOAT32_TOL_FLOOR if f32 else 1e-10)
+    target = rtol if rtol is not None else (FLOAT32_TOL_FLOOR if f32 else 1e-10)
     krylov_tol = max(target, FLOAT32_TOL_FLOOR) if f32 else target
 
     # -- geometry in k-d-tree order, scaled units -------------------------------------------
@@ -542,7 +542,7 @@ def _solve(pos, R, mats, field, tol, max_iter, chunk, budget, progress, precisio
         mu_new = _effective_mu(mats_s, groups, np.linalg.norm(Hl, axis=1) * Hs)
         sat_its += 1
         sat_change = float(np.max(np.abs(mu_new - mu) / mu))
-        if sat_change < saturation_tol:  # keep mu: the moments v belong to it
+        if sat_change < saturation_rtol:  # keep mu: the moments v belong to it
             break
         if sat_its >= max_saturation_iter:
             sat_ok = False
@@ -588,7 +588,7 @@ def _solve(pos, R, mats, field, tol, max_iter, chunk, budget, progress, precisio
     if not linear:
         parts.append(f"{sat_its} saturation iterations, last permeability change "
                      f"{sat_change:.2e}" + ("" if sat_ok else
-                                          f" > saturation_tol {saturation_tol:g} (not converged)"))
+                                          f" > saturation_rtol {saturation_rtol:g} (not converged)"))
     if f32:
         parts.append("float32 far field in the Krylov iterations, float64 observables")
     cur, peak = tracemalloc.get_traced_memory()
@@ -605,7 +605,7 @@ def _solve(pos, R, mats, field, tol, max_iter, chunk, budget, progress, precisio
                           iterations=total_its, info=info)
 
 
-def _linear_solve(op, sq, b, x0, tol, max_iter, bar):
+def _linear_solve(op, sq, b, x0, rtol, max_iter, bar):
     """CG on (I - S T S) v = b, GMRES if CG fails.  Returns v, iterations, ok, solver."""
     n = b.size
     N = n // 3
@@ -623,42 +623,13 @@ def _linear_solve(op, sq, b, x0, tol, max_iter, bar):
         if bar is not None:
             bar.update(1)
 
-    v, info = cg(A, b, x0=x0, rtol=tol, atol=0.0, maxiter=max_iter, callback=cb)
+    v, info = cg(A, b, x0=x0, rtol=rtol, atol=0.0, maxiter=max_iter, callback=cb)
     if info == 0:
         return v, count[0], True, "cg"
     if count[0] >= max_iter:
         return v, count[0], False, "cg"
     # CG broke down (indefinite operator): GMRES from where it stopped
-    v2, info2 = gmres(A, b, x0=v, rtol=tol, atol=0.0, restart=min(50, n),
+    v2, info2 = gmres(A, b, x0=v, rtol=rtol, atol=0.0, restart=min(50, n),
                       maxiter=max(1, (max_iter - count[0]) // 50 + 1),
                       callback=cb, callback_type="pr_norm")
     return v2, count[0], info2 == 0, "gmres"
-
-
-def solve_dense(pos, radii, mu, H, G=None):
-    """Independent dense float64 version of the same model, for checks (N up to ~2000):
-    the full 3N x 3N interaction tensor, a direct solve and explicit pair forces.
-    ``mu`` (N,) linear relative permeabilities, ``H`` (N, 3) applied field at the centres,
-    ``G`` (N, 3, 3) its gradient.  Returns (moments (N, 3) A m^2, forces (N, 3) N); shares
-    no code with :func:`solve`."""
-    N = len(pos)
-    r = pos[:, None, :] - pos[None, :, :]
-    d = np.linalg.norm(r, axis=2)
-    np.fill_diagonal(d, np.inf)
-    T = (3 * r[..., :, None] * r[..., None, :] / d[..., None, None] ** 5
-         - np.eye(3) / d[..., None, None] ** 3) / (4 * np.pi)
-    T = T.transpose(0, 2, 1, 3).reshape(3 * N, 3 * N)
-    radii = np.asarray(radii, float)
-    mu = np.asarray(mu, float)
-    a = np.repeat(4 * np.pi * radii ** 3 * (mu - 1) / (mu + 2), 3)
-    m = np.linalg.solve(np.eye(3 * N) - a[:, None] * T, a * H.ravel()).reshape(N, 3)
-    ri = np.einsum("ija,ia->ij", r, m)
-    rj = np.einsum("ija,ja->ij", r, m)
-    mm = m @ m.T
-    f = 3 * MU0 / (4 * np.pi) * ((1 / d ** 5)[..., None] * (ri[..., None] * m[None] + rj[..., None] * m[:, None]
-                                                          + mm[..., None] * r)
-                                 - 5 * (ri * rj / d ** 7)[..., None] * r)
-    F = f.sum(axis=1)
-    if G is not None:
-        F = F + MU0 * np.einsum("nij,nj->ni", G, m)
-    return m, F

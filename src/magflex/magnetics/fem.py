@@ -59,7 +59,7 @@ Pi(phi) = int mu0 (|H|^2/2 + M_integral(|H|)) dV (particle term inside spheres o
 int (1 + M(H)/H) grad phi . grad v, written in the trial function so that NGSolve's
 ``AssembleLinearization`` gives its exact derivative, mu0[(1 + M/H) I + (dM/dH - M/H) h h^T],
 on the same quadrature (quadratic convergence); an Armijo line search on Pi while far from
-the solution; the stopping test ``residual = sqrt(lambda^2 / E) < newton_tol`` where lambda^2
+the solution; the stopping test ``residual = sqrt(lambda^2 / E) < newton_rtol`` where lambda^2
 is the Newton decrement (energy-norm size of the Newton step) and E the applied-field
 energy in the particles.  The initial guess is the linear solve with each sphere's
 secant permeability at its isolated-sphere interior field (H_in + M(H_in)/3 = H0).
@@ -98,6 +98,7 @@ import numpy as np
 from ..design.materials import BHTable, FrohlichKennelly, MagneticMaterial
 from ..errors import MagflexInputError
 from ..fields import AppliedField, as_field
+from ..geometry import collinear_axis, nearest_gaps
 from ..units import MU0, to_si
 from ..validate import fail
 from .result import MagneticResult, assembly_torque
@@ -110,8 +111,8 @@ FORCE_METHODS = ("stress",)
 # ---------------------------------------------------------------------------------------
 # input checks
 # ---------------------------------------------------------------------------------------
-def _check_inputs(particles, field, order, maxh, box, force, newton_tol, max_newton, geometry,
-                  shell, linear_tol):
+def _check_inputs(particles, field, order, maxh, box, force, newton_rtol, max_newton, geometry,
+                  shell, linear_rtol):
     for attr in ("positions", "radii", "materials"):
         if not hasattr(particles, attr):
             fail("particles", "a magflex Particles object", type(particles).__name__)
@@ -135,7 +136,7 @@ def _check_inputs(particles, field, order, maxh, box, force, newton_tol, max_new
         fail("force", f"one of {', '.join(FORCE_METHODS)}", force)
     if geometry not in GEOMETRIES:
         fail("geometry", f"one of {', '.join(repr(g) for g in GEOMETRIES)}", geometry)
-    for name, val in (("newton_tol", newton_tol), ("linear_tol", linear_tol)):
+    for name, val in (("rtol", newton_rtol), ("linear_rtol", linear_rtol)):
         if not (isinstance(val, (int, float)) and np.isfinite(val) and 0 < val < 1):
             fail(name, "a relative tolerance in (0, 1)", val)
     if isinstance(max_newton, bool) or not isinstance(max_newton, (int, np.integer)) or max_newton < 1:
@@ -151,17 +152,6 @@ def _check_inputs(particles, field, order, maxh, box, force, newton_tol, max_new
                 "it supports linear materials, FrohlichKennelly and BHTable (the B-H law must "
                 "be written as NGSolve coefficient functions)")
     return field, int(order), maxh, box, float(shell)
-
-
-def _collinear_axis(pos, tol=1e-9):
-    """Unit axis through all centres (None if they are not on one line); N=1 -> None."""
-    if pos.shape[0] < 2:
-        return None
-    X = pos - pos.mean(axis=0)
-    _, s, Vt = np.linalg.svd(X, full_matrices=False)
-    if s[0] == 0 or (len(s) > 1 and s[1] > tol * s[0]):
-        return None
-    return Vt[0] / np.linalg.norm(Vt[0])
 
 
 # ---------------------------------------------------------------------------------------
@@ -272,20 +262,6 @@ class _Law:
 # ---------------------------------------------------------------------------------------
 # geometry
 # ---------------------------------------------------------------------------------------
-def _gaps(pos, R):
-    """Per-particle nearest surface gap and the list of close pairs (i, j, gap)."""
-    N = len(R)
-    near = np.full(N, np.inf)
-    pairs = []
-    for i in range(N):
-        for j in range(i + 1, N):
-            g = float(np.linalg.norm(pos[i] - pos[j]) - R[i] - R[j])
-            near[i], near[j] = min(near[i], g), min(near[j], g)
-            if g < 2.0 * max(R[i], R[j]):
-                pairs.append((i, j, g))
-    return near, pairs
-
-
 def _mesh_3d(pos, R, L, hsurf, w, pairs, hgap_fac, grading=0.3):
     from netgen.meshing import MeshingParameters, Pnt as MPnt
     from netgen.occ import Box, Glue, OCCGeometry, Pnt, Sphere
@@ -389,7 +365,7 @@ def condensed_solve(a, rhs, pre=None, tol=1e-10, direct_freedofs=None):
     return du, its, ok, res
 
 
-def coenergy_newton(ngs, K, gfu, gfn, e_old, e_new, mesh, Escale, solve, max_newton, newton_tol,
+def coenergy_newton(ngs, K, gfu, gfn, e_old, e_new, mesh, Escale, solve, max_newton, newton_rtol,
                     intorder, weight=1.0):
     """Newton on the (convex) magnetic co-energy for the potential ``gfu`` (updated in place).
 
@@ -398,7 +374,7 @@ def coenergy_newton(ngs, K, gfu, gfn, e_old, e_new, mesh, Escale, solve, max_new
     ``solve(K, res)`` -> (du, its, ok, relative residual).  Armijo line search on the energy
     (a pointwise difference: no cancellation); close to the solution (residual < 1e-4, the
     quadratic range) full steps are taken, since the energy decrease is then below the
-    quadrature round-off.  Converged when sqrt(du . res / Escale) < newton_tol.
+    quadrature round-off.  Converged when sqrt(du . res / Escale) < newton_rtol.
     Returns (converged, message, history [(step, residual, alpha, linear its)], linear its)."""
     res = gfu.vec.CreateVector()
     hist, lin, resid = [], 0, float("nan")
@@ -425,15 +401,15 @@ def coenergy_newton(ngs, K, gfu, gfn, e_old, e_new, mesh, Escale, solve, max_new
         if not ok:
             return (False, f"the linear solve in Newton step {k} did not converge (residual {lres:.2e})",
                     hist, lin)
-        if resid < newton_tol:
-            return True, f"Newton converged in {k} steps: residual {resid:.2e} < {newton_tol:g}", hist, lin
+        if resid < newton_rtol:
+            return True, f"Newton converged in {k} steps: residual {resid:.2e} < {newton_rtol:g}", hist, lin
     return (False, f"Newton did not converge in {max_newton} steps: residual {resid:.2e} > "
-            f"newton_tol {newton_tol:g}", hist, lin)
+            f"newton_rtol {newton_rtol:g}", hist, lin)
 
 
 def solve(particles, field, order: int = 3, maxh=None, box: float | None = None, force: str = "stress",
-          newton_tol: float = 1e-8, max_newton: int = 30, geometry: str = "auto",
-          shell: float = 0.4, linear_tol: float = 1e-10):
+          rtol: float = 1e-8, max_newton: int = 30, geometry: str = "auto",
+          shell: float = 0.4, linear_rtol: float = 1e-10):
     """NGSolve magnetostatics of the spheres in ``field``; see the module docstring.
 
     Parameters
@@ -444,16 +420,16 @@ def solve(particles, field, order: int = 3, maxh=None, box: float | None = None,
     box : side of the air box as a multiple of the cloud extent; default (None) 20 in 3D
         and 80 in the axisymmetric model (where a large box costs almost nothing).
     force : "stress" (Maxwell stress, volume form over a shell around each sphere).
-    newton_tol, max_newton : stopping test and iteration limit of the nonlinear solve.
+    rtol, max_newton : stopping test (relative energy-norm residual) and iteration limit of the nonlinear solve.
     geometry : "auto" (axisymmetric when the centres lie on a line parallel to a
         uniform field, else 3d), "3d" or "axisymmetric".
     shell : stress-shell width as a fraction of the nearest surface gap (<= R/2).
-    linear_tol : relative residual of the CG solves (3D).
+    linear_rtol : relative residual of the CG solves (3D).
     """
     t0 = time.perf_counter()
     field, order, maxh, box, shell = _check_inputs(particles, field, order, maxh, box, force,
-                                                   newton_tol, max_newton, geometry, shell,
-                                                   linear_tol)
+                                                   rtol, max_newton, geometry, shell,
+                                                   linear_rtol)
     pos = np.asarray(particles.positions, float)
     Rsi = np.asarray(particles.radii, float)
     N = pos.shape[0]
@@ -472,7 +448,7 @@ def solve(particles, field, order: int = 3, maxh=None, box: float | None = None,
     if N == 1:
         axis = Hcc / np.linalg.norm(Hcc) if np.linalg.norm(Hcc) > 0 else None
     else:
-        axis = _collinear_axis(pos)
+        axis = collinear_axis(pos, rtol=1e-9)
     axi_ok = uniform and axis is not None and np.linalg.norm(Hcc) > 0 and \
         np.linalg.norm(np.cross(axis, Hcc / np.linalg.norm(Hcc))) <= 1e-9
     if geometry == "axisymmetric" and not axi_ok and Hs > 0:
@@ -508,7 +484,7 @@ def solve(particles, field, order: int = 3, maxh=None, box: float | None = None,
     if box is None:
         box = 80.0 if use_axi else 20.0
     L = max(0.5 * box * span, 10.0)  # half-size of the box (>= 10 radii)
-    near, pairs = _gaps(P, R)
+    near, pairs = nearest_gaps(P, R)
     w = np.minimum(shell * near, 0.5 * R)
     if use_axi:
         default_h, hgap_fac = 0.1, 0.1
@@ -561,7 +537,7 @@ def solve(particles, field, order: int = 3, maxh=None, box: float | None = None,
     state = {"its": 0, "res": 0.0, "ok": True, "msg": ""}
 
     def linear_solve(a, rhs, pre=None):
-        return condensed_solve(a, rhs, pre, linear_tol, fes.FreeDofs(True) if use_axi else None)
+        return condensed_solve(a, rhs, pre, linear_rtol, fes.FreeDofs(True) if use_axi else None)
 
     # 1) linear solve (exact for linear materials, initial guess otherwise) -------------
     chi_lin = {}
@@ -622,7 +598,7 @@ def solve(particles, field, order: int = 3, maxh=None, box: float | None = None,
         try:
             converged_nl, msg, newton_hist, lin = coenergy_newton(
                 ngs, K, gfu, gfn, e_old, e_new, mesh, Escale,
-                lambda A, r: linear_solve(A, r, Kpre), max_newton, newton_tol, intorder, weight)
+                lambda A, r: linear_solve(A, r, Kpre), max_newton, rtol, intorder, weight)
             total_lin += lin
             if newton_hist:
                 state.update(res=newton_hist[-1][1])

@@ -16,7 +16,7 @@ B_n = -n (mu - 1)/(n mu + n + 1) (all orders m), so the unknowns solve
   estimate.  Convergence is geometric, so the estimate is conservative.
 * Saturating materials: each sphere gets a uniform secant permeability evaluated at
   its mean interior field, iterated to a fixed point (until every sphere's dipole response
-  (mu - 1)/(mu + 2) changes by less than ``saturation_tol``, relative).  This is an approximation: it
+  (mu - 1)/(mu + 2) changes by less than ``saturation_rtol``, relative).  This is an approximation: it
   ignores the local saturation of the poles at close gaps (compare method="fem").
 
 Forces: F_z = -mu0 H^2 R^2 sum_k (2k+1) c_{k+1,m} Re(A_{k+1,m} conj(a_{k,m})) with
@@ -31,6 +31,7 @@ import numpy as np
 from scipy.sparse.linalg import LinearOperator, gmres
 
 from ..errors import MagflexInputError
+from ..geometry import collinear_axis
 from ..units import MU0
 from . import harmonics as hm
 from .result import MagneticResult, assembly_torque
@@ -72,19 +73,6 @@ def _pad(c, L):
     k = min(L, Lc)
     out[:, :k + 1, L - k:L + k + 1] = c[:, :k + 1, Lc - k:Lc + k + 1]
     return out
-
-
-def _collinear_axis(pos):
-    """Unit axis if all centres lie on one line (to 1e-12 of the extent), else None."""
-    if pos.shape[0] == 1:
-        return np.array([0.0, 0.0, 1.0])
-    X = pos - pos.mean(axis=0)
-    U, s, Vt = np.linalg.svd(X, full_matrices=False)
-    if s[0] == 0:
-        return np.array([0.0, 0.0, 1.0])
-    if len(s) > 1 and s[1] > 1e-12 * s[0]:
-        return None
-    return Vt[0]
 
 
 class _Interactions:
@@ -312,7 +300,7 @@ def initial_degree(pos, R, mu_max, rtol):
 # entry point
 # ---------------------------------------------------------------------------------------
 def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
-          max_degree: int = 200, saturation_tol: float = 1e-6, max_saturation_iter: int = 100,
+          max_degree: int = 200, saturation_rtol: float = 1e-6, max_saturation_iter: int = 100,
           stiffness=False, mu_guess=None):
     """Multipole solution; see the module docstring.  Returns a :class:`MagneticResult`.
 
@@ -350,7 +338,8 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
                                     f"instead received {mu_guess!r}")
         mu0_guess = g.copy()
 
-    axis = _collinear_axis(pos)
+    # (one sphere: any axis; the collinear path is exact for it)
+    axis = np.array([0.0, 0.0, 1.0]) if N == 1 else collinear_axis(pos)
     if axis is not None:
         al, be = hm.rotation_to(axis[None, :])
         Rm = _rotmat(float(al[0]), float(be[0]))  # frame z -> axis
@@ -392,7 +381,7 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
             # iterations than a test on mu itself, for the same forces
             beta, beta_new = (mu - 1) / (mu + 2), (mu_new - 1) / (mu_new + 2)
             change = float(np.max(np.abs(beta_new - beta) / np.maximum(beta, 1e-300)))
-            if change < saturation_tol:
+            if change < saturation_rtol:
                 mu = mu_new
                 return a, A, res, its, ok, mu, its_sat, True
             # Anderson step on log(mu) (keeps mu > 0 and the scales even)

@@ -5,7 +5,7 @@ from scipy.optimize import brentq
 
 import magflex as mf
 from magflex.coupled import MagneticLoad, trace
-from magflex.coupled.staggered import staggered
+from magflex.validation.staggered import staggered
 from magflex.errors import MagflexInputError
 from magflex.mechanics.spring import SpringModel
 
@@ -254,7 +254,7 @@ def test_coupling_stiffness_makes_the_dead_load_instability_harmless():
 
 def test_moving_air_mesh_forces_are_smooth_and_match_the_fem_solver():
     pytest.importorskip("ngsolve")
-    from magflex.coupled.staggered import MovingMeshMagnetics
+    from magflex.validation.staggered import MovingMeshMagnetics
 
     p = mf.Particles.row(2, "0.5 R", radius=R, material={"mu_r": 1000})
     # coarse (order 2 on R/2: forces within ~5% of the multipole): this checks consistency,

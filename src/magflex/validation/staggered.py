@@ -108,6 +108,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..errors import MagflexInputError, OverlapError
+from ..geometry import min_gap, nearest_gaps, pair_gaps
 from ..fields import UniformField
 from ..units import MU0
 from ..validate import fail
@@ -225,18 +226,6 @@ def _check(model, load, B_values, rtol, atol, max_iter, relaxation, omega, omega
     return B, X0, R, floor, atol_si
 
 
-def _min_gap(X, R):
-    if X.shape[0] < 2:
-        return math.inf
-    i, j = np.triu_indices(X.shape[0], 1)
-    return float(np.min(np.linalg.norm(X[i] - X[j], axis=1) - R[i] - R[j]))
-
-
-def _gaps(X, R):
-    i, j = np.triu_indices(X.shape[0], 1)
-    return np.linalg.norm(X[i] - X[j], axis=1) - R[i] - R[j]
-
-
 # ---------------------------------------------------------------------------------------
 # magnetostatics on one air mesh that moves with the particles (COMSOL's Moving Mesh)
 # ---------------------------------------------------------------------------------------
@@ -269,14 +258,14 @@ class MovingMeshMagnetics:
     sizes between neighbours (gaps closing by more than ~half their width distort the gap
     elements; the class refuses centres that would invert the mesh) and the field is uniform.
 
-    Parameters: ``order``, ``maxh``, ``box``, ``shell``, ``newton_tol``, ``max_newton``,
-    ``linear_tol`` as for :func:`magflex.magnetics.fem.solve` (3D defaults: order 3, R/4, 20).
+    Parameters: ``order``, ``maxh``, ``box``, ``shell``, ``rtol``, ``max_newton``,
+    ``linear_rtol`` as for :func:`magflex.magnetics.fem.solve` (3D defaults: order 3, R/4, 20).
     """
 
-    OPTIONS = ("order", "maxh", "box", "shell", "newton_tol", "max_newton", "linear_tol")
+    OPTIONS = ("order", "maxh", "box", "shell", "rtol", "max_newton", "linear_rtol")
 
     def __init__(self, particles, direction=(1.0, 0.0, 0.0), order=3, maxh=None, box=None,
-                 shell=0.4, newton_tol=1e-8, max_newton=30, linear_tol=1e-10):
+                 shell=0.4, rtol=1e-8, max_newton=30, linear_rtol=1e-10):
         import ngsolve as ngs
 
         from ..magnetics import fem as mfem
@@ -284,14 +273,14 @@ class MovingMeshMagnetics:
 
         field0 = UniformField(B=1.0, direction=direction)
         _, order, maxh, box, shell = mfem._check_inputs(particles, field0, order, maxh, box,
-                                                        "stress", newton_tol, max_newton, "3d",
-                                                        shell, linear_tol)
+                                                        "stress", rtol, max_newton, "3d",
+                                                        shell, linear_rtol)
         self.ngs, self.mfem = ngs, mfem
         self.particles = particles
         self.direction = unit_vector(direction, "direction")
-        self.order, self.newton_tol, self.max_newton = order, float(newton_tol), int(max_newton)
+        self.order, self.newton_rtol, self.max_newton = order, float(rtol), int(max_newton)
         self.shell = shell
-        self.linear_tol = float(linear_tol)
+        self.linear_rtol = float(linear_rtol)
         pos = np.asarray(particles.positions, float)
         Rsi = np.asarray(particles.radii, float)
         self.N = N = pos.shape[0]
@@ -303,7 +292,7 @@ class MovingMeshMagnetics:
         span = float(np.max((pos + Rsi[:, None]).max(axis=0) - (pos - Rsi[:, None]).min(axis=0))) / ell
         box = 20.0 if box is None else box
         L = max(0.5 * box * span, 10.0)
-        near, pairs = mfem._gaps(P, self.R)
+        near, pairs = nearest_gaps(P, self.R)
         self.w = np.minimum(shell * near, 0.5 * self.R)
         hsurf = np.full(N, maxh / ell) if maxh is not None else 0.25 * self.R
         t = time.perf_counter()
@@ -415,7 +404,7 @@ class MovingMeshMagnetics:
         e_old, e_new = energy(gfu), energy(gfn)
         conv, msg, hist, _ = self.mfem.coenergy_newton(
             ngs, K, gfu, gfn, e_old, e_new, mesh, Escale, lambda A, r: self._linear(A, pre, r),
-            self.max_newton, self.newton_tol, 2 * self.order + 2)
+            self.max_newton, self.newton_rtol, 2 * self.order + 2)
         self._warm = conv
         # Maxwell stress, volume form, radial C2 cutoff about the current centre of a fixed
         # width per sphere (98% of its reference shell width), integrated over all of the
@@ -427,7 +416,7 @@ class MovingMeshMagnetics:
         H = -ngs.grad(gfu)
         T = ngs.OuterProduct(H, H) - 0.5 * ngs.InnerProduct(H, H) * ngs.Id(3)
         Pc = self.P0 + (np.asarray(X, float) - self.X0) / self.ell
-        near, _ = mfem._gaps(Pc, self.R)
+        near, _ = nearest_gaps(Pc, self.R)
         w = 0.98 * self.w
         if np.any(w > 0.95 * near):
             i = int(np.argmax(w / near))
@@ -458,7 +447,7 @@ class MovingMeshMagnetics:
 
     def _linear(self, a, pre, rhs):
         """du with a du = rhs (condensed system + harmonic extension), CG + BDDC."""
-        return self.mfem.condensed_solve(a, rhs, pre, self.linear_tol)
+        return self.mfem.condensed_solve(a, rhs, pre, self.linear_rtol)
 
 
 # ---------------------------------------------------------------------------------------
@@ -561,10 +550,10 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
         """Largest fraction (1, 1/2, ...) of dq that keeps every gap above half its value."""
         if X0.shape[0] < 2:
             return dq
-        g0 = _gaps(model.particle_positions(q), R)
+        g0 = pair_gaps(model.particle_positions(q), R)[2]
         lam = 1.0
         for _ in range(30):
-            if np.all(_gaps(model.particle_positions(q + lam * dq), R) > 0.5 * g0):
+            if np.all(pair_gaps(model.particle_positions(q + lam * dq), R)[2] > 0.5 * g0):
                 return lam * dq
             lam *= 0.5
         return lam * dq
@@ -606,7 +595,7 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
             q = q + dq
             stats["mechanics_newton"] += 1
             cut = cut + 1 if np.any(dq != full) else 0
-            if _min_gap(model.particle_positions(q), R) < floor or cut >= 3:
+            if min_gap(model.particle_positions(q), R) < floor or cut >= 3:
                 return q, it, False, pull_in.format(floor / Rmin)
             step = float(np.max(np.abs(dq / scale))) if n else 0.0
             disp = max(float(np.max(np.linalg.norm(model.particle_positions(q) - X0, axis=1))),
@@ -681,7 +670,7 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
         extrapolated = predictor == "secant" and np.any(q != q_start)
         for k in range(1, max_iter + 1):
             X = model.particle_positions(q)
-            g = _min_gap(X, R)
+            g = min_gap(X, R)
             failure = None
             if g < floor:
                 failure = pull_in.format(floor / Rmin)
@@ -775,7 +764,7 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
                f"not converged at B = {B:.6g} T: {reason}; reported: the last good state")
         st = StaggeredState(B=B, q=np.array(qs, float), positions=np.array(Xs), forces=np.array(F),
                             torques=np.array(T), converged=conv, iterations=len(history),
-                            change=float(change), min_gap=_min_gap(Xs, R), history=history,
+                            change=float(change), min_gap=min_gap(Xs, R), history=history,
                             observables=obs, events=events, message=msg, magnetic_info=dict(minfo))
         states.append(st)
         if callback is not None:

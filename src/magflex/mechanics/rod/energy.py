@@ -1,0 +1,211 @@
+"""Elastic energy of the planar rod and its gradient and tangent (mixed into
+:class:`~magflex.mechanics.rod.model.RodModel`): stretching with the matrix law's
+incompressible uniaxial response, integrated over the width at Gauss fibres; bending with
+the Voronoi turning-angle energy; stretch-bending coupling of eccentric stiff sections;
+the local offsets' quadratic energy.  The tangent is a coloured central difference of the
+exact gradient."""
+from __future__ import annotations
+
+import numpy as np
+
+from ...errors import MechanicsConvergenceError
+from .local import perp as _perp
+
+# fibres across the width (5-point Gauss-Legendre, y = y_g w/2), in mirror pairs so that a
+# straight strip's fibre moment is exactly zero (round-off asymmetry grows along a path)
+_YG, _WG = np.polynomial.legendre.leggauss(5)
+_YG = np.array([-_YG[4], -_YG[3], 0.0, _YG[3], _YG[4]])
+_WG = np.array([_WG[4], _WG[3], _WG[2], _WG[3], _WG[4]])
+
+
+class EnergyMixin:
+    """Rod energy, gradient and tangent; see the module docstring."""
+
+    def _set_neutral_axis(self, zeta):
+        """Over a particle at offset e_p the stiff section's neutral axis lies at
+        y_c = zeta e_p (0 <= zeta <= 1, towards the iron): the edge's axial strain is taken
+        there, delta = lambda - 1 - y_c kappa (kappa: the edge's mean curvature), which
+        couples stretching and bending as an eccentric stiff inclusion does."""
+        yc = np.zeros(self.ne)
+        own = self._owner >= 0
+        if self.EA.max() > self.E * self.w * self.t:     # (particle edges are stiffened)
+            yc[own] = float(zeta) * self.e_p[self._owner[own]]
+        self.neutral_axis_shift = float(zeta)
+        self._yc = yc if np.any(yc != 0) else None
+        if hasattr(self, "_colors"):
+            del self._colors
+
+    def _stretch_eff(self, lam, phi):
+        """Axial stretch at each edge's neutral axis: lambda - y_c kappa (y_c = 0: lambda)."""
+        if self._yc is None:
+            return lam
+        return lam - self._yc * self._kappa_edges(phi)
+
+    def _fibre_stretches(self, lam, phi):
+        """(..., nf, 5) stretches lambda - y_g kappa at the Gauss points y_g across the width
+        of the matrix edges (``self._fibre``)."""
+        f = self._fibre
+        return lam[..., f, None] - _YG * (self.w / 2) * self._kappa_edges(phi)[..., f, None]
+
+    def _axial(self, lam, phi):
+        """(axial force per edge N = (1/h) dE/dlambda, dE/dphi of the stretch-bending terms
+        or None), batched over leading axes.  Matrix edges with the Mooney-Rivlin law
+        integrate it over the width (fibres), less the linear bending the nodes already
+        carry; calibrated particle edges take their strain at the shifted neutral axis."""
+        N = self._axial_force(self._stretch_eff(lam, phi))
+        if self._yc is None and self._fibre is None:
+            return N, None
+        v = np.zeros_like(N)          # (1/h) dE/dkappa per edge
+        if self._yc is not None:
+            c = self._yc != 0
+            v[..., c] -= N[..., c] * self._yc[c]
+        if self._fibre is not None:
+            f = self._fibre
+            lg = self._fibre_stretches(lam, phi)
+            P = self._c * 2.0 * (lg - lg ** -2) * (self.mat.C10 + self.mat.C01 / lg)
+            half = self.t * self.w / 2
+            N[..., f] = half * (_WG[2] * P[..., 2] + _WG[3] * (P[..., 1] + P[..., 3])
+                                + _WG[4] * (P[..., 0] + P[..., 4]))
+            # the fibres' moment (mirror pairs: exactly 0 for kappa = 0) less the node
+            # bending's linear part
+            y3, y4 = _YG[3] * self.w / 2, _YG[4] * self.w / 2
+            v[..., f] += (half * (_WG[3] * y3 * (P[..., 1] - P[..., 3]) + _WG[4] * y4 * (P[..., 0] - P[..., 4]))
+                          - self.EI0 * self._kappa_edges(phi)[..., f])
+        return N, v @ self._S      # d kappa_k / d phi_j = S[k, j] / h
+
+    def _gradient_full(self, r):
+        """dE/dr (..., n+1, 2) for node coordinates r (..., n+1, 2): batched over leading
+        axes (the tangent evaluates all its coloured perturbations in one call)."""
+        e = np.diff(r, axis=-2)
+        le = np.linalg.norm(e, axis=-1)
+        g = np.zeros_like(r)
+        E = self._edges(r)
+        a, b = E[..., :-1, :], E[..., 1:, :]
+        phi = self._turning_angles(r, E)
+        N, dphi = self._axial(le / self.h, phi)
+        fs = (N / le)[..., None] * e   # dE_s/de
+        g[..., :-1, :] -= fs
+        g[..., 1:, :] += fs
+        m = self._EI_nodes() * phi / self._vor()                # dE_b/dphi
+        if dphi is not None:
+            m = m + dphi
+        # phi = theta_b - theta_a, d theta/de = perp(e)/|e|^2
+        gE = np.zeros_like(E)
+        gE[..., :-1, :] -= m[..., None] * _perp(a) / np.sum(a * a, axis=-1)[..., None]
+        gE[..., 1:, :] += m[..., None] * _perp(b) / np.sum(b * b, axis=-1)[..., None]
+        # edges -> nodes (ghost edges are fixed)
+        off = 1 if self.ghost_start else 0
+        ge = gE[..., off:off + self.ne, :]
+        g[..., :-1, :] -= ge
+        g[..., 1:, :] += ge
+        return g
+
+    def _axial_force(self, lam):
+        """Axial force (N) of each edge at (effective) stretch lam: EA (lam - 1), or with the
+        Mooney-Rivlin law (EA / E) c P(lam) on the matrix edges and the calibrated (not
+        rigid) particle edges; rigid edges over particles stay linear."""
+        N = self.EA * (lam - 1.0)
+        if self.axial_law == "mooney-rivlin":
+            s = self._mr
+            l = lam[..., s]
+            N[..., s] = (self.EA[s] / self.E) * self._c * 2.0 * (l - l ** -2) * (self.mat.C10 + self.mat.C01 / l)
+        return N
+
+    def _axial_energy(self, lam):
+        U = 0.5 * self.EA * self.h * (lam - 1.0) ** 2
+        if self.axial_law == "mooney-rivlin":
+            s = self._mr
+            l = lam[s]
+            U[s] = (self.EA[s] / self.E) * self.h * self._c * (
+                self.mat.C10 * (l ** 2 + 2 / l - 3) + self.mat.C01 * (2 * l + l ** -2 - 3))
+        return U
+
+    def _EI_nodes(self):
+        """Bending stiffness at each turning-angle node (harmonic mean of its edges)."""
+        EIe = self.EI_edge
+        if self.ghost_start:
+            EIe = np.concatenate([[EIe[0]], EIe])
+        if self.ghost_end:
+            EIe = np.concatenate([EIe, [EIe[-1]]])
+        return 2.0 / (1.0 / EIe[:-1] + 1.0 / EIe[1:])
+
+    def energy(self, q):
+        r = self.nodes(q)
+        lam = np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h
+        phi = self._turning_angles(r)
+        U = self._axial_energy(self._stretch_eff(lam, phi))
+        if self._fibre is not None:
+            f = self._fibre
+            lg = self._fibre_stretches(lam, phi)
+            W = self._c * (self.mat.C10 * (lg ** 2 + 2 / lg - 3) + self.mat.C01 * (2 * lg + lg ** -2 - 3))
+            U[f] = (self.h * self.t * self.w / 2 * (W @ _WG)
+                    - 0.5 * self.h * self.EI0 * self._kappa_edges(phi)[f] ** 2)
+        Es = float(np.sum(U))
+        ul = np.asarray(q, float)[self.nr:]
+        return Es + 0.5 * np.sum(self._EI_nodes() * phi ** 2 / self._vor()) + 0.5 * ul @ self.K_loc @ ul
+
+    def _vor(self):
+        """Voronoi length of each turning-angle node: h inside, h/2 at a clamp (the ghost
+        edge stands for the clamped tangent at the end point itself)."""
+        n_ang = self.ne - 1 + int(self.ghost_start) + int(self.ghost_end)
+        v = np.full(n_ang, self.h)
+        if self.ghost_start:
+            v[0] = self.h / 2
+        if self.ghost_end:
+            v[-1] = self.h / 2
+        return v
+
+    def internal(self, q, tangent=True):
+        """(f_int, K).  K by central differences of the exact gradient (all perturbations in
+        one batched gradient evaluation), with the band
+        structure used: node i's gradient depends on nodes i-2..i+2 only (i-3..i+3 with the
+        stretch-bending coupling), so DOFs whose nodes are 5 (7) apart are perturbed
+        together (10 (14) gradient pairs instead of 2n)."""
+        q = np.asarray(q, float)
+        r = self.nodes(q)
+        if self.stretch_floor is not None:
+            phi = self._turning_angles(r)
+            lam_e = np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h
+            lam = self._stretch_eff(lam_e, phi)[self._mr]
+            if self._fibre is not None:
+                lam = np.concatenate([lam, self._fibre_stretches(lam_e, phi).ravel()])
+            if lam.size and lam.min() < self.stretch_floor:
+                raise MechanicsConvergenceError(
+                    f"rod: matrix compressed to a stretch of {lam.min():.4f}, below the "
+                    f"Mooney-Rivlin law's zero-stress stretch {self.stretch_floor:.4f} (collapse)")
+        f = self._gradient_full(r).ravel()[self.free]
+        ul = q[self.nr:]
+        if self.n > self.nr:
+            f = np.concatenate([f, self.K_loc @ ul])
+        if not tangent:
+            return f, None
+        nr = self.nr
+        if not hasattr(self, "_colors"):
+            node = self.free // 2
+            # with the stretch-bending coupling an edge's energy reaches one node further
+            band = 2 if (self._yc is None and self._fibre is None) else 3
+            near = np.abs(node[:, None] - node[None, :]) <= band   # nodes within the band
+            self._colors = []
+            period = 2 * band + 1
+            for color in range(2 * period):
+                sel = np.nonzero((node % period) * 2 + self.free % 2 == color)[0]
+                if sel.size:
+                    # the column each row belongs to within this colour (at most one)
+                    owner = np.full(nr, -1)
+                    for c in sel:
+                        owner[near[:, c]] = c
+                    self._colors.append((sel, np.nonzero(owner >= 0)[0], owner[owner >= 0]))
+        K = np.zeros((self.n, self.n))
+        h = 1e-7 * self.L
+        nc = len(self._colors)
+        D = np.zeros((nc, self.n))
+        for k, (sel, _, _) in enumerate(self._colors):
+            D[k, sel] = h
+        R = np.broadcast_to(self.nodes0.ravel(), (2 * nc, self.nodes0.size)).copy()
+        R[:, self.free] += np.concatenate([q + D, q - D])[:, :nr]
+        G = self._gradient_full(R.reshape(2 * nc, -1, 2)).reshape(2 * nc, -1)[:, self.free]
+        for k, (sel, rows, cols) in enumerate(self._colors):
+            K[rows, cols] = ((G[k] - G[nc + k]) / (2 * h))[rows]
+        K = 0.5 * (K + K.T)
+        K[nr:, nr:] = self.K_loc
+        return f, K
