@@ -9,7 +9,7 @@ from magflex.cli import main
 from magflex.design.materials import MATRIX_PRESETS
 from magflex.mechanics import fit
 
-EXAMPLES = Path(__file__).resolve().parents[1] / "examples"
+EXAMPLES = Path(__file__).resolve().parents[1] / "src" / "magflex" / "examples"
 
 
 def test_deform_json_steps_and_files(tmp_path, capsys):
@@ -18,39 +18,23 @@ def test_deform_json_steps_and_files(tmp_path, capsys):
     assert rc == 0
     out = json.loads(capsys.readouterr().out)
     steps = out["steps"]
+    assert out["converged"] and out["status"] == "converged"
     assert [round(s["B"], 6) for s in steps] == [0.0, 0.05, 0.1]
-    for k in ("B", "length_change", "bending_angle", "particle_positions", "converged", "events"):
+    for k in ("B", "length_change", "bending_angle", "particle_positions", "converged", "stable", "events"):
         assert k in steps[0]
     assert steps[0]["length_change"] == pytest.approx(0.0, abs=1e-15)   # zero field: no deformation
     assert steps[2]["length_change"] < steps[1]["length_change"] < 0     # attraction compresses
     assert abs(steps[2]["bending_angle"]) < 1e-6                        # symmetric row: no bending
     folder = tmp_path / "compression"
-    for f in ("trace.jsonl", "steps.json", "steps.csv", "deformation.png"):
+    for f in ("run.json", "journal.jsonl", "calibration.json", "steps.json", "steps.csv", "deformation.png"):
         assert (folder / f).stat().st_size > 0
-    assert list(folder.glob("deformed_*.vtu"))
-    # a second run with the same signature resumes from the stored trace
-    rc = main(["deform", str(EXAMPLES / "compression.toml"), "--field", "0:100 mT:3",
-               "--out", str(tmp_path), "--json"])
-    again = json.loads(capsys.readouterr().out)
-    assert rc == 0 and again["resumed_from_points"] > 2
-    assert np.allclose([s["length_change"] for s in again["steps"]],
-                       [s["length_change"] for s in steps], rtol=1e-6, atol=1e-12)
-    # the signature includes the rod's 3D calibration: recomputed (a new process) it still
-    # matches; a model with other calibrated sections starts afresh instead of resuming
-    from magflex.mechanics.rod import calibration as rodm
+    vtu = sorted(folder.glob("deformed_*.vtu"))
+    assert len(vtu) == 3
+    import meshio
 
-    rodm._FEM_CACHE.clear()
-    assert main(["deform", str(EXAMPLES / "compression.toml"), "--field", "0:100 mT:3",
-                 "--out", str(tmp_path), "--json"]) == 0
-    assert json.loads(capsys.readouterr().out)["resumed_from_points"] > 2
-    (key, (fa, fb, M, info)), = rodm._FEM_CACHE.items()
-    rodm._FEM_CACHE[key] = (fa, 1.1 * fb, M, dict(info, EI_factor=1.1 * fb))
-    try:
-        assert main(["deform", str(EXAMPLES / "compression.toml"), "--field", "0:100 mT:3",
-                     "--out", str(tmp_path), "--json"]) == 0
-        assert json.loads(capsys.readouterr().out)["resumed_from_points"] == 0
-    finally:
-        rodm._FEM_CACHE.clear()
+    m = meshio.read(vtu[-1])      # a valid VTU: the strip's quads with the displacement field
+    assert m.cells[0].type == "quad" and m.point_data["displacement_m"].shape == (m.points.shape[0], 3)
+    assert json.loads((folder / "run.json").read_text())["complete"] is True
 
 
 def test_deform_rejects_a_bad_sweep(capsys):

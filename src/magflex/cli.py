@@ -8,7 +8,7 @@ import sys
 import numpy as np
 from pathlib import Path
 
-from .errors import MagflexInputError
+from .errors import MagflexInputError, MissingDependencyError, SolverError
 
 
 def _direction(text):
@@ -70,8 +70,11 @@ def cmd_deform(args):
     d = load_design(args.design)
     sweep = parse_sweep(args.field or d.deform.get("field", "0:250 mT:26"))
     path, summary = deform.run(d, sweep, out=args.out, model=args.model, method=args.method,
-                               gap_floor=args.gap_floor, resume=not args.restart,
-                               progress=None if not args.json else False)
+                               gap_floor=args.gap_floor, direction=args.direction,
+                               resume=not args.restart, progress=None if not args.json else False)
+    folder = Path(args.out) / (d.name or "design")
+    for note in summary.get("notes", []):
+        print(f"magflex: note: {note}", file=sys.stderr)
     if args.json:
         json.dump(summary, sys.stdout, indent=1, default=float)
         sys.stdout.write("\n")
@@ -80,15 +83,24 @@ def cmd_deform(args):
         print(f"{'B (mT)':>8} {'dL (um)':>10} {'angle (deg)':>12} {'max |du| (um)':>14} "
               f"{'min gap (um)':>13} {'conv':>5}  events")
         for st in summary["steps"]:
-            print(f"{st['B'] * 1e3:8.1f} {st['length_change'] * 1e6:10.3f} {st['bending_angle']:12.4f} "
+            dl, ang = st["length_change"], st["bending_angle"]
+            print(f"{st['B'] * 1e3:8.1f} {_fmt(dl, 1e6, 10, 3)} {_fmt(ang, 1, 12, 4)} "
                   f"{st['max_particle_displacement'] * 1e6:14.3f} {st['min_gap'] * 1e6:13.3f} "
                   f"{str(st['converged']):>5}  {','.join(e['kind'] for e in st['events'])}")
         if summary["hysteresis_T"]:
             lo, hi = summary["hysteresis_T"]
             print(f"hysteresis: snaps at {hi * 1e3:.2f} mT on loading, releases at {lo * 1e3:.2f} mT")
-        print(f"{summary['message']}  ({summary['time_s']:.1f} s); results in "
-              f"{Path(args.out) / (d.name or 'design')}/")
+        print(f"{summary['message']}  ({summary['time_s']:.1f} s); results in {folder}/")
+    if not summary["converged"]:
+        print(f"magflex: not converged: {summary['message'].split('; ')[0]}; the last converged "
+              f"field is {summary.get('last_converged_B', 0) * 1e3:g} mT; the unconverged fields "
+              f"carry the last good state, flagged (converged = false), in {folder}/steps.json",
+              file=sys.stderr)
     return 0 if summary["converged"] else 3
+
+
+def _fmt(v, scale, width, digits):
+    return f"{'nan':>{width}}" if v is None else f"{v * scale:{width}.{digits}f}"
 
 
 def cmd_fit(args):
@@ -166,6 +178,7 @@ def build_parser():
     d.add_argument("--field", help="sweep 'start:stop unit:count', e.g. '0:250 mT:26'")
     d.add_argument("--model", choices=["rod", "fem", "fem3d"], help="mechanics model (default: the file's)")
     d.add_argument("--method", choices=["multipole", "dipole", "fem"], help="magnetic solver")
+    d.add_argument("--direction", type=_direction, help="override the field direction: x,y,z")
     d.add_argument("--gap-floor", help="contact distance, e.g. '0.05 R' or '5 um'")
     d.add_argument("--out", default="out", help="output folder (results go to OUT/<design name>/)")
     d.add_argument("--restart", action="store_true", help="ignore a previous partial run")
@@ -194,9 +207,12 @@ def main(argv=None):
     args = ap.parse_args(argv)
     try:
         return args.func(args)
-    except (ValueError, RuntimeError) as exc:  # our errors derive from these
+    except (MagflexInputError, MissingDependencyError) as exc:
         print(f"magflex: error: {exc}", file=sys.stderr)
         return 2
+    except SolverError as exc:
+        print(f"magflex: error: {exc}", file=sys.stderr)
+        return 3
 
 
 if __name__ == "__main__":

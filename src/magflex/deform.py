@@ -1,22 +1,41 @@
-"""``magflex deform``: design file -> mechanics model -> traced field sweep -> outputs.
+"""``magflex deform``: design -> mechanics model -> traced field sweep -> outputs.
 
-Outputs in ``out/<name>/`` (written as the sweep runs, so an interrupted run resumes):
-``trace.jsonl`` (every traced state, one JSON per line, first line = run signature),
-``steps.json`` / ``steps.csv`` (loading and unloading states at the requested fields),
-``deformation.png`` (curves + deformed shapes), ``deformed_<k>.vtu`` (ParaView).
+Inputs: a :class:`~magflex.design.designfile.Design` with a ``[matrix]`` section and a
+uniform ``[field]`` (its direction; its magnitude is swept), the sweep (T, or a string
+``"0:250 mT:26"``), the model (``rod``, ``fem`` = 2D plane stress, ``fem3d``) and the
+magnetic method.
+
+Outputs in ``out/<name>/`` (see :class:`magflex.io.runstore.RunStore`): ``run.json`` (the
+run's signature; ``complete`` once every file is written), ``journal.jsonl`` (every traced
+and every load-controlled state as it is computed: a killed run resumes from it and repeats
+the uninterrupted run exactly), ``calibration.json`` (the rod's 3D calibration, reused by
+a resumed run), ``steps.json`` / ``steps.csv`` (loading and unloading states at the
+requested fields: ``B`` T, ``length_change`` m, ``bending_angle`` deg,
+``particle_positions`` m, ``min_gap`` m, ``converged``, ``stable``, ``events``),
+``deformation.png`` and ``deformed_<k>.vtu`` (ParaView).  A complete run re-run with the
+same folder returns its saved result without computing.
+
+``converged`` is True only if every requested state converged; the command exits 3
+otherwise (each unconverged field carries the last good state, flagged, and the reason).
 """
 from __future__ import annotations
 
-import hashlib
 import json
 from pathlib import Path
 
 import numpy as np
 
-from .coupled import MagneticLoad, PathPoint, trace
+from .coupled import MagneticLoad, trace
 from .coupled.system import DEFAULT_GAP_FLOOR
 from .errors import MagflexInputError
-from .io import outdir, write_csv, write_json
+from .io import write_csv, write_json
+from .io.checkpoint import checkpoint
+from .io.plot import pyplot, save_figure
+from .io.runstore import RunStore, signature
+from .units import parse_sweep
+from .validate import unit_vector
+
+MODELS = ("rod", "fem", "fem3d")
 
 
 def build_model(design, model: str | None = None):
@@ -42,124 +61,133 @@ def build_model(design, model: str | None = None):
         opts = {k: m[k] for k in ("maxh", "order") if k in m}
         return FEMMechanics(geo, design.particles, material=m["material"], dim=3 if kind == "fem3d" else 2,
                             bc=m.get("bc", "clamped"), **opts)
-    raise MagflexInputError(f"Input model must be 'rod', 'fem' or 'fem3d'; instead received {kind!r}")
+    raise MagflexInputError(f"Input model must be one of {', '.join(MODELS)}; instead received {kind!r}")
 
 
 def _jsonable(d):
-    """A model's calibration record as plain JSON types (the rod's FEM calibration: fitted
-    section factors, neutral-axis shift, 3D and rod end responses; SI units)."""
+    """A model's calibration record as plain JSON types (SI units)."""
     return json.loads(json.dumps(d, default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v)))
 
 
-def _signature(design, sweep, kind, method, gap_floor, mech=None):
-    """Fingerprint of a sweep: a run resumes only the output of the same one.  It includes
-    the built model's class, size and calibration, so that states traced by another version
-    of a model (e.g. a rod with other calibrated sections) are not resumed."""
-    def rounded(v):   # (threaded FEM assembly can change the last bits between runs)
-        if isinstance(v, dict):
-            return {k: rounded(x) for k, x in v.items() if k != "time_s"}
-        if isinstance(v, list):
-            return [rounded(x) for x in v]
-        return float(f"{v:.6g}") if isinstance(v, float) else v
+def run(design, sweep, out="out", model=None, method=None, gap_floor=None, direction=None,
+        progress=None, resume=True, vtu=True, plot=True):
+    """Run a field sweep on a design; returns (path, summary).
 
-    model_id = None if mech is None else {
-        "class": type(mech).__name__, "n": int(mech.n),
-        "calibration": rounded(_jsonable(getattr(mech, "calibration", {})))}
-    raw = json.dumps({"design": design.raw, "sweep": np.asarray(sweep).tolist(), "model": kind,
-                      "method": method, "gap_floor": str(gap_floor), "model_id": model_id},
-                     sort_keys=True, default=str)
-    return hashlib.sha256(raw.encode()).hexdigest()[:16]
-
-
-def _point_to_json(p: PathPoint, t):
-    return {"B": p.B, "q": p.q.tolist(), "positions": p.positions.tolist(), "forces": p.forces.tolist(),
-            "stable": p.stable, "min_gap": p.min_gap, "s": p.s, "tB": p.tB, "iterations": p.iterations,
-            "residual": p.residual, "converged": p.converged, "events": p.events,
-            "observables": p.observables, "t": np.asarray(t).tolist()}
-
-
-def _point_from_json(d):
-    p = PathPoint(B=d["B"], q=np.array(d["q"]), positions=np.array(d["positions"]),
-                  forces=np.array(d["forces"]), stable=d["stable"], min_gap=d["min_gap"], s=d["s"],
-                  tB=d["tB"], iterations=d["iterations"], residual=d["residual"],
-                  converged=d["converged"], events=d["events"], observables=d["observables"])
-    return p, np.array(d["t"])
-
-
-def run(design, sweep, out="out", model=None, method=None, gap_floor=None, progress=None,
-        resume=True, vtu=True, plot=True):
-    """Run a field sweep (T values) on a design; returns (path, summary dict)."""
+    ``path`` is the :class:`~magflex.coupled.EquilibriumPath` (None when a complete run in
+    the output folder was reused); ``summary`` the dict written to ``steps.json``.
+    ``direction`` overrides the design's field direction; ``resume=False`` ignores a
+    previous run in the folder.
+    """
     if isinstance(sweep, str):
-        from .units import parse_sweep
-
         sweep = parse_sweep(sweep)
-    sweep = np.asarray(sweep, dtype=float)
+    sweep = np.asarray(sweep, dtype=float).ravel()
+    if sweep.size == 0 or not np.all(np.isfinite(sweep)) or np.any(sweep < 0) or not sweep.max() > 0:
+        raise MagflexInputError(f"Input sweep must be non-negative fields with a positive largest one; "
+                                f"instead received {sweep.tolist()}")
     kind = model or design.matrix.get("model", "rod")
-    method = method or design.deform.get("method", design.solver.get("method", "multipole"))
+    if kind not in MODELS:
+        raise MagflexInputError(f"Input model must be one of {', '.join(MODELS)}; instead received {kind!r}")
+    file_method = design.solver.get("method", "multipole")
+    method = method or design.deform.get("method", file_method)
     gap_floor = gap_floor or design.deform.get("gap_floor", DEFAULT_GAP_FLOOR)
-    opts = {k: v for k, v in design.solver.items() if k != "method"} if method == design.solver.get("method", "multipole") else {}
-    mech = build_model(design, kind)
-    direction = getattr(design.field, "direction", np.array([1.0, 0, 0]))
+    opts = {k: v for k, v in design.solver.items() if k != "method"} if method == file_method else {}
+    if "rtol" in design.deform:
+        opts["rtol"] = design.deform["rtol"]
     if not getattr(design.field, "uniform", False):
         raise MagflexInputError("`deform` sweeps a uniform field: the design's [field] must have no gradient")
-    load = MagneticLoad(design.particles, direction=direction, method=method, options=opts)
-    folder = outdir(Path(out) / (design.name or "design"))
-    sig = _signature(design, sweep, kind, method, gap_floor, mech)
-    jl = folder / "trace.jsonl"
-    previous = None
-    if resume and jl.exists():
-        lines = jl.read_text().splitlines()
-        if lines and json.loads(lines[0]).get("signature") == sig and len(lines) > 2:
-            previous = [_point_from_json(json.loads(l)) for l in lines[1:]]
-    if previous is None:
-        jl.write_text(json.dumps({"signature": sig, "units": {"B": "T", "q": "SI", "positions": "m"}}) + "\n")
-    fh = jl.open("a")
-
-    def cb(p, t):
-        fh.write(json.dumps(_point_to_json(p, t), default=float) + "\n")
-        fh.flush()
-
+    direction = (unit_vector(direction, "direction") if direction is not None
+                 else getattr(design.field, "direction", np.array([1.0, 0, 0])))
+    name = design.name or "design"
+    sig = signature({"design": design.raw, "sweep": sweep.tolist(), "model": kind, "method": method,
+                     "options": opts, "gap_floor": str(gap_floor), "direction": list(map(float, direction))})
+    store = RunStore(Path(out) / name, sig, resume=resume,
+                     meta={"design": str(design.path) if design.path else name, "model": kind,
+                           "method": method})
+    done = store.finished()
+    if done is not None:
+        summary = json.loads(store.path("steps.json").read_text())
+        summary["resumed"] = "complete run reused (nothing recomputed)"
+        summary["notes"] = store.notes + ["the run in this folder is complete: its result is "
+                                          "returned without computing"]
+        store.close()
+        return None, summary
     try:
-        path = trace(mech, load, B_max=float(sweep.max()), B_targets=sweep, gap_floor=gap_floor,
-                     progress=progress, callback=cb, resume=previous)
+        return _run(design, sweep, store, kind, method, opts, gap_floor, direction, progress,
+                    vtu, plot)
     finally:
-        fh.close()
-    steps = [_step(p, design.particles.positions) for p in path.loading]
-    unl = [_step(p, design.particles.positions) for p in path.unloading]
-    summary = {"design": str(design.path) if design.path else design.name, "model": kind, "method": method,
-               "converged": path.converged, "message": path.message, "events": path.events,
+        store.close()
+
+
+def _run(design, sweep, store, kind, method, opts, gap_floor, direction, progress, vtu, plot):
+    from .mechanics.rod import calibration as rodcal
+
+    cal_file = store.path("calibration.json")
+    if cal_file.exists():
+        try:
+            rodcal.preload_calibration(json.loads(cal_file.read_text()))
+        except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+            store.notes.append(f"{cal_file} is not a calibration record: recomputed")
+    mech = build_model(design, kind)
+    key = getattr(mech, "calibration_key", None)
+    if key is not None:
+        rec = rodcal.export_calibration(key)
+        if rec is not None:
+            write_json(cal_file, rec)
+    load = MagneticLoad(design.particles, direction=direction, method=method, options=opts)
+    resumed = store.resume_records()
+    n_prev = len(resumed["points"]) + len(resumed["steps"])
+    path = trace(mech, load, B_max=float(sweep.max()), B_targets=sweep, gap_floor=gap_floor,
+                 progress=progress, journal=store, resume=resumed)
+    X0 = design.particles.positions
+    steps = [_step(p, X0) for p in path.loading]
+    unl = [_step(p, X0) for p in path.unloading]
+    last_good = max((p.B for p in path.loading if p.converged), default=0.0)
+    summary = {"design": str(design.path) if design.path else design.name, "model": kind,
+               "method": method, "converged": path.converged, "status": path.status,
+               "message": path.message, "last_converged_B": last_good,
+               "trace_complete": path.trace_complete, "events": path.events,
                "hysteresis_T": path.hysteresis, "steps": steps, "unloading": unl,
-               "resumed_from_points": len(previous) if previous else 0,
+               "resumed": f"from {n_prev} journal records" if n_prev else None,
+               "notes": store.notes, "counters": path.counters,
                "time_s": path.info["time_s"], "magnetic_evaluations": path.info["magnetic_evaluations"],
                "model_calibration": _jsonable(getattr(mech, "calibration", {})),
                "units": {"B": "T", "length_change": "m", "bending_angle": "deg",
-                         "particle_positions": "m", "min_gap": "m"}}
-    write_json(folder / "steps.json", summary)
-    write_csv(folder / "steps.csv", [{"branch": br, **{k: v for k, v in s_.items() if k != "particle_positions"},
-                                     "events": ";".join(e["kind"] for e in s_["events"])}
-                                    for br, lst in (("loading", steps), ("unloading", unl)) for s_ in lst])
+                         "particle_positions": "m", "min_gap": "m", "time_s": "s"}}
+    files = ["steps.json", "steps.csv"]
+    write_json(store.path("steps.json"), summary)
+    write_csv(store.path("steps.csv"), [{"branch": br, **{k: v for k, v in s_.items() if k != "particle_positions"},
+                                         "events": ";".join(e["kind"] for e in s_["events"])}
+                                        for br, lst in (("loading", steps), ("unloading", unl)) for s_ in lst])
+    checkpoint("outputs")
+    good = [k for k, p in enumerate(path.loading) if p.converged]     # (B = 0 always is)
+    shown = sorted({good[0], good[len(good) // 2], good[-1]})
+    # the models solve warm-started: visit the reported states in order (the FEM matrix
+    # cannot jump from the reference to a large deformation in one solve)
+    for k in range(shown[-1] + 1):
+        if path.loading[k].converged:
+            mech.internal(path.loading[k].q, tangent=False)
     if vtu:
-        ok = [k for k, p in enumerate(path.loading) if p.converged]   # (B = 0 always is)
-        for k in sorted({ok[0], ok[len(ok) // 2], ok[-1]}):
-            mech.export_vtu(path.loading[k].q, folder / f"deformed_{k:02d}.vtu")
+        for k in shown:
+            name = f"deformed_{k:02d}.vtu"
+            written = mech.export_vtu(path.loading[k].q, store.path(name))
+            files.append(Path(written).name)
     if plot:
-        plot_path(mech, path, folder / "deformation.png", title=design.name)
+        plot_path(mech, path, store.path("deformation.png"), title=design.name)
+        files.append("deformation.png")
+    store.complete(files + ["calibration.json"] * cal_file.exists())
     return path, summary
 
 
 def _step(p, X0):
-    d = {"B": p.B, "length_change": p.observables.get("length_change"),
-         "bending_angle": p.observables.get("bending_angle"),
-         "min_stretch": p.observables.get("min_stretch"),
-         "particle_positions": p.positions.tolist(),
-         "max_particle_displacement": float(np.max(np.linalg.norm(p.positions - X0, axis=1))),
-         "min_gap": p.min_gap, "converged": p.converged, "stable": p.stable, "events": p.events}
-    return d
+    obs = p.observables or {}
+    return {"B": p.B, "length_change": obs.get("length_change"),
+            "bending_angle": obs.get("bending_angle"), "min_stretch": obs.get("min_stretch"),
+            "particle_positions": p.positions.tolist(),
+            "max_particle_displacement": float(np.max(np.linalg.norm(p.positions - X0, axis=1))),
+            "min_gap": p.min_gap, "converged": p.converged, "stable": p.stable, "events": p.events}
 
 
 def plot_path(mech, path, png, title=""):
-    from .figures.common import pyplot
-
     plt = pyplot()
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.2))
     for branch, ls in (("loading", "-o"), ("unloading", "--s")):
@@ -192,6 +220,4 @@ def plot_path(mech, path, png, title=""):
     ax.set(xlabel="x (mm)", ylabel="y (mm)", title="deformed shapes")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(png, dpi=130)
-    plt.close(fig)
-    return png
+    return save_figure(fig, png)

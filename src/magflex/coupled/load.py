@@ -1,21 +1,46 @@
 """The magnetic load of the coupled solve: forces, sphere torques and the magnetic stiffness
-dF/dX on the particles at centres X in a uniform field B * direction (any magnetic
-method; exact stiffness from the multipole solver, finite differences otherwise)."""
+dF/dX on the particles at centres X in a uniform field B * direction.
+
+Inputs: the particles (reference state), the field direction, the magnetic ``method`` and
+its ``options`` (see :func:`magflex.magnetics.solve`).  A call ``load(X, B)`` with centres
+X (N, 3) m and field B (T) returns (F (N, 3) N, T (N, 3) N m, K (3N, 3N) N/m): the exact
+magnetic stiffness for the multipole solver (it differentiates its own solution), central
+differences of the forces otherwise.  ``load.last`` records how that solve converged:
+``converged``, ``error_estimate`` (relative force error), ``degree``, ``message``; the
+coupled solver turns a magnetic solve that did not converge into an event.
+
+Along a path the states change little from one call to the next, so the multipole degree
+the adaptive solver chose is kept (one solve instead of two or three) while the smallest
+surface gap stays within [0.9, 1.5] x the gap it was chosen at.  A kept degree still
+carries an error estimate: whenever the smallest gap has moved by more than
+``CHECK_FRACTION`` from where the degree was last checked, the forces are also computed at
+degree + 2; a change above the solver's ``rtol`` drops the kept degree (the call is solved
+adaptively instead).  The saturation fixed point starts from the last effective
+permeabilities.  Both change the work, not the answer (to the solver's rtol).
+
+The load is *stateful* (the kept degree, the checked gap, the warm start): ``state()`` and
+``set_state()`` save and restore it, so that a resumed run repeats an interrupted one exactly.
+"""
 from __future__ import annotations
 
 import numpy as np
 
 from ..fields import UniformField
-from ..geometry import pair_gaps
+from ..geometry import min_gap
 from ..validate import unit_vector
+
+KEEP_RANGE = (0.9, 1.5)   # a kept degree is used while the smallest gap is in this range x its gap
+CHECK_FRACTION = 0.1      # re-check a kept degree at degree + 2 when the gap moved by this much
+DEFAULT_RTOL = 1e-6       # the multipole solver's default tolerance
 
 
 class MagneticLoad:
     """Magnetic forces (and stiffness) on the particles at centres X in a uniform field
-    B * direction.  ``method`` / ``options`` go to :func:`magflex.magnetics.solve`.
+    B * direction; see the module docstring.
 
     ``force_law`` replaces the solver by a callable ``(X, B) -> (F, T, K)`` (for model
-    problems and tests).
+    problems and tests; it is taken as exact).  ``fd_step``: relative step (in units of the
+    smallest radius) of the finite-difference stiffness of the non-multipole methods.
     """
 
     def __init__(self, particles, direction=(1.0, 0.0, 0.0), method="multipole",
@@ -27,59 +52,110 @@ class MagneticLoad:
         self.force_law = force_law
         self.linear = all(m.linear for m in particles.materials)
         self.fd_step = fd_step * float(np.min(particles.radii))
+        self.rtol = float(self.options.get("rtol", DEFAULT_RTOL))
         self.evaluations = 0
+        self.checks = 0
         self._frozen = None     # (degree, smallest gap at which it was chosen)
+        self._checked = None    # (smallest gap at the last check, its error estimate)
         self._mu = None         # effective permeabilities of the last solve (warm start)
+        self.last = {"converged": True, "error_estimate": 0.0, "degree": None, "message": ""}
+
+    # -- state (for exact resumption) ------------------------------------------------------
+    def state(self) -> dict:
+        """The history the next solve depends on, as plain JSON types."""
+        return {"frozen": None if self._frozen is None else [int(self._frozen[0]), float(self._frozen[1])],
+                "checked": None if self._checked is None else [float(v) for v in self._checked],
+                "mu": None if self._mu is None else [float(v) for v in self._mu]}
+
+    def set_state(self, state: dict | None) -> None:
+        state = state or {}
+        fr, ch, mu = state.get("frozen"), state.get("checked"), state.get("mu")
+        self._frozen = None if fr is None else (int(fr[0]), float(fr[1]))
+        self._checked = None if ch is None else (float(ch[0]), float(ch[1]))
+        self._mu = None if mu is None else np.asarray(mu, float)
+
+    # -- multipole bookkeeping -------------------------------------------------------------
+    def _gap(self, X):
+        return min_gap(X, self.particles.radii)
 
     def _multipole_options(self, X):
-        """Degree and saturation warm start for the next multipole solve.
-
-        Along a path the states change little from one call to the next, so the degree
-        the adaptive solver chose (forces changed by < rtol from the previous degree) is
-        kept while the smallest surface gap stays within [0.9, 1.5] x the gap it was chosen
-        at (the degree needed grows as the gap closes), and re-chosen adaptively otherwise:
-        a degree chosen at a Newton iterate that overshot towards contact would otherwise
-        be kept at every larger gap (measured: degree 111 chosen at a gap of 0.008 R, kept
-        along a contact branch at 0.05 R, which needs ~50: ~10x the cost per solve).
-        The saturation fixed point starts from the last effective permeabilities.  Both
-        change the work, not the answer (to the solver's rtol).
-        """
+        """Degree (kept or adaptive) and saturation warm start for the next multipole solve."""
         opts = dict(self.options)
         if "degree" not in opts and self._frozen is not None and X.shape[0] > 1:
-            g = float(np.min(pair_gaps(X, self.particles.radii)[2]))
-            if 0.9 * self._frozen[1] <= g <= 1.5 * self._frozen[1]:
+            g = self._gap(X)
+            if KEEP_RANGE[0] * self._frozen[1] <= g <= KEEP_RANGE[1] * self._frozen[1]:
                 opts["degree"] = self._frozen[0]
+                opts["error_check"] = False
         if self._mu is not None and not self.linear:
             opts["mu_guess"] = self._mu
         return opts
 
-    def _remember(self, X, r, opts):
-        if not self.linear:
+    def _remember(self, X, r, adaptive):
+        if not self.linear and "mu_effective" in r.info:
             self._mu = np.asarray(r.info["mu_effective"], float)
-        if "degree" not in opts and X.shape[0] > 1 and r.converged:
-            self._frozen = (int(r.degree), float(np.min(pair_gaps(X, self.particles.radii)[2])))
+        if adaptive and X.shape[0] > 1 and r.converged:
+            g = self._gap(X)
+            self._frozen = (int(r.degree), g)
+            self._checked = (g, float(r.error_estimate or 0.0))
 
+    def _check_kept_degree(self, p, f, X, r, opts):
+        """The error estimate of a kept degree: forces at degree + 2 when the gap moved.
+        Returns the estimate, or None when it exceeds rtol (the kept degree is dropped)."""
+        from ..magnetics import solve
+
+        g = self._gap(X)
+        if self._checked is not None and abs(g - self._checked[0]) <= CHECK_FRACTION * self._checked[0]:
+            return self._checked[1]
+        self.checks += 1
+        o = {k: v for k, v in opts.items() if k not in ("degree", "error_check")}
+        r2 = solve(p, f, method="multipole", degree=int(r.degree) + 2, error_check=False, **o)
+        scale = max(float(np.max(np.linalg.norm(r2.forces, axis=1))), 1e-300)
+        err = float(np.max(np.linalg.norm(r2.forces - r.forces, axis=1))) / scale
+        if err > self.rtol:
+            self._frozen = self._checked = None
+            return None
+        self._checked = (g, err)
+        return err
+
+    # -- the call ---------------------------------------------------------------------------
     def __call__(self, X, B, need_stiffness=True, columns=None):
         """(F, T, K): forces, sphere torques, stiffness dF/dX (columns ``columns`` of the
-        flat 3N vector, or all)."""
+        flat 3N vector, or all; None without ``need_stiffness``)."""
         self.evaluations += 1
         if self.force_law is not None:
+            self.last = {"converged": True, "error_estimate": 0.0, "degree": None,
+                         "message": "force law"}
             return self.force_law(X, B)
         from ..magnetics import solve
 
         N = X.shape[0]
         if B == 0.0:
             z = np.zeros((N, 3))
+            self.last = {"converged": True, "error_estimate": 0.0, "degree": None,
+                         "message": "zero field"}
             return z, z.copy(), np.zeros((3 * N, 3 * N))
         p = self.particles.moved(X)
         f = UniformField(B=B, direction=self.direction)
         if self.method == "multipole":
             stiff = (True if columns is None else list(columns)) if need_stiffness else False
             opts = self._multipole_options(X)
+            kept = opts.get("error_check") is False and "degree" not in self.options
             r = solve(p, f, method="multipole", stiffness=stiff, **opts)
-            self._remember(X, r, opts)
+            err = r.error_estimate
+            if kept and r.converged:
+                err = self._check_kept_degree(p, f, X, r, opts)
+                if err is None:                        # the kept degree is not good enough
+                    opts = self._multipole_options(X)
+                    kept = False
+                    r = solve(p, f, method="multipole", stiffness=stiff, **opts)
+                    err = r.error_estimate
+            self._remember(X, r, adaptive=not kept and "degree" not in self.options)
+            self.last = {"converged": bool(r.converged), "error_estimate": err,
+                         "degree": int(r.degree), "message": r.message}
             return r.forces, r.sphere_torques, r.stiffness
         r = solve(p, f, method=self.method, **self.options)
+        self.last = {"converged": bool(r.converged), "error_estimate": r.error_estimate,
+                     "degree": None, "message": r.message}
         K = None
         if need_stiffness:
             K = np.zeros((3 * N, 3 * N))
@@ -94,10 +170,13 @@ class MagneticLoad:
         return r.forces, r.sphere_torques, K
 
     def dF_dB(self, X, B, F):
+        """dF/dB (N, 3) at fixed centres: 2F/B for linear materials (F ~ B^2), else a
+        one-sided difference with the F already computed at B (O(dB) = 1e-4 relative: a
+        Jacobian column, Newton and the tangent need no more)."""
         if self.linear or self.force_law is not None:
             return 2.0 * F / B if B != 0 else np.zeros_like(F)
-        # one-sided difference with the F already computed at B: O(dB) = 1e-4 relative error
-        # in a Jacobian column (Newton and the tangent need no more), one solve instead of two
+        last = self.last
         dB = 1e-4 * max(B, 1e-3)
         Fp = self(X, B + dB, need_stiffness=False)[0]
+        self.last = last          # (the convergence record is that of the solve at B)
         return (Fp - F) / dB

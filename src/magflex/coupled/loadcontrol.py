@@ -5,10 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import OverlapError
 from ..geometry import pair_gaps
 from .path import PathPoint
-from .system import _converged, _correct_at_B, _limit, _n_negative, _no_jump, _small_step
+from .system import (EXPECTED_FAILURES, _converged, _correct_at_B, _limit, _n_negative,
+                     _net_load, _no_jump, _small_step)
+
+UNBALANCED = 1e-3   # relative net force or torque on a free body reported as unbalanced_load
 
 NO_STABLE = ("no stable equilibrium reached under load control from the previous state "
              "(Newton, then settling by pseudo-transient continuation); e.g. the matrix is "
@@ -125,7 +127,7 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=100):
     return q, ev, its, False
 
 
-def _load_controlled(points, sysm, targets, tol, max_newton, scales):
+def _load_controlled(points, sysm, targets, tol, max_newton, scales, journal=None, resume=None):
     """Loading and unloading under load control at the ``targets``.
 
     Loading: on the initial stable segment of the traced path (from B = 0 up to where the
@@ -134,13 +136,14 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
     at the largest target downwards) each target starts from the previous target's state
     (secant predictor in B); if that does not converge to a stable state, the system snaps
     there: :func:`_settle` finds the stable state it falls into (event ``snap``).  Every
-    reported state is checked for stability (``stable``); a target where no stable
-    equilibrium is found reports the last good state with ``no_convergence``.
+    reported state's stability is computed for it (a fresh Jacobian with the magnetic
+    stiffness at that state); a target where no stable equilibrium is found reports the
+    last good state with ``no_convergence``; a state whose magnetic solve did not converge
+    is flagged (``magnetics_not_converged``).  ``journal.step(record)`` receives every
+    reported state as it is computed; ``resume`` (those records read back) replays them.
     """
-    model = sysm.model
-    for p in points:   # states read back from a resumed run carry no Jacobian yet
-        if getattr(p, "_ev", None) is None:
-            p._ev = sysm.evaluate(p.q, p.B)
+    model, load = sysm.model, sysm.load
+    stateful = hasattr(load, "state")
     seg = []
     for p in points:
         if not p.stable or (seg and p.B < seg[-1].B):
@@ -148,43 +151,67 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
         seg.append(p)
 
     def on_segment(Bt):
+        """(Hermite predictor q, nearest traced Jacobian, (a, b, u)) on the stable segment."""
         for a, b in zip(seg[:-1], seg[1:]):
             if a.B - 1e-15 <= Bt <= b.B + 1e-15:
                 if b.B == a.B:
-                    return a.q.copy(), a._ev
+                    return a.q.copy(), ensure_ev(a), (a, a, 0.0)
                 q, u = _hermite_at_B(a, b, Bt, scales)
-                return q, (a._ev if u < 0.5 else b._ev)
-        return None, None
+                ensure_ev(a), ensure_ev(b)
+                return q, (a._ev if u < 0.5 else b._ev), (a, b, u)
+        return None, None, None
 
-    def state(q, ev, Bt, its, res, conv, events, stable=None):
+    def ensure_ev(p):
+        """The Jacobian of a state read back from a journal, evaluated as it was."""
+        if getattr(p, "_ev", None) is None:
+            saved = load.state() if stateful else None
+            if stateful:
+                load.set_state(p._load_ev)
+            p._ev = sysm.evaluate(p.q, p.B)
+            if stateful:
+                load.set_state(saved)
+        return p._ev
+
+    def state(q, ev, Bt, its, res, conv, events):
         X = ev["X"]
         g = pair_gaps(X, sysm.R)[2] if X.shape[0] > 1 else np.array([np.inf])
-        obs = None
-        given, stable = stable, False
+        obs, stable = None, False
+        if conv and not ev.get("mag", {}).get("converged", True):
+            conv = False
+            events.append({"kind": "magnetics_not_converged", "B": float(Bt),
+                           "message": ev["mag"].get("message", "")})
         if conv:
             try:
                 events.extend(dict(e, B=float(Bt)) for e in model.check(q))
                 obs = dict(model.observables(q))
-                stable = (_n_negative(ev["Gq"]) == 0) if given is None else given
-            except (RuntimeError, np.linalg.LinAlgError):
+                stable = _n_negative(ev["Gq"]) == 0
+            except EXPECTED_FAILURES:
                 conv = False
         if ev.get("contact"):
             events.append({"kind": "contact", "B": float(Bt)})
-        return PathPoint(B=float(Bt), q=q, positions=np.array(X).copy(),
-                         forces=np.array(ev["F"]).copy(), stable=stable, min_gap=float(np.min(g)),
-                         iterations=its, residual=res, converged=conv, events=events,
-                         observables=obs)
+        if conv and getattr(model, "bc", None) == "free" and X.shape[0] > 1:
+            fn, tn = _net_load(X, ev["F"], ev.get("T"))
+            if max(fn, tn) > UNBALANCED:
+                events.append({"kind": "unbalanced_load", "B": float(Bt), "net_force": fn,
+                               "net_torque": tn, "message": "a free body has no static "
+                               "equilibrium under a net magnetic load: the held point reacts it"})
+        pt = PathPoint(B=float(Bt), q=q, positions=np.array(X).copy(),
+                       forces=np.array(ev["F"]).copy(), stable=stable, min_gap=float(np.min(g)),
+                       iterations=its, residual=res, converged=conv, events=events,
+                       observables=obs)
+        pt._ev, pt._load_ev = ev, ev.get("load_state")
+        return pt
 
     folds = [e for p in points for e in p.events if e["kind"] == "limit_point"]
 
     def settle(prev, Bt):
         try:
             return _settle(sysm, prev.q.copy(), float(Bt), tol, max_newton)
-        except (RuntimeError, OverlapError, np.linalg.LinAlgError, ValueError):
+        except EXPECTED_FAILURES:
             # e.g. the FEM matrix finds no equilibrium of its own on the way (collapse)
             X = prev.positions
             return prev.q.copy(), {"G": np.full(model.n, np.nan), "X": X, "contact": False,
-                                   "F": np.full_like(X, np.nan)}, 0, False
+                                   "F": np.full_like(X, np.nan), "mag": {"converged": True}}, 0, False
 
     def step(prev2, prev, Bt):
         """Load-control step to Bt from the previous reported state(s): Newton along the
@@ -205,9 +232,10 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
         if prev2 is not None and prev2.converged and prev.B != prev2.B:
             q0 = prev.q + (prev.q - prev2.q) * (Bt - prev.B) / (prev.B - prev2.B)
         for start in (q0, prev.q.copy()):
-            q, ev, its, res, conv = _correct_at_B(sysm, start, float(Bt), tol, max_newton, prev._ev)
+            q, ev, its, res, conv = _correct_at_B(sysm, start, float(Bt), tol, max_newton,
+                                                  ensure_ev(prev))
             if conv:
-                ev = sysm.evaluate(q, float(Bt))
+                q, ev = _polish(sysm, q, float(Bt))
                 if _n_negative(ev["Gq"]) == 0 and _no_jump(model, prev.q, q, sysm.R):
                     return q, ev, its, res, True, events
         q, ev, its, conv = settle(prev, Bt)
@@ -215,27 +243,45 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
         events.append({"kind": "snap", "B": float(Bt), "from_B": float(prev.B)})
         return q, ev, its, res, conv, events
 
+    replay = list(resume or [])
+
+    def record(branch, pt):
+        if journal is not None:
+            journal.step({"branch": branch, "point": pt.to_dict(), "load_ev": pt._load_ev,
+                          "load_end": load.state() if stateful else None})
+
+    def replayed(branch):
+        """The next journaled state of ``branch`` (or None: compute it)."""
+        if not replay or replay[0]["branch"] != branch:
+            return None
+        rec = replay.pop(0)
+        pt = PathPoint.from_dict(rec["point"])
+        pt._ev, pt._load_ev = None, rec["load_ev"]
+        if stateful and not replay:
+            load.set_state(rec["load_end"])      # where the interrupted run stood
+        return pt
+
     loading = []
     for Bt in targets:
-        q, ev_near = on_segment(Bt)
-        if q is not None:
-            # on the traced stable segment: Newton from the Hermite interpolant converges in
-            # one or two steps; the Jacobian kept is that of the last iterate with the
-            # magnetic stiffness of the nearest traced state (stability as traced: a fresh
-            # stiffness here cost 3 of the ~5 magnetic solves per target)
-            q, ev, its, res, conv = _correct_at_B(sysm, q, float(Bt), tol, max_newton, ev_near)
-            pt = state(q, ev, Bt, its, res, conv, [], stable=True)
-        elif loading and loading[-1].converged:
-            q, ev, its, res, conv, events = step(loading[-2] if len(loading) > 1 else None,
-                                                  loading[-1], Bt)
-            pt = state(q, ev, Bt, its, res, conv, events)
-        else:
-            pt = None
-        if pt is None or not pt.converged:
-            near = next((p for p in loading[::-1] if p.converged), seg[-1])
-            pt = _failed_at(near, Bt, [])
-        else:
-            pt._ev = ev
+        pt = replayed("loading")
+        if pt is None:
+            q, ev_near, bracket = on_segment(Bt)
+            if q is not None:
+                # on the traced stable segment: Newton from the Hermite interpolant converges
+                # in one or two steps; then the polish and the state's own stability
+                q, ev, its, res, conv = _correct_at_B(sysm, q, float(Bt), tol, max_newton, ev_near)
+                if conv:
+                    q, ev = _polish_on_segment(sysm, q, float(Bt), *bracket)
+                pt = state(q, ev, Bt, its, res, conv, [])
+            elif loading and loading[-1].converged:
+                q, ev, its, res, conv, events = step(loading[-2] if len(loading) > 1 else None,
+                                                      loading[-1], Bt)
+                pt = state(q, ev, Bt, its, res, conv, events)
+            if pt is None or not pt.converged:
+                near = next((p for p in loading[::-1] if p.converged), seg[-1])
+                pt = _failed_at(near, Bt, [] if pt is None else
+                                [e for e in pt.events if e["kind"] != "contact"])
+            record("loading", pt)
         loading.append(pt)
     if not any(e["kind"] == "snap" for p in loading for e in p.events):
         return loading, list(loading)   # one stable branch: unloading retraces loading
@@ -247,17 +293,76 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales):
     unloading = [loading[kl]]
     for Bt in list(targets[:kl])[::-1]:
         prev = unloading[-1]
-        if not prev.converged:
-            unloading.append(_failed_at(prev, Bt, []))
-            continue
-        q, ev, its, res, conv, events = step(unloading[-2] if len(unloading) > 1 else None, prev, Bt)
-        pt = state(q, ev, Bt, its, res, conv, events)
-        if not pt.converged:
-            pt = _failed_at(prev, Bt, events)
-        else:
-            pt._ev = ev
+        pt = replayed("unloading")
+        if pt is None:
+            if not prev.converged:
+                pt = _failed_at(prev, Bt, [])
+            else:
+                q, ev, its, res, conv, events = step(unloading[-2] if len(unloading) > 1 else None,
+                                                      prev, Bt)
+                pt = state(q, ev, Bt, its, res, conv, events)
+                if not pt.converged:
+                    pt = _failed_at(prev, Bt, events)
+            record("unloading", pt)
         unloading.append(pt)
     return loading, unloading[::-1] + loading[kl + 1:]
+
+
+def _polish(sysm, q, B):
+    """A converged load-controlled state made independent of the iteration that found it,
+    with a stability flag computed for it: the fresh Jacobian (with the magnetic stiffness
+    at q), one Newton step with it (quadratic: the error, within the tolerance before,
+    becomes its square), and the evaluation at the new state (its mechanical tangent is
+    fresh, the magnetic stiffness that of q, a step ~ tolerance away).  Two runs that
+    reached the state by different iterations (e.g. a resumed one) then agree to round-off
+    instead of to the tolerance."""
+    ev = sysm.evaluate(q, B)
+    try:
+        dq = np.linalg.solve(ev["Gq"], -ev["G"])
+    except np.linalg.LinAlgError:
+        return q, ev
+    if not np.all(np.isfinite(dq)) or float(np.max(np.abs(dq))) <= 1e-14 * max(float(np.max(np.abs(q))), 1e-300):
+        return q, ev
+    try:
+        ev2 = sysm.evaluate(q + dq, B, frozen=ev)
+    except EXPECTED_FAILURES:
+        return q, ev
+    if np.linalg.norm(ev2["G"]) <= np.linalg.norm(ev["G"]):
+        return q + dq, ev2
+    return q, ev
+
+
+def _polish_on_segment(sysm, q, B, a, b, u):
+    """:func:`_polish` for a state between the traced stable states a and b (at the
+    fraction u of the segment), without a magnetic stiffness solve where it is not needed:
+    the Jacobian at q has the exact mechanical tangent and the magnetic stiffness
+    interpolated between a's and b's; the state is stable when the smallest eigenvalue of
+    the symmetric part exceeds twice the first-order change of the softest eigenvalues
+    under the magnetic stiffness's change across the whole segment (the interpolation
+    error is a fraction of that change).  Where that does not decide it, the exact
+    magnetic stiffness at the state is computed (:func:`_polish`)."""
+    ea, eb = a._ev, b._ev
+    blend = {"KF": (1 - u) * ea["KF"] + u * eb["KF"], "dFdB": (1 - u) * ea["dFdB"] + u * eb["dFdB"]}
+    try:
+        ev = sysm.evaluate(q, B, frozen=blend)
+        dq = np.linalg.solve(ev["Gq"], -ev["G"])
+        if np.all(np.isfinite(dq)):
+            ev2 = sysm.evaluate(q + dq, B, frozen=blend)
+            if np.linalg.norm(ev2["G"]) <= np.linalg.norm(ev["G"]):
+                q, ev = q + dq, ev2
+    except EXPECTED_FAILURES:
+        return _polish(sysm, q, B)
+    P = sysm.model.particle_jacobian(q)
+    H = 0.5 * (ev["Gq"] + ev["Gq"].T)
+    w, V = np.linalg.eigh(H)
+    # first-order change of the softest eigenvalues if the magnetic stiffness were that of
+    # either end instead of the interpolated one: the interpolation error is smaller
+    dK = P.T @ (eb["KF"] - ea["KF"]) @ P
+    soft = V[:, :3]
+    shift = float(np.max(np.abs(np.einsum("ik,ij,jk->k", soft, 0.5 * (dK + dK.T), soft))))
+    if w[0] > 2.0 * shift + 1e-10 * np.abs(H).max():
+        return q, ev
+    return _polish(sysm, q, B)
 
 
 def _failed_at(last, Bt, events):
@@ -268,7 +373,7 @@ def _failed_at(last, Bt, events):
                    converged=False, observables=dict(last.observables),
                    events=list(events) + [{"kind": "no_convergence", "B": float(Bt),
                                            "reported_state_B": last.B, "reason": NO_STABLE}])
-    pt._ev = getattr(last, "_ev", None)
+    pt._ev, pt._load_ev = getattr(last, "_ev", None), getattr(last, "_load_ev", None)
     return pt
 
 

@@ -5,8 +5,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..errors import OverlapError
+from ..errors import ConvergenceError, MagflexInputError, OverlapError
 from ..geometry import pair_gaps
+
+#: the failures a coupled iteration expects and handles (a shorter step, a restart, a state
+#: flagged not converged): anything else is a bug or bad input and propagates
+EXPECTED_FAILURES = (ConvergenceError, OverlapError, np.linalg.LinAlgError)
 
 #: contact distance between particle surfaces used by every coupled solve unless given: the
 #: matrix layer that cannot be squeezed out of a gap (the barrier keeps it)
@@ -18,6 +22,12 @@ class _System:
 
     def __init__(self, model, load, gap_floor, contact_stiffness):
         self.model, self.load = model, load
+        if model.rigid_modes(model.q0).shape[1]:
+            raise MagflexInputError(
+                f"Input model must be supported for a quasi-static solve; instead received a "
+                f"model with bc={getattr(model, 'bc', None)!r} and "
+                f"{model.rigid_modes(model.q0).shape[1]} rigid-body modes (use bc='free': one "
+                "point and one direction held)")
         import inspect
         # models whose internal() can skip the tangent (the chord iterations don't need it)
         self._lazy = "tangent" in inspect.signature(model.internal).parameters
@@ -73,12 +83,15 @@ class _System:
         X = m.particle_positions(q)
         P = m.particle_jacobian(q)
         cols = np.nonzero(np.any(P != 0, axis=1))[0]
+        load_state = self.load.state() if hasattr(self.load, "state") else None
         F, T, KF = self.load(X, B, need_stiffness=jac and frozen is None, columns=cols)
+        mag = dict(getattr(self.load, "last", {"converged": True}))
         fi, Ki = m.internal(q, tangent=False) if (self._lazy and not jac) else m.internal(q)
         fc, Kc, active = self.contact(X)
         fm = m.generalized_load(q, F, T)
         G = fi + P.T @ fc - fm
-        out = {"G": G, "X": X, "F": F, "contact": active,
+        out = {"G": G, "X": X, "F": F, "T": T, "contact": active, "mag": mag,
+               "load_state": load_state,
                "scale": max(float(np.linalg.norm(fi)), float(np.linalg.norm(fm)))}
         if jac:
             if frozen is not None:
@@ -111,15 +124,21 @@ def _limit(model, q, dz, ell, R):
 
 def _correct_at_B(sysm, q, B, tol, max_newton, frozen):
     """Modified Newton at fixed B from q, with the magnetic stiffness of ``frozen`` (a full
-    evaluation at a nearby traced state) until the iteration slows down."""
+    evaluation at a nearby traced state) until the iteration slows down.
+
+    Returns (q, ev, iterations, residual, converged) where ``ev`` is the evaluation *at the
+    returned q* (its residual is that of q; its Jacobian may carry the frozen magnetic
+    stiffness: evaluate afresh for a stability check)."""
     model = sysm.model
     ell = float(np.min(sysm.R))
-    ev = None
+    ev, q_ev = None, None
     prev = np.inf
     refreshed = 0
+    its = 0
     for its in range(1, 3 * max_newton + 1):
         try:
             ev = sysm.evaluate(q, B, frozen=frozen)
+            q_ev = q
             res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
             if res > 0.25 * prev and refreshed < 3 and its > 1:
                 ev = frozen = sysm.evaluate(q, B)
@@ -128,18 +147,18 @@ def _correct_at_B(sysm, q, B, tol, max_newton, frozen):
             dq = np.linalg.solve(ev["Gq"], -ev["G"])
             if _converged(ev, tol, sysm.noise) and _small_step(dq / ell, q / ell, tol):
                 return q, ev, its, res, True
-        except (np.linalg.LinAlgError, OverlapError, RuntimeError):
+        except EXPECTED_FAILURES:
             break
         dq = _limit(model, q, np.concatenate([dq / ell, [0.0]]), ell, sysm.R)[:-1] * ell
         q = q + dq
+    if ev is not None:
+        q = q_ev      # the last evaluated state, not the stepped one (its residual is unknown)
     if ev is None:
-        try:
-            ev = sysm.evaluate(q, B, jac=False)
-        except (OverlapError, RuntimeError, np.linalg.LinAlgError):
-            X = model.particle_positions(q)
-            ev = {"G": np.full(model.n, np.nan), "X": X, "F": np.full_like(X, np.nan),
-                  "contact": False, "scale": 0.0}
-            return q, ev, its, float("nan"), False
+        X = model.particle_positions(q)
+        ev = {"G": np.full(model.n, np.nan), "X": X, "F": np.full_like(X, np.nan),
+              "T": np.full_like(X, np.nan), "contact": False, "scale": 0.0,
+              "mag": {"converged": False}, "load_state": None}
+        return q, ev, its, float("nan"), False
     res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
     return q, ev, its, res, _converged(ev, tol, sysm.noise)
 
@@ -163,3 +182,16 @@ def _no_jump(model, q0, q1, R):
     converged onto another branch (a snap that must be followed, not jumped over)."""
     dX = model.particle_positions(q1) - model.particle_positions(q0)
     return float(np.max(np.linalg.norm(dX, axis=1))) <= 0.5 * float(np.min(R))
+
+
+def _net_load(X, F, T):
+    """(|sum F| / max|F|, |sum (X x F + T)| / (max|F| extent)): the unbalanced part of the
+    magnetic load (zero for a uniform field along a row; a free body has no static
+    equilibrium under it)."""
+    Fm = float(np.max(np.linalg.norm(F, axis=1))) if F.size else 0.0
+    if not Fm > 0:
+        return 0.0, 0.0
+    c = X.mean(axis=0)
+    ext = max(float(np.max(np.linalg.norm(X - c, axis=1))), 1e-300)
+    Tn = np.cross(X - c, F).sum(axis=0) + (T.sum(axis=0) if T is not None else 0.0)
+    return float(np.linalg.norm(F.sum(axis=0)) / Fm), float(np.linalg.norm(Tn) / (Fm * ext))

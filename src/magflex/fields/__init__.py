@@ -124,7 +124,12 @@ class MagpylibField(AppliedField):
     """
 
     def __init__(self, sources, step="1 um"):
-        import magpylib  # optional dependency, imported on use
+        try:
+            import magpylib  # optional dependency, imported on use
+        except ImportError:
+            from ..errors import MissingDependencyError
+
+            raise MissingDependencyError("magpylib", "magpy", "MagpylibField") from None
 
         self._magpy = magpylib
         self.sources = sources if isinstance(sources, (list, tuple)) else [sources]

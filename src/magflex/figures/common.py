@@ -1,16 +1,4 @@
-"""Plotting helpers shared by the figure commands (matplotlib with the Agg backend)."""
-from __future__ import annotations
+"""Plotting helpers shared by the figure commands (see :mod:`magflex.io.plot`)."""
+from ..io.plot import pyplot, save_figure
 
-
-def pyplot():
-    """matplotlib.pyplot on the non-interactive Agg backend (files only, no screen)."""
-    try:
-        import matplotlib
-    except ImportError:
-        from ..errors import MissingDependencyError
-
-        raise MissingDependencyError("matplotlib", "plot", "plotting") from None
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    return plt
+__all__ = ["pyplot", "save_figure"]

@@ -35,9 +35,12 @@ class AtomicWriteError(MagflexInputError):
 def outdir(path) -> Path:
     """Create the output folder ``path`` (with parents) and return it as a Path."""
     p = Path(path)
-    if p.exists() and not p.is_dir():
-        raise AtomicWriteError(f"Input output folder must be a folder; instead received {str(p)!r}, "
-                               "which is a file")
+    for q in (p, *p.parents):
+        if q.exists():
+            if not q.is_dir():
+                raise AtomicWriteError(f"Input output folder must be a folder; instead received "
+                                       f"{str(p)!r}, and {str(q)!r} is a file")
+            break
     try:
         p.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -35,7 +35,7 @@ def write_vtu(path, points, cells, point_data=None, cell_type=None) -> Path:
     mesh = meshio.Mesh(P, [(kind, C)], point_data=data)
     path = Path(path)
     tmp = path.with_name(f".{path.name}.tmp.vtu")
-    meshio.write(str(tmp), mesh, file_format="vtu", binary=False)
+    meshio.write(str(tmp), mesh, file_format="vtu")
     tmp.replace(path)
     return path
 

@@ -426,10 +426,11 @@ def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
     ----------
     rtol : target relative residual ``|S H_loc - v| / |S H_applied|`` of the symmetrised
         system (equal to ``|m - alpha H_loc| / |alpha H_applied|`` for equal spheres).
-        Default 1e-10 with float64, ``FLOAT32_TOL_FLOOR`` (2e-6) with float32.  A float32
-        solve asked for less than the floor refines the float32 Krylov solution against
-        exact float64 residuals (mixed-precision iterative refinement, ``max_refine``
-        rounds).  The reported residual is always the float64 one.
+        Default 1e-10 with float64, ``FLOAT32_TOL_FLOOR`` (2e-6) with float32.  Whenever the
+        true (float64) residual after the Krylov solve is above ``rtol`` -- the recurrence
+        residual drifts from it, and a float32 far field limits it -- the solution is refined
+        against the exact residual (iterative refinement, up to ``max_refine`` rounds).
+        ``converged`` means the reported float64 residual is <= ``rtol``.
     max_iter : Krylov iteration limit per linear solve.
     chunk : rows per block of the pair operator (default: blocks of ~8 MB).
     memory_limit : budget for stored far-field blocks plus temporaries ("2 GB", bytes);
@@ -558,9 +559,11 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
         Tm, Fpair = op.field_and_forces(m)
         rvec = sq * (h0 + Tm).ravel() - v
         residual = float(np.linalg.norm(rvec) / bn)
-        if not (f32 and residual > target and refinements < max_refine):
+        if not (residual > target and refinements < max_refine):
             break
-        # mixed-precision refinement: float32 Krylov on the correction equation
+        # iterative refinement against the exact float64 residual: the Krylov recurrence's
+        # residual drifts from the true one (and a float32 far field is only ~1e-6 accurate);
+        # a Krylov solve of the correction equation closes the gap
         dv, its, _, _ = _linear_solve(op, sq, rvec, None, 1e-4, max_iter, bar)
         total_its += its
         refinements += 1
@@ -577,7 +580,7 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
     m_si, F, Tq = m_si[inv], F[inv], Tq[inv]  # back to the caller's order
     torque, c = assembly_torque(pos, F, Tq)
 
-    lin_conv = residual <= 10.0 * target  # 10x slack: Krylov recurrences vs true residual
+    lin_conv = residual <= target
     converged = bool(lin_conv and sat_ok)
     parts = [(f"converged: relative residual {residual:.2e} (target {target:g})"
               if lin_conv else

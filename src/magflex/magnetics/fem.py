@@ -96,7 +96,7 @@ import time
 import numpy as np
 
 from ..design.materials import BHTable, FrohlichKennelly, MagneticMaterial
-from ..errors import MagflexInputError
+from ..errors import MagflexInputError, MissingDependencyError
 from ..fields import AppliedField, as_field
 from ..geometry import collinear_axis, nearest_gaps
 from ..units import MU0, to_si
@@ -470,9 +470,8 @@ def solve(particles, field, order: int = 3, maxh=None, box: float | None = None,
 
     try:
         import ngsolve as ngs
-    except ImportError as exc:  # optional dependency
-        raise ImportError("method='fem' needs NGSolve: pip install 'magflex[fem]' "
-                          f"(import failed: {exc})") from None
+    except ImportError:  # optional dependency
+        raise MissingDependencyError("NGSolve", "fem", "method='fem'") from None
 
     laws = [_Law(m, Hs) for m in particles.materials]
     linear = all(law.linear for law in laws)

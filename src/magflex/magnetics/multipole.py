@@ -301,11 +301,14 @@ def initial_degree(pos, R, mu_max, rtol):
 # ---------------------------------------------------------------------------------------
 def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
           max_degree: int = 200, saturation_rtol: float = 1e-6, max_saturation_iter: int = 100,
-          stiffness=False, mu_guess=None):
+          stiffness=False, mu_guess=None, error_check=True):
     """Multipole solution; see the module docstring.  Returns a :class:`MagneticResult`.
 
-    ``degree`` fixes L (no adaptivity).  ``rtol`` is the target relative change of the
-    forces between successive degrees.  ``stiffness=True`` adds the exact magnetic
+    ``degree`` fixes L (no adaptivity); with ``error_check`` (default) the forces are also
+    computed at L + 2 and their change is the error estimate (``converged`` only if it is
+    within ``rtol``; the result is that of degree L); ``error_check=False`` skips it
+    (``status="unchecked"``: a caller that checks the degree itself, e.g. along a path).
+    ``rtol`` is the target relative change of the forces between successive degrees.  ``stiffness=True`` adds the exact magnetic
     stiffness dF_i/dx_k (3N x 3N, N/m, at frozen effective permeabilities) as
     ``result.stiffness``; a sequence of flat indices 3k + c computes only those columns
     (the others are zero).
@@ -324,7 +327,8 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     if Hs == 0.0:  # no field: nothing is magnetized
         z = np.zeros((N, 3))
         return MagneticResult("multipole", z, z.copy(), z.copy(), np.zeros(3), particles.centroid,
-                              0.0, True, "zero applied field", degree=0)
+                              0.0, True, "zero applied field", status="converged", degree=0,
+                              error_estimate=0.0)
     mats = particles.materials
     linear = all(m.linear for m in mats)
     mu0_guess = np.array([m.mu_r_initial if m.linear else
@@ -426,7 +430,7 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     history = []
     prev = None
     a_prev = None
-    converged, err, message = False, None, ""
+    converged, err, message, status = False, None, "", "not_converged"
     total_its = 0
     while True:
         a, A, res, its, ok, mu, its_sat, sat_ok = solve_mu(L, mu, a_prev)
@@ -441,14 +445,36 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
         history.append((L, err))
         if degree is not None:
             converged = ok and sat_ok
-            message = "fixed degree (no error estimate)" if converged else "linear solve did not converge"
+            status = "converged" if converged else "not_converged"
+            if not converged:
+                message = "fixed degree: the linear or saturation iteration did not converge"
+            elif error_check:
+                # the error estimate of a fixed degree: the force change to degree L + 2
+                a2, A2, _, its2, ok2, _, _, _ = solve_mu(L + 2, mu, a)
+                total_its += its2
+                F2, _, m2 = observables(a2, A2)
+                scale = max(np.max(np.linalg.norm(F2, axis=1)), 1e-300)
+                err = float(np.max(np.linalg.norm(F2 - F, axis=1)) / scale)
+                if np.max(np.linalg.norm(F2, axis=1)) == 0:
+                    mscale = max(float(np.max(np.linalg.norm(m2, axis=1))), 1e-300)
+                    err = float(np.max(np.linalg.norm(m2 - m, axis=1)) / mscale)
+                converged = ok2 and err <= rtol
+                status = "converged" if converged else "not_converged"
+                message = (f"fixed degree {L}: force change to degree {L + 2} is {err:.2e} "
+                           + ("<=" if converged else "> ") + f" rtol {rtol:g}")
+            else:
+                status = "unchecked"
+                message = (f"fixed degree {L}: iterations converged; no error estimate "
+                           "(error_check=False)")
             break
         if err is not None and err < rtol:
             converged = ok and sat_ok
+            status = "converged" if converged else "not_converged"
             message = (f"converged: force change {err:.2e} < rtol {rtol:g} at degree {L}"
                        if converged else "degree converged but the linear or saturation iteration did not")
             break
         if L >= max_degree:
+            status = "not_converged"
             message = (f"not converged: degree limit {max_degree} reached with force change "
                        f"{err:.2e} > rtol {rtol:g}; the gap is too small for this tolerance")
             break
@@ -480,7 +506,7 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
             # expansions in the solver frame (x_frame = x @ frame), for checks; not exported
             "_a": a, "_A": A, "_frame": Rm, "_Hs": Hs}
     return MagneticResult("multipole", m, F, sphere_T, torque, c, W, converged, message,
-                          degree=L, residual=float(res), error_estimate=err,
+                          status=status, degree=L, residual=float(res), error_estimate=err,
                           iterations=total_its, info=info, stiffness=K)
 
 

@@ -21,8 +21,10 @@ class MagneticResult:
     center : (3,) point the assembly torque is taken about (the centroid), m
     coenergy : magnetic co-energy W' (J) relative to the field without particles;
         at fixed applied field the force on particle i is +dW'/dx_i
-    converged : whether the solver met its tolerance
+    converged : whether the solver met its tolerance (with an error estimate within it)
     message : human-readable status
+    status : ``"converged"``, ``"not_converged"`` or ``"unchecked"`` (a fixed multipole degree
+        solved without its error check: iterations converged, truncation error unknown)
     degree : multipole degree used (None for other methods)
     residual : final relative residual of the linear / nonlinear solve
     error_estimate : estimated relative error of the forces (None if unknown)
@@ -40,6 +42,7 @@ class MagneticResult:
     coenergy: float
     converged: bool
     message: str = ""
+    status: str = ""
     degree: int | None = None
     residual: float = 0.0
     error_estimate: float | None = None
@@ -47,19 +50,35 @@ class MagneticResult:
     info: dict = field(default_factory=dict)
     stiffness: np.ndarray | None = None
 
+    def __post_init__(self):
+        if not self.status:
+            self.status = "converged" if self.converged else "not_converged"
+
+    @property
+    def counters(self) -> dict:
+        """Work done: outer iterations, multipole degree, saturation iterations, time (s)."""
+        out = {"iterations": int(self.iterations)}
+        if self.degree is not None:
+            out["degree"] = int(self.degree)
+        for k in ("saturation_iterations", "time_s", "products", "refinements"):
+            if k in self.info and isinstance(self.info[k], (int, float)):
+                out[k] = self.info[k]
+        return out
+
     UNITS = {"moments": "A*m^2", "forces": "N", "sphere_torques": "N*m", "torque": "N*m",
              "center": "m", "coenergy": "J"}
 
     def to_dict(self) -> dict:
         """JSON-ready dict; array values are nested lists, units under ``units``."""
         out = {}
-        for k in ("method", "converged", "message", "degree", "residual", "error_estimate",
-                  "iterations"):
+        for k in ("method", "converged", "status", "message", "degree", "residual",
+                  "error_estimate", "iterations"):
             v = getattr(self, k)
             out[k] = v.item() if isinstance(v, np.generic) else v
         for k in ("moments", "forces", "sphere_torques", "torque", "center"):
             out[k] = np.asarray(getattr(self, k)).tolist()
         out["coenergy"] = float(self.coenergy)
+        out["counters"] = self.counters
         out["units"] = dict(self.UNITS)
         out["info"] = {k: (v.tolist() if isinstance(v, np.ndarray) else v)
                        for k, v in self.info.items() if _jsonable(v) and not k.startswith("_")}

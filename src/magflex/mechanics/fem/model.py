@@ -143,6 +143,7 @@ from collections import OrderedDict
 import numpy as np
 
 from ...design.body import as_body, positive_length
+from ...errors import MissingDependencyError
 from ...validate import fail
 from ..base import MechanicsModel
 from ..fit import stable_range
@@ -190,9 +191,10 @@ class FEMMechanics(MeshMixin, SolverMixin, MechanicsModel):
         t0 = time.perf_counter()
         try:
             import ngsolve as ngs
-        except ImportError as exc:  # optional dependency
-            raise ImportError("the FEM mechanics model needs NGSolve: pip install 'magflex[fem]' "
-                              f"(import failed: {exc})") from None
+        except ImportError:  # optional dependency
+            raise MissingDependencyError(
+                "NGSolve", "fem", "the FEM matrix model (and the rod's default 3D calibration: "
+                "RodModel(local_compliance='stokes') needs no FEM)") from None
         self._ngs = ngs
         geo = as_body(geometry)
         if dim not in (2, 3) or isinstance(dim, bool):

@@ -7,12 +7,44 @@ from __future__ import annotations
 import numpy as np
 
 from ...errors import MagflexInputError
+from ...io.checkpoint import checkpoint
 from .local import inplane_compliance, mirror_average, rigid_basis, stokes_mobility
 
 _FEM_CACHE: dict = {}
 _EIG_FLOOR = 0.01   # x the largest: floor of the calibrated local compliance's eigenvalues
 _RIGID = 1e3  # stiffness multiplier over particles: iron is ~1e7 stiffer; 1e3 keeps conditioning
 #              (the particle segments then add 0.1% compliance)
+
+
+def calibration_key(rod, fa, fb, calibrate) -> str:
+    """A digest of everything the calibration depends on: strip, law, discretisation,
+    section factors, particles (positions relative to the length, rounded to 1e-12)."""
+    import hashlib
+
+    p, mat = rod.particles, rod.mat
+    key = (rod.L, rod.w, rod.t, mat.describe() if hasattr(mat, "describe") else (mat.C10, mat.C01),
+           mat.nu, rod.ne, fa, fb, bool(calibrate),
+           tuple(np.round(p.positions.ravel() / rod.L, 12)), tuple(np.round(p.radii / rod.L, 12)))
+    return hashlib.sha256(repr(key).encode()).hexdigest()[:20]
+
+
+def export_calibration(key) -> dict | None:
+    """The cached calibration ``key`` as plain JSON types (None if not cached)."""
+    if key not in _FEM_CACHE:
+        return None
+    fa, fb, M, info = _FEM_CACHE[key]
+    return {"key": key, "EA_factor_used": fa, "EI_factor_used": fb,
+            "M": None if M is None else np.asarray(M).tolist(), "info": info}
+
+
+def preload_calibration(record) -> None:
+    """Put a calibration exported by :func:`export_calibration` (e.g. read back from an
+    output folder) into the cache: a rod with the same key uses it instead of a 3D solve."""
+    if not isinstance(record, dict) or "key" not in record:
+        return
+    M = record.get("M")
+    _FEM_CACHE[record["key"]] = (float(record["EA_factor_used"]), float(record["EI_factor_used"]),
+                                 None if M is None else np.asarray(M, float), dict(record["info"]))
 
 
 def fem_calibration(rod, fa, fb, calibrate):
@@ -24,9 +56,7 @@ def fem_calibration(rod, fa, fb, calibrate):
     load patterns.  Returns (fa, fb, M or None, info)."""
     from threadpoolctl import threadpool_limits
 
-    p, mat = rod.particles, rod.mat
-    key = (rod.L, rod.w, rod.t, mat.C10, mat.C01, mat.nu, rod.ne, fa, fb, bool(calibrate),
-           tuple(np.round(p.positions.ravel() / rod.L, 12)), tuple(np.round(p.radii / rod.L, 12)))
+    key = calibration_key(rod, fa, fb, calibrate)
     if key in _FEM_CACHE:
         return _FEM_CACHE[key]
     # one BLAS thread: threaded reductions change the calibration by ~1e-7 from run to run
@@ -57,6 +87,7 @@ def _calibrate(rod, fa, fb, calibrate):
             f"{exc}; local_compliance='fem' calibrates the rod with a 3D mesh of the strip: for "
             "a design that cannot be meshed use local_compliance='stokes'") from None
     _, K = fem.internal(fem.q0)
+    checkpoint("calibration")
     info = {"method": "fem", "ndof_3d": int(fem.fes.ndof)}
 
     def bare(fa_, fb_, bc, zeta=0.0):

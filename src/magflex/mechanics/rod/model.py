@@ -98,7 +98,7 @@ from ...units import to_si
 from ...validate import fail
 from ..base import BOUNDARY_CONDITIONS, MechanicsModel
 from ..fit import stable_range
-from .calibration import _RIGID, fem_calibration
+from .calibration import _RIGID, calibration_key, fem_calibration
 from .energy import EnergyMixin
 from .kinematics import KinematicsMixin
 from .local import perp as _perp, stokes_mobility
@@ -172,7 +172,9 @@ class RodModel(KinematicsMixin, EnergyMixin, MechanicsModel):
         self.calibration = {}
         M = None
         calibrate = rigid_particles is True and local_compliance == "fem"
+        self.calibration_key = None
         if local_compliance == "fem" and (len(R) >= 2 or calibrate):
+            self.calibration_key = calibration_key(self, fa, fb, calibrate)
             fa, fb, M, self.calibration = fem_calibration(self, fa, fb, calibrate)
         if max(fa, fb) == 1.0:
             stiff[:] = False
