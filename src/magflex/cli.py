@@ -68,6 +68,8 @@ def cmd_deform(args):
     from .units import parse_sweep
 
     d = load_design(args.design)
+    if args.matrix_material is not None:
+        d = d.with_matrix_material(args.matrix_material)
     sweep = parse_sweep(args.field or d.deform.get("field", "0:250 mT:26"))
     path, summary = deform.run(d, sweep, out=args.out, model=args.model, method=args.method,
                                gap_floor=args.gap_floor, direction=args.direction,
@@ -106,14 +108,18 @@ def _fmt(v, scale, width, digits):
 def cmd_fit(args):
     from .mechanics import fit
 
-    if args.law == "mooney-rivlin":
+    if args.law in ("mooney-rivlin", "ogden"):
         lam, P = fit.read_uniaxial_csv(args.data, stress_unit=args.stress_unit)
-        r = fit.fit_mooney_rivlin(lam, P)
+        if args.law == "mooney-rivlin":
+            r = fit.fit_mooney_rivlin(lam, P)
+        else:
+            alpha = [float(a) for a in args.alpha.split(",")]
+            r = fit.fit_ogden(lam, P, alpha=alpha, G=args.shear_modulus)
         out = r.to_dict()
         if args.json:
             json.dump(out, sys.stdout, indent=2)
             sys.stdout.write("\n")
-        else:
+        elif args.law == "mooney-rivlin":
             lo, hi = r.stable_stretch
             print(f"C10 = {r.C10 / 1e6:.5g} MPa, C01 = {r.C01 / 1e6:.5g} MPa, G = 2(C10 + C01) = "
                   f"{r.G / 1e6:.5g} MPa  (R^2 = {r.r2:.5f}, rms residual {r.rms_residual:.3g} Pa)")
@@ -122,15 +128,19 @@ def cmd_fit(args):
                   f"{'0' if lo is None else f'{lo:.4g}'} .. {'inf' if hi is None else f'{hi:.4g}'}"
                   + (f"; nominal stress returns to zero at {r.zero_stress_stretch:.4g}"
                      if r.zero_stress_stretch and r.zero_stress_stretch < 1 else ""))
-        return 0
+        else:
+            terms = ", ".join(f"mu = {m / 1e3:.5g} kPa, alpha = {a:g}" for m, a in zip(r.mu, r.alpha))
+            print(f"Ogden: {terms}; G = {r.G / 1e6:.5g} MPa  (R^2 = {r.r2:.5f}, stress within "
+                  f"{100 * r.max_rel_error:.3g}% (rms {100 * r.rms_rel_error:.3g}%) of the data)")
+            print(f"stable for every stretch (every mu alpha >= 0); {r.message}")
+        if not r.converged:
+            print(f"magflex: not converged: {r.message}", file=sys.stderr)
+        return 0 if r.converged else 3
     if args.law == "bh":
-        import csv as _csv
+        from .io.files import read_csv_columns
 
-        with open(args.data, newline="") as fh:
-            rows = list(_csv.DictReader(fh))
-        if not rows or not {"H", "B"} <= set(rows[0]):
-            raise MagflexInputError(f"Input data file {args.data} must have columns H (A/m) and B (T)")
-        r = fit.fit_frohlich_kennelly([float(x["H"]) for x in rows], [float(x["B"]) for x in rows])
+        c = read_csv_columns(args.data, "B-H data file", ["H", "B"])
+        r = fit.fit_frohlich_kennelly(c["H"], c["B"])
         out = r.to_dict()
         if args.json:
             json.dump(out, sys.stdout, indent=2)
@@ -138,7 +148,9 @@ def cmd_fit(args):
         else:
             print(f"Froehlich-Kennelly: chi0 = {r.chi0:.5g}, Ms = {r.Ms / 1e6:.5g} MA/m "
                   f"(mu0 Ms = {out['mu0_Ms_T']:.4g} T), rms residual {r.rms_residual_T:.3g} T")
-        return 0
+        if not r.converged:
+            print(f"magflex: not converged: {r.message}", file=sys.stderr)
+        return 0 if r.converged else 3
     raise MagflexInputError(f"unknown law {args.law!r}")
 
 
@@ -179,6 +191,8 @@ def build_parser():
     d.add_argument("--model", choices=["rod", "fem", "fem3d"], help="mechanics model (default: the file's)")
     d.add_argument("--method", choices=["multipole", "dipole", "fem"], help="magnetic solver")
     d.add_argument("--direction", type=_direction, help="override the field direction: x,y,z")
+    d.add_argument("--matrix-material", help="override [matrix] material with a preset, e.g. "
+                                             "'silicone-stable'")
     d.add_argument("--gap-floor", help="contact distance, e.g. '0.05 R' or '5 um'")
     d.add_argument("--out", default="out", help="output folder (results go to OUT/<design name>/)")
     d.add_argument("--restart", action="store_true", help="ignore a previous partial run")
@@ -186,9 +200,12 @@ def build_parser():
     d.set_defaults(func=cmd_deform)
 
     ft = sub.add_parser("fit", help="fit material laws to measured data")
-    ft.add_argument("law", choices=["mooney-rivlin", "bh"])
+    ft.add_argument("law", choices=["mooney-rivlin", "ogden", "bh"])
     ft.add_argument("data", help="CSV: strain|stretch + stress columns, or H, B columns")
     ft.add_argument("--stress-unit", default=None, help="unit of a plain 'stress' column (default Pa)")
+    ft.add_argument("--alpha", default="2,4", help="ogden: exponents, e.g. '2,4' (even for the FEM)")
+    ft.add_argument("--shear-modulus", default=None,
+                    help="ogden: fix the initial shear modulus, e.g. '21.4 kPa' (default: fitted)")
     ft.add_argument("--json", action="store_true")
     ft.set_defaults(func=cmd_fit)
 

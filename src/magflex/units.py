@@ -78,6 +78,16 @@ def to_si(value, dimension: str, name: str = "value"):
     return mag
 
 
+def set_si_field(obj, attr, dimension):
+    """Convert the field ``attr`` of a (frozen) dataclass, given as a number (SI) or a
+    string with units (``"1.71 MA/m"``), to an SI float in place; non-scalars are refused."""
+    v = getattr(obj, attr)
+    if isinstance(v, bool) or np.ndim(v) != 0:
+        raise MagflexInputError(f"Input {attr} must be a scalar {dimension.replace('_', ' ')} (a number "
+                                f"in SI or a string with units); instead received {v!r}")
+    object.__setattr__(obj, attr, float(to_si(v, dimension, attr)))
+
+
 def _check_finite(x, name):
     if not np.all(np.isfinite(x)):
         raise MagflexInputError(f"Input {name} must be finite; instead received {x!r}")

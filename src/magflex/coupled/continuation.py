@@ -50,6 +50,7 @@ from .system import (DEFAULT_GAP_FLOOR, EXPECTED_FAILURES, _converged, _limit, _
                      _small_step, _System)
 
 BEYOND_LAW_STATES = 3   # unstable states past the law's stable stretch range that end a trace
+BEYOND_FIELD = 1.1      # an unstable branch traced past this x B_max ends the trace (nothing to report there)
 TURN_COS = 0.9          # a step's tangent and chord must stay within ~25 deg of the last tangent
 
 
@@ -322,6 +323,9 @@ class _Tracer:
                 not any(p.stable for p in pts[-self.max_unstable:]):
             self.message = (f"traced {len(pts)} states: stopped after {self.max_unstable} unstable "
                             f"states in a row (max_unstable) at B = {B:.4g} T")
+        elif B > BEYOND_FIELD * self.B_max:
+            self.message = (f"traced {len(pts)} states: stopped at B = {B:.4g} T, beyond "
+                            f"{BEYOND_FIELD:g} x the largest requested field on an unstable branch")
         elif B < 1e-3 * self.B_max and any(e["kind"] == "limit_point" for e in self.events):
             self.message = (f"traced {len(pts)} states: after its limit points the path returned "
                             f"to B = {B:.3g} T (the unloaded state); nothing further to trace")

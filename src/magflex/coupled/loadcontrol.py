@@ -204,14 +204,50 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales, journal=Non
 
     folds = [e for p in points for e in p.events if e["kind"] == "limit_point"]
 
+    def traced_landing(prev, Bt):
+        """The stable states at Bt on the traced stable segments other than prev's own
+        branch (a snap lands on one of them), nearest to prev first."""
+        found = []
+        for a, b in zip(points[:-1], points[1:]):
+            if not (a.stable and b.stable) or not (min(a.B, b.B) - 1e-15 <= Bt <= max(a.B, b.B) + 1e-15):
+                continue
+            q0 = a.q.copy() if a.B == b.B else _hermite_at_B(a, b, Bt, scales)[0]
+            if _no_jump(model, prev.q, q0, 0.2 * sysm.R):
+                continue                                   # prev's own branch
+            try:
+                q, ev, its, res, conv = _correct_at_B(sysm, q0, float(Bt), tol, max_newton, ensure_ev(a))
+            except EXPECTED_FAILURES:
+                continue
+            if conv:
+                q, ev = _polish(sysm, q, float(Bt))
+                if _n_negative(ev["Gq"]) == 0:
+                    dist = float(np.max(np.abs(model.particle_positions(q) - prev.positions)))
+                    found.append((dist, q, ev, its))
+        found.sort(key=lambda f: f[0])
+        return found
+
     def settle(prev, Bt):
+        """The stable state the system snaps into at Bt: the stable state at Bt on another
+        traced stable branch when there is exactly one; else pseudo-transient continuation
+        from prev, and where that does not reach a stable state, the nearest traced one."""
+        landing = traced_landing(prev, Bt)
+        if len(landing) == 1:
+            _, q, ev, its = landing[0]
+            return q, ev, its, True
         try:
-            return _settle(sysm, prev.q.copy(), float(Bt), tol, max_newton)
+            q, ev, its, conv = _settle(sysm, prev.q.copy(), float(Bt), tol, max_newton)
         except EXPECTED_FAILURES:
             # e.g. the FEM matrix finds no equilibrium of its own on the way (collapse)
             X = prev.positions
-            return prev.q.copy(), {"G": np.full(model.n, np.nan), "X": X, "contact": False,
-                                   "F": np.full_like(X, np.nan), "mag": {"converged": True}}, 0, False
+            q, ev, its, conv = prev.q.copy(), {"G": np.full(model.n, np.nan), "X": X, "contact": False,
+                                               "F": np.full_like(X, np.nan),
+                                               "mag": {"converged": True}}, 0, False
+        if conv:
+            return q, ev, its, conv
+        if landing:
+            _, q, ev, its2 = landing[0]
+            return q, ev, its + its2, True
+        return q, ev, its, conv
 
     def step(prev2, prev, Bt):
         """Load-control step to Bt from the previous reported state(s): Newton along the

@@ -100,7 +100,10 @@ class _System:
                         else frozen["dFdB"])
             else:
                 dFdB = self.load.dF_dB(X, B, F)
-            Gq = Ki + P.T @ Kc @ P - P.T @ KF @ P - m.load_geometric_stiffness(q, F)
+            # the geometric term takes every force on the particles: the magnetic forces and
+            # the contact forces (-fc), which in contact nearly balance each other
+            Fc = -fc.reshape(-1, 3)
+            Gq = Ki + P.T @ Kc @ P - P.T @ KF @ P - m.load_geometric_stiffness(q, F + Fc)
             GB = -P.T @ dFdB.ravel()
             out.update(Gq=Gq, GB=GB, KF=KF, dFdB=dFdB)
         return out

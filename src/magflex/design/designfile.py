@@ -70,6 +70,18 @@ class Design:
     path: Path | None = None
     raw: dict = field(default_factory=dict)
 
+    def with_matrix_material(self, material: str) -> "Design":
+        """The same design with another ``[matrix] material`` (a preset name), named
+        ``<name>-<material>`` (its own output folder)."""
+        import copy
+
+        if "matrix" not in self.raw:
+            raise DesignFileError("matrix", "missing table [matrix] (needed to set its material)")
+        raw = copy.deepcopy(self.raw)
+        raw["matrix"]["material"] = material
+        raw["name"] = f"{self.name or 'design'}-{material}"
+        return design_from_dict(raw, base=self.path.parent if self.path else None, path=self.path)
+
 
 def _wrap(where):
     """Re-raise input errors with the design-file key path."""

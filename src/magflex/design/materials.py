@@ -18,7 +18,6 @@ the paper's "constant permeability well below saturation" assumption).
 """
 from __future__ import annotations
 
-import csv
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -26,16 +25,10 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 
 from ..errors import MagflexInputError
-from ..units import MU0, to_si
+from ..units import MU0, set_si_field, to_si
+from .hyperelastic import (MATRIX_PRESETS, HyperelasticLaw, MooneyRivlin, Ogden,  # noqa: F401
+                           matrix_material)
 from ..validate import fail
-
-
-def _set_si(obj, attr, dimension):
-    """Convert a (frozen) dataclass field given with units (``"1.71 MA/m"``) to SI."""
-    v = getattr(obj, attr)
-    if isinstance(v, bool) or np.ndim(v) != 0:
-        fail(attr, f"a scalar {dimension.replace('_', ' ')} (a number in SI or a string with units)", v)
-    object.__setattr__(obj, attr, float(to_si(v, dimension, attr)))
 
 
 class MagneticMaterial:
@@ -83,7 +76,7 @@ class LinearMaterial(MagneticMaterial):
     linear: bool = field(default=True, init=False)
 
     def __post_init__(self):
-        _set_si(self, "density", "density")
+        set_si_field(self, "density", "density")
         if not isinstance(self.mu_r, (int, float, np.floating)) or isinstance(self.mu_r, bool) \
                 or not np.isfinite(self.mu_r) or self.mu_r < 1.0:
             fail("mu_r", "a finite relative permeability >= 1 (soft magnetic or non-magnetic)",
@@ -109,8 +102,8 @@ class FrohlichKennelly(MagneticMaterial):
     density: float = 7870.0
 
     def __post_init__(self):
-        _set_si(self, "Ms", "magnetization")
-        _set_si(self, "density", "density")
+        set_si_field(self, "Ms", "magnetization")
+        set_si_field(self, "density", "density")
         if not isinstance(self.chi0, (int, float, np.floating)) or isinstance(self.chi0, bool) \
                 or not np.isfinite(self.chi0) or self.chi0 <= 0:
             fail("chi0", "a positive initial susceptibility", self.chi0)
@@ -169,15 +162,10 @@ class BHTable(MagneticMaterial):
     @classmethod
     def from_csv(cls, path, **kw):
         """Read a CSV with header columns ``H`` (A/m) and ``B`` (T)."""
-        path = Path(path)
-        if not path.is_file():
-            fail("B-H table path", "an existing CSV file", str(path))
-        with path.open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        if not rows or not {"H", "B"} <= set(rows[0]):
-            fail(f"B-H table {path}", "a CSV with header columns H (A/m) and B (T)",
-                 list(rows[0]) if rows else "an empty file")
-        return cls([float(r["H"]) for r in rows], [float(r["B"]) for r in rows], **kw)
+        from ..io.files import read_csv_columns
+
+        c = read_csv_columns(path, "B-H table", ["H", "B"])
+        return cls(c["H"], c["B"], **kw)
 
     def M(self, H):
         H = np.asarray(H, dtype=float)
@@ -196,47 +184,6 @@ class BHTable(MagneticMaterial):
         return f"BHTable(name={self.name!r}, points={self.H_table.size})"
 
 
-# --- mechanical -------------------------------------------------------------------------
-
-@dataclass(frozen=True)
-class MooneyRivlin:
-    """Two-parameter Mooney-Rivlin matrix, nearly incompressible.
-
-    W = C10 (I1b - 3) + C01 (I2b - 3) + K/2 (J - 1)^2 (the paper's Eq. (11) with its
-    sign typos corrected).  Initial shear modulus G = 2 (C10 + C01) -- the paper
-    prints C10 + C01 = 0.0107 MPa by mistake; the correct value is 0.0214 MPa.
-    """
-
-    C10: float  # Pa
-    C01: float  # Pa
-    nu: float = 0.49
-    density: float = 1030.0  # kg/m^3
-    name: str = "mooney-rivlin"
-
-    def __post_init__(self):
-        for name in ("C10", "C01"):
-            _set_si(self, name, "pressure")
-        _set_si(self, "density", "density")
-        if not (np.isfinite(self.C10) and np.isfinite(self.C01)) or self.C10 + self.C01 <= 0:
-            fail("C10 + C01", "positive (initial shear modulus G = 2(C10 + C01) > 0)",
-                 (self.C10, self.C01))
-        if not (0.0 <= self.nu < 0.5):
-            fail("nu (Poisson's ratio)", "in [0, 0.5)", self.nu)
-
-    @property
-    def G(self) -> float:
-        return 2.0 * (self.C10 + self.C01)
-
-    @property
-    def K(self) -> float:
-        return 2.0 * self.G * (1.0 + self.nu) / (3.0 * (1.0 - 2.0 * self.nu))
-
-    def uniaxial_nominal_stress(self, stretch):
-        """Incompressible uniaxial nominal stress P(lambda) = 2(l - l^-2)(C10 + C01/l), Pa."""
-        lam = np.asarray(stretch, dtype=float)
-        return 2.0 * (lam - lam ** -2) * (self.C10 + self.C01 / lam)
-
-
 # --- presets ----------------------------------------------------------------------------
 
 IRON_MS = 2.15 / MU0  # 1.711 MA/m
@@ -246,10 +193,6 @@ MAGNETIC_PRESETS = {
     "iron-linear": lambda: LinearMaterial(mu_r=1000.0, name="iron-linear"),
 }
 
-MATRIX_PRESETS = {
-    "silicone": lambda: MooneyRivlin(C10=0.0308e6, C01=-0.0201e6, nu=0.49, density=1030.0,
-                                     name="silicone"),
-}
 
 
 def magnetic_material(spec, name: str = "material") -> MagneticMaterial:
@@ -282,21 +225,3 @@ def magnetic_material(spec, name: str = "material") -> MagneticMaterial:
             f"Input {name} must be one of {{mu_r}}, {{chi0, Ms}}, {{bh_table}} or {{preset}} "
             f"(plus optional density); instead received keys {sorted(spec)}")
     fail(name, "a preset name, a dict or a MagneticMaterial", spec)
-
-
-def matrix_material(spec, name: str = "matrix.material") -> MooneyRivlin:
-    if isinstance(spec, MooneyRivlin):
-        return spec
-    if isinstance(spec, str):
-        if spec not in MATRIX_PRESETS:
-            fail(name, f"a preset name ({', '.join(sorted(MATRIX_PRESETS))})", spec)
-        return MATRIX_PRESETS[spec]()
-    if isinstance(spec, dict):
-        unknown = set(spec) - {"C10", "C01", "nu", "density"}
-        if unknown:
-            fail(name, "keys among C10, C01, nu, density", sorted(unknown))
-        return MooneyRivlin(C10=to_si(spec["C10"], "pressure", f"{name}.C10"),
-                            C01=to_si(spec["C01"], "pressure", f"{name}.C01"),
-                            nu=float(spec.get("nu", 0.49)),
-                            density=to_si(spec.get("density", 1030.0), "density", f"{name}.density"))
-    fail(name, "a preset name or a dict", spec)

@@ -1,7 +1,6 @@
 """Particles: centres (N, 3) in m, radii (N,) in m and a magnetic material each."""
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 
 import numpy as np
@@ -79,18 +78,13 @@ class Particles:
     @classmethod
     def from_csv(cls, path, unit: str = "m", radius="180 um", material="iron"):
         """Read centres from a CSV with header ``x,y,z`` (and optionally ``radius``, same unit)."""
-        path = Path(path)
-        if not path.is_file():
-            fail("particle CSV path", "an existing file", str(path))
-        with path.open(newline="") as fh:
-            rows = list(csv.DictReader(fh))
-        if not rows or not {"x", "y", "z"} <= set(rows[0] or {}):
-            fail(f"particle CSV {path}", "a header with columns x, y, z [, radius]",
-                 list(rows[0]) if rows else "no rows")
+        from ..io.files import read_csv_columns
+
+        c = read_csv_columns(path, "particle CSV", ["x", "y", "z"], optional=["radius"])
         scale = to_si(f"1 {unit}", "length", "unit")
-        pos = np.array([[float(r["x"]), float(r["y"]), float(r["z"])] for r in rows])
-        if "radius" in rows[0]:
-            radius = [float(r["radius"]) * scale for r in rows]
+        pos = np.stack([c["x"], c["y"], c["z"]], axis=1)
+        if "radius" in c:
+            radius = list(c["radius"] * scale)
         return cls(pos * scale, radius=radius, material=material)
 
     # -- derived ------------------------------------------------------------------------

@@ -147,3 +147,40 @@ def read_jsonl(path) -> list:
         warnings.warn(f"{path}: dropped a truncated last line (an interrupted write)",
                       RuntimeWarning, stacklevel=2)
     return out
+
+
+def read_csv_columns(path, what: str, required, optional=()):
+    """Numeric columns of a CSV file with a header: {name: float array} for the
+    ``required`` columns (case-insensitive names) and those of ``optional`` present.
+    A missing file, a missing column or a cell that is not a finite number raises
+    :class:`MagflexInputError` naming the file, the row and the column."""
+    import csv as _csv
+
+    path = Path(path)
+    if not path.is_file():
+        raise MagflexInputError(f"Input {what} must be an existing CSV file; instead received {str(path)!r}")
+    with path.open(newline="", encoding="utf-8-sig") as fh:
+        rows = list(_csv.DictReader(fh))
+    if not rows:
+        raise MagflexInputError(f"Input {what} {str(path)!r} must have a header and rows; it has no rows")
+    cols = {c.strip().lower(): c for c in rows[0] if c is not None}
+    missing = [c for c in required if c.lower() not in cols]
+    if missing:
+        raise MagflexInputError(f"Input {what} {str(path)!r} must have the columns {list(required)}; "
+                                f"instead received columns {list(rows[0])}")
+    out = {}
+    for name in [*required, *[o for o in optional if o.lower() in cols]]:
+        key = cols[name.lower()]
+        vals = []
+        for k, r in enumerate(rows):
+            try:
+                v = float(r[key])
+            except (TypeError, ValueError):
+                raise MagflexInputError(f"Input {what} {str(path)!r} row {k + 2} column {key!r} must be a "
+                                        f"number; instead received {r[key]!r}") from None
+            if not math.isfinite(v):
+                raise MagflexInputError(f"Input {what} {str(path)!r} row {k + 2} column {key!r} must be "
+                                        f"finite; instead received {r[key]!r}")
+            vals.append(v)
+        out[name] = np.array(vals)
+    return out

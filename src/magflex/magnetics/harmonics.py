@@ -330,25 +330,3 @@ def _force_weights(L):
     lp = np.sqrt(np.clip(n * (n + 1) - m * (m + 1), 0, None))
     lm = np.sqrt(np.clip(n * (n + 1) - m * (m - 1), 0, None))
     return w * p, w * q, w * c, (2 * n + 1) * lp, (2 * n + 1) * lm, (2 * n + 1) * m
-
-
-_TO_X = (0.0, -np.pi / 2, 0.0)          # D(Ry(pi/2))^H : frame with z' = x
-_TO_Y = (0.0, -np.pi / 2, -np.pi / 2)   # D(Rz(pi/2) Ry(pi/2))^H : frame with z' = y
-
-
-def forces_and_torques_by_rotation(a, A):
-    """Same as :func:`forces_and_torques` via rotated z-formulas (independent check)."""
-    LA, La = A.shape[-2] - 1, a.shape[-2] - 1
-    if La < LA:
-        ap = np.zeros_like(A)
-        ap[..., :La + 1, LA - La:LA + La + 1] = a
-        a = ap
-    F = np.empty(a.shape[:-2] + (3,))
-    T = np.empty_like(F)
-    F[..., 2] = force_z(a, A)
-    T[..., 2] = torque_z(a, A)
-    for axis, ang in ((0, _TO_X), (1, _TO_Y)):
-        ar, Ar = rotate(a, *ang), rotate(A, *ang)
-        F[..., axis] = force_z(ar, Ar)
-        T[..., axis] = torque_z(ar, Ar)
-    return F, T

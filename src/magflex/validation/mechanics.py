@@ -38,7 +38,7 @@ def equilibrium(model, F=None, T=None, steps=1, tol=1e-8, max_iter=30, q_start=N
     return q
 
 
-def uniaxial_test(stretches, material="silicone", law="mooney-rivlin", dim=3, variant=None,
+def uniaxial_test(stretches, material="silicone", law="auto", dim=3, variant=None,
                   order=2, maxh=0.5):
     """Homogeneous uniaxial stress of a unit bar through the FEM energy code.
 
@@ -51,9 +51,9 @@ def uniaxial_test(stretches, material="silicone", law="mooney-rivlin", dim=3, va
     import ngsolve as ngs
     from netgen.occ import Box, OCCGeometry, Pnt, WorkPlane, X, Y, Z
 
-    mat, C10, C01 = law_constants(material, law)
-    G = 2 * (C10 + C01)
-    k, c10, c01 = mat.K / G, C10 / G, C01 / G
+    mat = law_constants(material, law)
+    G = mat.G
+    k = mat.K / G
     if variant is None:
         variant = "mixed" if dim == 3 else "sigma33"
     if dim == 3:
@@ -75,7 +75,7 @@ def uniaxial_test(stretches, material="silicone", law="mooney-rivlin", dim=3, va
         fes = V
         u, _ = fes.TnT()
         e = None
-    W = energy_density(ngs, ngs.Grad(u), e, c10, c01, k, dim, variant)
+    W = energy_density(ngs, ngs.Grad(u), e, mat, k, dim, variant)
     a = ngs.BilinearForm(fes, symmetric=False)
     a += ngs.Variation(W.Compile() * ngs.dx)
     gf = ngs.GridFunction(fes)

@@ -233,13 +233,12 @@ class MeshMixin:
             self._solver_kind = self.solver
         # energy
         k = self.K_bulk / self.G
-        c10, c01 = self.C10 / self.G, self.C01 / self.G
         if self._compound:
             (u, e), _ = fes.TnT()
         else:
             u, _ = fes.TnT()
             e = None
-        W = energy_density(ngs, ngs.Grad(u), e, c10, c01, k, dim, self.variant)
+        W = energy_density(ngs, ngs.Grad(u), e, self.matrix_law, k, dim, self.variant)
         tn = self.geometry.thickness / self.ell if dim == 2 else 1.0
         tn *= self._copies   # f and K of the whole body (symmetric: the meshed part x copies)
         a = ngs.BilinearForm(fes, symmetric=False, condense=self._condensed)

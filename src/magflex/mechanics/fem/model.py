@@ -146,7 +146,6 @@ from ...design.body import as_body, positive_length
 from ...errors import MissingDependencyError
 from ...validate import fail
 from ..base import MechanicsModel
-from ..fit import stable_range
 from .common import PLANE_STRESS, FORMULATIONS, SOLVERS
 from .laws import law_constants, min_max_eig_cf
 from .mesh import MeshMixin
@@ -166,7 +165,8 @@ class FEMMechanics(MeshMixin, SolverMixin, MechanicsModel):
     material : MooneyRivlin, preset name or dict (default "silicone").
     dim : 2 (plane stress) or 3.
     bc : one of BCS.
-    law : "mooney-rivlin" or "neo-hookean".
+    law : "auto" (the material's own law), "mooney-rivlin" or "neo-hookean" (a Mooney-Rivlin
+        material with C01 = 0, C10 = C10 + C01).
     maxh, h_particle : bulk and particle-surface mesh sizes (m or strings with units).
     order : displacement polynomial order (>= 2 for the mixed 3D formulation).
     fixed : particle indices held fixed (default (0,) for bc="free", else none).
@@ -184,7 +184,7 @@ class FEMMechanics(MeshMixin, SolverMixin, MechanicsModel):
     """
 
     def __init__(self, geometry, particles=None, material="silicone", dim=2, bc="clamped",
-                 law="mooney-rivlin", maxh=None, h_particle=None, order=2, fixed=None,
+                 law="auto", maxh=None, h_particle=None, order=2, fixed=None,
                  plane_stress="sigma33", formulation="mixed", solver="auto",
                  newton_rtol=1e-10, max_newton=15, grading=0.3, cache=None, max_increment=None,
                  symmetric=False, stretch_floor="auto"):
@@ -218,16 +218,17 @@ class FEMMechanics(MeshMixin, SolverMixin, MechanicsModel):
         self.symmetric = bool(symmetric)
         if not (isinstance(newton_rtol, (int, float)) and 0 < newton_rtol < 1e-3):
             fail("newton_rtol", "a step tolerance in (0, 1e-3) (units of R)", newton_rtol)
-        self.material, self.C10, self.C01 = law_constants(material, law)
+        self.matrix_law = law_constants(material, law)
+        self.material = self.matrix_law
         if isinstance(stretch_floor, str) and stretch_floor == "auto":
             # where the uniaxial nominal stress of the law returns to zero (C01 < 0): below
             # it the law's compressed "phase" has less energy than the stable one
-            stretch_floor = -self.C01 / self.C10 if self.C01 < 0 else None
+            stretch_floor = self.matrix_law.zero_stress_stretch
         if stretch_floor is not None and not (isinstance(stretch_floor, (int, float)) and
                                               0 <= stretch_floor < 1):
             fail("stretch_floor", "'auto', None or a stretch in [0, 1)", stretch_floor)
         self.stretch_floor = None if stretch_floor is None else float(stretch_floor)
-        self.G = 2.0 * (self.C10 + self.C01)
+        self.G = self.matrix_law.G
         self.K_bulk = float(self.material.K)
         self.dim, self.bc, self.law = int(dim), bc, law
         self.order = int(order)
@@ -515,7 +516,7 @@ class FEMMechanics(MeshMixin, SolverMixin, MechanicsModel):
         return out
 
     def check(self, q):
-        lmin = stable_range(self.C10, self.C01)[0]
+        lmin = self.matrix_law.stable_range()[0]
         if lmin is None:
             return []
         obs = self.observables(q)

@@ -49,7 +49,7 @@ class EnergyMixin:
 
     def _axial(self, lam, phi):
         """(axial force per edge N = (1/h) dE/dlambda, dE/dphi of the stretch-bending terms
-        or None), batched over leading axes.  Matrix edges with the Mooney-Rivlin law
+        or None), batched over leading axes.  Matrix edges with the matrix law
         integrate it over the width (fibres), less the linear bending the nodes already
         carry; calibrated particle edges take their strain at the shifted neutral axis."""
         N = self._axial_force(self._stretch_eff(lam, phi))
@@ -62,7 +62,7 @@ class EnergyMixin:
         if self._fibre is not None:
             f = self._fibre
             lg = self._fibre_stretches(lam, phi)
-            P = self._c * 2.0 * (lg - lg ** -2) * (self.mat.C10 + self.mat.C01 / lg)
+            P = self._c * self.mat.uniaxial_nominal_stress(lg)
             half = self.t * self.w / 2
             N[..., f] = half * (_WG[2] * P[..., 2] + _WG[3] * (P[..., 1] + P[..., 3])
                                 + _WG[4] * (P[..., 0] + P[..., 4]))
@@ -102,22 +102,19 @@ class EnergyMixin:
 
     def _axial_force(self, lam):
         """Axial force (N) of each edge at (effective) stretch lam: EA (lam - 1), or with the
-        Mooney-Rivlin law (EA / E) c P(lam) on the matrix edges and the calibrated (not
-        rigid) particle edges; rigid edges over particles stay linear."""
+        matrix law (EA / E) c P(lam) on the matrix edges and the calibrated (not rigid)
+        particle edges; rigid edges over particles stay linear."""
         N = self.EA * (lam - 1.0)
-        if self.axial_law == "mooney-rivlin":
+        if self.axial_law == "law":
             s = self._mr
-            l = lam[..., s]
-            N[..., s] = (self.EA[s] / self.E) * self._c * 2.0 * (l - l ** -2) * (self.mat.C10 + self.mat.C01 / l)
+            N[..., s] = (self.EA[s] / self.E) * self._c * self.mat.uniaxial_nominal_stress(lam[..., s])
         return N
 
     def _axial_energy(self, lam):
         U = 0.5 * self.EA * self.h * (lam - 1.0) ** 2
-        if self.axial_law == "mooney-rivlin":
+        if self.axial_law == "law":
             s = self._mr
-            l = lam[s]
-            U[s] = (self.EA[s] / self.E) * self.h * self._c * (
-                self.mat.C10 * (l ** 2 + 2 / l - 3) + self.mat.C01 * (2 * l + l ** -2 - 3))
+            U[s] = (self.EA[s] / self.E) * self.h * self._c * self.mat.uniaxial_energy(lam[s])
         return U
 
     def _EI_nodes(self):
@@ -137,7 +134,7 @@ class EnergyMixin:
         if self._fibre is not None:
             f = self._fibre
             lg = self._fibre_stretches(lam, phi)
-            W = self._c * (self.mat.C10 * (lg ** 2 + 2 / lg - 3) + self.mat.C01 * (2 * lg + lg ** -2 - 3))
+            W = self._c * self.mat.uniaxial_energy(lg)
             U[f] = (self.h * self.t * self.w / 2 * (W @ _WG)
                     - 0.5 * self.h * self.EI0 * self._kappa_edges(phi)[f] ** 2)
         Es = float(np.sum(U))
@@ -172,7 +169,7 @@ class EnergyMixin:
             if lam.size and lam.min() < self.stretch_floor:
                 raise MechanicsConvergenceError(
                     f"rod: matrix compressed to a stretch of {lam.min():.4f}, below the "
-                    f"Mooney-Rivlin law's zero-stress stretch {self.stretch_floor:.4f} (collapse)")
+                    f"matrix law's zero-stress stretch {self.stretch_floor:.4f} (collapse)")
         f = self._gradient_full(r).ravel()[self.free]
         ul = q[self.nr:]
         if self.n > self.nr:

@@ -19,7 +19,7 @@ class KinematicsMixin:
         return r.reshape(-1, 2)
 
     def _offsets(self, q):
-        """Local-compliance offsets u_p (N, 2) in the frames of the particles' edges."""
+        """Local-compliance offsets u_p (N, 2) in the frames of the particles' sections."""
         if self.n == self.nr:
             return np.zeros((len(self.k_p), 2))
         if len(q) != self.n:
@@ -38,57 +38,66 @@ class KinematicsMixin:
         return e
 
     def particle_positions(self, q):
+        """Centres (N, 3) m: X_p = A_p + (e_p + u_n) n(c) + u_t t(c), with A_p = r_k + xi e_k
+        the attachment point on the centreline, c the chord of the particle's section (the
+        nodes bounding the edges it covers) and t = c/|c|, n = J t its frame."""
         r = self.nodes(q)
         k, xi = self.k_p, self.xi_p
-        e = r[k + 1] - r[k]
-        eh = e / np.linalg.norm(e, axis=1)[:, None]
-        nh = _perp(eh)
+        c = r[self.fb_p] - r[self.fa_p]
+        ch = c / np.linalg.norm(c, axis=1)[:, None]
+        nh = _perp(ch)
         u = self._offsets(q)
-        X2 = r[k] + xi[:, None] * e + (self.e_p[:, None] + u[:, 1:2]) * nh + u[:, 0:1] * eh
+        A = r[k] + xi[:, None] * (r[k + 1] - r[k])
+        X2 = A + (self.e_p[:, None] + u[:, 1:2]) * nh + u[:, 0:1] * ch
         return np.column_stack([X2, np.zeros(len(k))])
 
     def particle_jacobian(self, q):
-        """dX/dq (3N, n): X_p = r_k + xi e + (e_p + u_n) n(e) + u_t t(e), with t = e/|e|,
-        n = J t, dt/de = (I - t t^T)/|e|, dn/de = J dt/de."""
+        """dX/dq (3N, n) of :meth:`particle_positions`: the attachment point's (1 - xi, xi) on
+        nodes k, k + 1, and the frame terms through the chord c = r_b - r_a, with
+        dt/dc = (I - t t^T)/|c|, dn/dc = J dt/dc."""
         r = self.nodes(q)
         N = len(self.k_p)
         u = self._offsets(q)
         J = np.zeros((3 * N, 2 * r.shape[0]))
         Jl = np.zeros((3 * N, self.n - self.nr))
         rot = np.array([[0.0, -1.0], [1.0, 0.0]])
-        for p, (k, xi, ep) in enumerate(zip(self.k_p, self.xi_p, self.e_p)):
-            e = r[k + 1] - r[k]
-            le = np.linalg.norm(e)
-            eh = e / le
-            dt = (np.eye(2) - np.outer(eh, eh)) / le
-            dX = (ep + u[p, 1]) * (rot @ dt) + u[p, 0] * dt      # d(offset terms)/de
-            J[3 * p:3 * p + 2, 2 * k:2 * k + 2] = (1 - xi) * np.eye(2) - dX
-            J[3 * p:3 * p + 2, 2 * k + 2:2 * k + 4] = xi * np.eye(2) + dX
+        for p, (k, xi, ep, ka, kb) in enumerate(zip(self.k_p, self.xi_p, self.e_p, self.fa_p, self.fb_p)):
+            c = r[kb] - r[ka]
+            lc = np.linalg.norm(c)
+            ch = c / lc
+            dt = (np.eye(2) - np.outer(ch, ch)) / lc
+            dX = (ep + u[p, 1]) * (rot @ dt) + u[p, 0] * dt      # d(frame terms)/dc
+            rows = slice(3 * p, 3 * p + 2)
+            J[rows, 2 * k:2 * k + 2] += (1 - xi) * np.eye(2)
+            J[rows, 2 * k + 2:2 * k + 4] += xi * np.eye(2)
+            J[rows, 2 * ka:2 * ka + 2] -= dX
+            J[rows, 2 * kb:2 * kb + 2] += dX
             if Jl.shape[1]:
-                Jl[3 * p:3 * p + 2, 2 * p] = eh
-                Jl[3 * p:3 * p + 2, 2 * p + 1] = rot @ eh
+                Jl[rows, 2 * p] = ch
+                Jl[rows, 2 * p + 1] = rot @ ch
         return np.hstack([J[:, self.free], Jl])
 
     def _angle_jacobian(self, q):
-        """d theta_k / dq for the edge of each particle (for particle torques)."""
+        """d theta_p / dq of each particle's section chord (the particle turns with it)."""
         r = self.nodes(q)
         N = len(self.k_p)
         J = np.zeros((N, 2 * r.shape[0]))
-        for p, k in enumerate(self.k_p):
-            e = r[k + 1] - r[k]
-            g = _perp(e) / (e @ e)
-            J[p, 2 * k:2 * k + 2] = -g
-            J[p, 2 * k + 2:2 * k + 4] = g
+        for p, (ka, kb) in enumerate(zip(self.fa_p, self.fb_p)):
+            c = r[kb] - r[ka]
+            g = _perp(c) / (c @ c)
+            J[p, 2 * ka:2 * ka + 2] -= g
+            J[p, 2 * kb:2 * kb + 2] += g
         return np.hstack([J[:, self.free], np.zeros((N, self.n - self.nr))])
 
     def generalized_load(self, q, F, T):
         return self.particle_jacobian(q).T @ F.ravel() + self._angle_jacobian(q).T @ T[:, 2]
 
     def load_geometric_stiffness(self, q, F):
-        """d(P(q)^T F)/dq at fixed F.  The offset terms of X_p are c . (a t(e) + b n(e))
-        with a = u_t, b = e_p + u_n; F . t(e) = F . e/|e| and F . n(e) = w . e/|e|
-        (w = J^T F), whose e-Hessians are h(v) = -(v e^T + e v^T)/|e|^3 - (v.e)/|e|^3 I
-        + 3 (v.e) e e^T/|e|^5; the mixed (e, u) terms are dt/de^T F and dn/de^T F."""
+        """d(P(q)^T F)/dq at fixed F.  The frame terms of X_p are a t(c) + b n(c) with
+        a = u_t, b = e_p + u_n; F . t(c) = F . c/|c| and F . n(c) = w . c/|c| (w = J^T F),
+        whose c-Hessians are h(v) = -(v c^T + c v^T)/|c|^3 - (v.c)/|c|^3 I
+        + 3 (v.c) c c^T/|c|^5; the mixed (c, u) terms are dt/dc^T F and dn/dc^T F.
+        (The attachment point is linear in the nodes: no second derivative.)"""
         r = self.nodes(q)
         u = self._offsets(q)
         nfull = r.size
@@ -100,23 +109,23 @@ class KinematicsMixin:
             return (-(np.outer(v, e) + np.outer(e, v)) / le ** 3 - ve / le ** 3 * np.eye(2)
                     + 3.0 * ve * np.outer(e, e) / le ** 5)
 
-        for p, (k, ep) in enumerate(zip(self.k_p, self.e_p)):
+        for p, (ep, ka, kb) in enumerate(zip(self.e_p, self.fa_p, self.fb_p)):
             a, b = float(u[p, 0]), float(ep + u[p, 1])
             if a == 0.0 and b == 0.0 and self.n == self.nr:
                 continue
-            e = r[k + 1] - r[k]
-            le = float(np.linalg.norm(e))
+            c = r[kb] - r[ka]
+            lc = float(np.linalg.norm(c))
             Fp = F[p, :2]
-            H = a * hess(Fp, e, le) + b * hess(Jt @ Fp, e, le)
-            ia, ib = slice(2 * k, 2 * k + 2), slice(2 * k + 2, 2 * k + 4)
+            H = a * hess(Fp, c, lc) + b * hess(Jt @ Fp, c, lc)
+            ia, ib = slice(2 * ka, 2 * ka + 2), slice(2 * kb, 2 * kb + 2)
             Kf[ia, ia] += H
             Kf[ib, ib] += H
             Kf[ia, ib] -= H
             Kf[ib, ia] -= H
             if self.n > self.nr:
-                eh = e / le
-                dt = (np.eye(2) - np.outer(eh, eh)) / le
-                # d/de of (F.t) and (F.n): columns for u_t, u_n
+                ch = c / lc
+                dt = (np.eye(2) - np.outer(ch, ch)) / lc
+                # d/dc of (F.t) and (F.n): columns for u_t, u_n
                 g = np.column_stack([dt.T @ Fp, (np.array([[0.0, -1.0], [1.0, 0.0]]) @ dt).T @ Fp])
                 iu = slice(nfull + 2 * p, nfull + 2 * p + 2)
                 Kf[ib, iu] += g

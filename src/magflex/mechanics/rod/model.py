@@ -97,7 +97,6 @@ from ...geometry import strip_band
 from ...units import to_si
 from ...validate import fail
 from ..base import BOUNDARY_CONDITIONS, MechanicsModel
-from ..fit import stable_range
 from .calibration import _RIGID, calibration_key, fem_calibration
 from .energy import EnergyMixin
 from .kinematics import KinematicsMixin
@@ -118,7 +117,7 @@ class RodModel(KinematicsMixin, EnergyMixin, MechanicsModel):
 
     def __init__(self, particles, length, width, thickness, material="silicone", bc="clamped",
                  n_elements=80, rigid_particles=True, local_compliance="fem",
-                 axial_law="mooney-rivlin", fibres=True):
+                 axial_law="law", fibres=True):
         self.particles = particles
         self.L = float(to_si(length, "length", "length"))
         self.w = float(to_si(width, "length", "width"))
@@ -132,8 +131,10 @@ class RodModel(KinematicsMixin, EnergyMixin, MechanicsModel):
         self.mat = matrix_material(material)
         E = 2.0 * self.mat.G * (1.0 + self.mat.nu)
         self.E = E
-        if axial_law not in ("mooney-rivlin", "linear"):
-            fail("axial_law", "'mooney-rivlin' or 'linear'", axial_law)
+        if axial_law == "mooney-rivlin":     # (the name before other laws existed)
+            axial_law = "law"
+        if axial_law not in ("law", "linear"):
+            fail("axial_law", "'law' (the matrix material's own law) or 'linear'", axial_law)
         self.axial_law = axial_law
         n = int(n_elements)
         if n < 4:
@@ -190,6 +191,15 @@ class RodModel(KinematicsMixin, EnergyMixin, MechanicsModel):
         self.k_p = np.clip((sp // self.h).astype(int), 0, n - 1)
         self.xi_p = sp / self.h - self.k_p
         self.e_p = X[:, 1].copy()
+        # each particle's frame: the chord of its section (the nodes bounding the edges it
+        # covers, ~2R long); a frame on one short edge would swing an offset particle on a
+        # lever arm far longer than the edge (a spurious geometric instability once the
+        # particles are pressed together)
+        self.fa_p, self.fb_p = self.k_p.copy(), self.k_p + 1
+        for p in range(len(R)):
+            cover = np.nonzero(self._owner == p)[0]
+            if cover.size:
+                self.fa_p[p], self.fb_p[p] = int(cover.min()), int(cover.max()) + 1
         # DOFs: node coordinates not fixed by the supports
         nodes = np.stack([np.linspace(-self.L / 2, self.L / 2, n + 1), np.zeros(n + 1)], axis=1)
         self.nodes0 = nodes
@@ -213,9 +223,8 @@ class RodModel(KinematicsMixin, EnergyMixin, MechanicsModel):
         self.q0 = np.zeros(self.n)
         self.ghost_start = bc in ("clamped", "clamped-both", "sliding")
         self.ghost_end = bc == "clamped-both"
-        self._lc, self._lt = stable_range(self.mat.C10, self.mat.C01)
-        self.stretch_floor = (-self.mat.C01 / self.mat.C10
-                              if axial_law == "mooney-rivlin" and self.mat.C01 < 0 < self.mat.C10 else None)
+        self._lc, self._lt = self.mat.stable_range()
+        self.stretch_floor = self.mat.zero_stress_stretch if axial_law == "law" else None
         # real edge k's turning angles: index k + off - 1 and k + off (where they exist)
         off = 1 if self.ghost_start else 0
         n_ang = self.ne - 1 + int(self.ghost_start) + int(self.ghost_end)
@@ -231,7 +240,7 @@ class RodModel(KinematicsMixin, EnergyMixin, MechanicsModel):
         self.neutral_axis_shift = 0.0
         # matrix edges integrate the law over the width (5 Gauss fibres) when it is nonlinear
         # (less the plain-matrix linear bending EI0, which the node bending energy carries)
-        self._fibre = (self._soft & self._mr) if (fibres and axial_law == "mooney-rivlin") else None
+        self._fibre = (self._soft & self._mr) if (fibres and axial_law == "law") else None
         if self._fibre is not None and not np.any(self._fibre):
             self._fibre = None
         if calibrate and self.calibration.get("neutral_axis_shift"):
