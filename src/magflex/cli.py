@@ -162,14 +162,22 @@ def cmd_figures(args):
         for name, paths in written.items():
             print(f"{name}: {paths['png']}  {paths['csv']}")
         print(f"summary: {args.out.rstrip('/')}/magnetics_summary.json")
-        return 0
+        summary = json.loads((Path(args.out) / "magnetics_summary.json").read_text())
+        bad = summary.get("not_converged", [])
+        if bad:
+            print(f"magflex: not converged: {len(bad)} points (listed in magnetics_summary.json)",
+                  file=sys.stderr)
+        return 3 if bad else 0
     if args.which == "deformation":
         from .figures.deformation import make_all
 
-        make_all(args.out, quick=args.quick)
+        summary = make_all(args.out, quick=args.quick)
         print(f"Figs. 3b, 6-8: PNG, CSV and VTU in {args.out}; summary: "
               f"{args.out.rstrip('/')}/deformation_summary.json")
-        return 0
+        bad = [k for k, v in summary.items() if isinstance(v, dict) and v.get("converged") is False]
+        for k in bad:
+            print(f"magflex: not converged: {k}: {summary[k]['message'].split('; ')[0]}", file=sys.stderr)
+        return 3 if bad else 0
     raise MagflexInputError(f"unknown figure set {args.which!r}")
 
 

@@ -23,35 +23,43 @@ from ..design.materials import MATRIX_PRESETS
 from ..examples import FOLDER
 from ..mechanics.fit import stable_range
 from ..io import outdir, progress, write_csv, write_json
-from .common import pyplot
+from .common import pyplot, save_figure
 
 EXAMPLES = FOLDER   # the built-in examples (package data)
 
 
 def fig3b(out):
+    """Fig. 3(b): the paper's Mooney-Rivlin uniaxial stress and the stable Ogden law fitted to
+    it (``silicone-stable``), with the paper law's unstable range and zero-stress stretch."""
     mr = MATRIX_PRESETS["silicone"]()
+    og = MATRIX_PRESETS["silicone-stable"]()
     lam = np.linspace(0.6, 2.0, 141)
     P = mr.uniaxial_nominal_stress(lam)
+    Ps = og.uniaxial_nominal_stress(lam)
     lo, hi = stable_range(mr.C10, mr.C01)
-    rows = [{"stretch": l, "strain": l - 1, "nominal_stress_Pa": p, "stable": bool((lo is None or l > lo) and (hi is None or l < hi))}
-            for l, p in zip(lam, P)]
+    rows = [{"stretch": l, "strain": l - 1, "nominal_stress_Pa": p,
+             "stable": bool((lo is None or l > lo) and (hi is None or l < hi)),
+             "silicone_stable_stress_Pa": ps}
+            for l, p, ps in zip(lam, P, Ps)]
     write_csv(out / "fig03b_mooney_rivlin.csv", rows)
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 4.2))
-    ax.plot(lam - 1, P / 1e3, "k-", label="P = 2(l - l^-2)(C10 + C01/l)")
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    ax.plot(lam - 1, P / 1e3, "k-", label="silicone (paper): P = 2(l - l^-2)(C10 + C01/l)")
+    ax.plot(lam - 1, Ps / 1e3, "b--", label="silicone-stable: Ogden alpha = 2, 4 (same G)")
     if lo is not None:
-        ax.axvspan(lam[0] - 1, lo - 1, color="r", alpha=0.12, label=f"unstable: l < {lo:.3f}")
+        ax.axvspan(lam[0] - 1, lo - 1, color="r", alpha=0.12, label=f"paper law unstable: l < {lo:.3f}")
     l0 = -mr.C01 / mr.C10
-    ax.axvline(l0 - 1, color="r", ls=":", lw=1, label=f"P = 0 again at l = {l0:.3f}")
+    ax.axvline(l0 - 1, color="r", ls=":", lw=1, label=f"paper law: P = 0 again at l = {l0:.3f}")
+    ax.axvspan(0, 1, color="g", alpha=0.06, label="the paper's tensile test (strain < 100%)")
     ax.axhline(0, color="gray", lw=0.5)
     ax.set(xlabel="engineering strain", ylabel="nominal stress (kPa)",
            title="Fig. 3(b): silicone, C10 = 0.0308 MPa, C01 = -0.0201 MPa")
-    ax.legend(fontsize=8)
+    ax.legend(fontsize=7)
     ax.grid(alpha=0.3)
     fig.tight_layout()
-    fig.savefig(out / "fig03b_mooney_rivlin.png", dpi=130)
-    plt.close(fig)
-    return {"stable_stretch_min": lo, "zero_stress_stretch": l0, "G_Pa": mr.G}
+    save_figure(fig, out / "fig03b_mooney_rivlin.png")
+    return {"stable_stretch_min": lo, "zero_stress_stretch": l0, "G_Pa": mr.G,
+            "silicone_stable": {"mu_Pa": list(og.mu), "alpha": list(og.alpha), "G_Pa": og.G}}
 
 
 def _variant(design_path, **changes):
@@ -69,7 +77,7 @@ def _variant(design_path, **changes):
     return design_from_dict(raw, base=Path(design_path).parent, path=Path(design_path))
 
 
-def _sweep(design, Bs, quick):
+def _sweep(design, Bs, quick, max_unstable=12):
     from ..coupled import MagneticLoad, trace
     from ..deform import build_model
 
@@ -82,7 +90,7 @@ def _sweep(design, Bs, quick):
     # the unstable branches after a pull-in are not traced into contact (minutes each, see
     # the README); the load-controlled paths settle the snaps into their stable states
     path = trace(mech, load, B_max=float(Bs.max()), B_targets=Bs, newton_rtol=1e-4,
-                 max_points=40 if quick else 2000, max_unstable=12)
+                 max_points=40 if quick else 2000, max_unstable=max_unstable)
     return mech, path
 
 
@@ -108,12 +116,12 @@ def _picture(mech, q, png, vtu, title):
     fig.colorbar(pc, ax=ax, label="|displacement| (um)")
     ax.set(xlabel="x (mm)", ylabel="y (mm)", title=title)
     fig.tight_layout()
-    fig.savefig(png, dpi=130)
-    plt.close(fig)
+    save_figure(fig, png)
     mech.export_vtu(q, vtu)
 
 
-# (figure, example, observable, scale, y label, variants of Figs. 6-8 (b))
+# (figure, example, observable, scale, y label, variants of Figs. 6-8 (b)); LAW_VARIANTS: the
+# same designs with another matrix law, drawn in panel (a) (Fig. 6 with both laws)
 SPECS = [
     ("fig06", "compression", "length_change", 1e6, "length change (um)",
      [("particles.layout.gap", g) for g in ("0.5 R", "1.0 R", "2.0 R")]),
@@ -126,24 +134,32 @@ SPECS = [
 ]
 
 
+LAW_VARIANTS = {"fig06": [("matrix.material", "silicone-stable")]}
+
+
 def make_all(out, quick=False, progress_bar=None):
     out = outdir(out)
     summary = {"fig03b": fig3b(out)}
     Bmax = {"compression": 0.25, "bending": 0.1, "compressive_bending": 0.25}
     npts = 6 if quick else 26
     specs = SPECS
-    jobs = [(s, v) for s in specs for v in ([None] + ([] if quick else s[5]))]
+    jobs = [(s, v, False) for s in specs for v in ([None] + ([] if quick else s[5]))]
+    jobs += [(s, v, True) for s in specs for v in LAW_VARIANTS.get(s[0], [])]
     results = {}
-    for spec, var in progress(jobs, "Figs. 6-8", enable=progress_bar):
+    for spec, var, law in progress(jobs, "Figs. 6-8", enable=progress_bar):
         fig, name, key, scale, ylabel, _ = spec
         path_toml = EXAMPLES / f"{name}.toml"
         design = load_design(path_toml) if var is None else _variant(path_toml, **{var[0]: var[1]})
         Bs = np.linspace(0.0, Bmax[name], npts)
-        mech, path = _sweep(design, Bs, quick)
-        label = "design" if var is None else f"{var[0].split('.')[-1]} = {var[1]}"
+        # a stable law snaps into contact: its unstable branches are traced into contact
+        # (the snap lands on the traced contact branch)
+        mech, path = _sweep(design, Bs, quick, max_unstable=None if law else 12)
+        label = ("design" if var is None else f"{var[1]}" if law
+                 else f"{var[0].split('.')[-1]} = {var[1]}")
         results[(fig, label)] = (mech, path)
     plt = pyplot()
     for fig, name, key, scale, ylabel, _ in specs:
+        law_labels = {v[1] for v in LAW_VARIANTS.get(fig, [])}
         rows = []
         f, axes = plt.subplots(1, 2, figsize=(11, 4.2))
         for (fg, label), (mech, path) in results.items():
@@ -156,7 +172,7 @@ def make_all(out, quick=False, progress_bar=None):
                 good = [p for p in pts if p.converged]
                 B = np.array([p.B for p in good]) * 1e3
                 y = np.array([p.observables[key] for p in good]) * scale
-                ax = axes[0] if label == "design" else axes[1]
+                ax = axes[0] if (label == "design" or label in law_labels) else axes[1]
                 ax.plot(B, y, ls, marker="o" if br == "loading" else None, ms=3, label=f"{label} ({br})")
                 for p in pts:
                     rows.append({"variant": label, "branch": br, "B_T": p.B, key: p.observables[key],
@@ -164,17 +180,17 @@ def make_all(out, quick=False, progress_bar=None):
                                  "events": ";".join(e["kind"] for e in p.events)})
             summary[f"{fig}:{label}"] = {"events": path.events, "hysteresis_T": path.hysteresis,
                                          "converged": path.converged, "message": path.message}
-            if label == "design":
+            if label == "design" or label in law_labels:
                 last = [p for p in path.loading if p.converged][-1]   # B = 0 always converges
-                _picture(mech, last.q, out / f"{fig}c_deformed.png", out / f"{fig}c_deformed.vtu",
-                         f"{name} at {last.B * 1e3:.0f} mT (rod model)")
+                tag = "" if label == "design" else f"_{label.replace('-', '_')}"
+                _picture(mech, last.q, out / f"{fig}c_deformed{tag}.png", out / f"{fig}c_deformed{tag}.vtu",
+                         f"{name} at {last.B * 1e3:.0f} mT (rod model, {mech.mat.name})")
         for ax, t in zip(axes, (f"{fig}(a): {name}", f"{fig}(b): variants")):
             ax.set(xlabel="B (mT)", ylabel=ylabel, title=t)
             ax.grid(alpha=0.3)
             ax.legend(fontsize=7)
         f.tight_layout()
-        f.savefig(out / f"{fig}_{name}.png", dpi=130)
-        plt.close(f)
+        save_figure(f, out / f"{fig}_{name}.png")
         write_csv(out / f"{fig}_{name}.csv", rows)
     write_json(out / "deformation_summary.json", summary)
     return summary

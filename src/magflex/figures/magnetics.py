@@ -20,13 +20,15 @@ for the linear preset (``iron-linear``, mu_r = 1000) and the saturating preset
 """
 from __future__ import annotations
 
+import csv
+
 import numpy as np
 
 from ..design.particles import Particles
 from ..fields import UniformField
 from ..magnetics import solve
 from ..io import outdir, progress, write_csv, write_json
-from .common import pyplot
+from .common import pyplot, save_figure
 
 R = 180e-6
 MATERIALS = ("iron-linear", "iron")
@@ -118,8 +120,7 @@ def _plot(rows, x, ys, group, xlabel, ylabel, title, path, scale=1.0, xscale=1.0
     axes[0].set_ylabel(ylabel)
     axes[-1].legend(fontsize=7, ncol=2)
     fig.tight_layout()
-    fig.savefig(path, dpi=130)
-    plt.close(fig)
+    save_figure(fig, path)
     return path
 
 
@@ -151,7 +152,14 @@ def make_all(out, n=19, progress_bar=None) -> dict:
         written[name] = {"csv": str(csv_path), "png": str(png_path)}
         summary[name] = {"points": len(rows), "all_converged": all(r["converged"] for r in rows)}
     summary.update(_findings(out))
+    not_converged = []
+    for name in written:
+        with open(written[name]["csv"], newline="") as fh:
+            not_converged += [f"{name} row {k + 2}" for k, r in enumerate(csv.DictReader(fh))
+                              if r["converged"] != "True"]
     write_json(out / "magnetics_summary.json", {"files": written, "summary": summary,
+                                                 "not_converged": not_converged,
+                                                 "converged": not not_converged,
                                                  "units": {"force": "N", "torque": "N*m", "B": "T"}})
     return written
 

@@ -32,14 +32,11 @@ Geometry and mesh
   cylinder of radius and half-length ``box`` x extent / 2 with weight 2 pi r.  The natural
   (Neumann) condition on the axis is the symmetry condition.  Mesh size ``maxh`` on the
   sphere arcs (default R/10), ``min(maxh, gap/10)`` in the gaps, sparse Cholesky.
-  Reproduces the multipole force at gap 0.2R to ~1e-5 in a fraction of a second.
 * ``geometry="auto"`` (default) picks axisymmetric when it applies, else 3d.
 
-Box truncation (measured, two spheres at gap 0.2R, axisymmetric, force error vs the
-multipole): box 15: 1.2e-4, 20: 6e-5, 40: 1.7e-5, 80: 5e-6 (it falls like the dipole
-image, ~ (R/half-size)^3).  Defaults: box 20 in 3D (isolated-sphere moment off by 2e-4),
-box 80 in the axisymmetric model (cheap there; with maxh=R/20, order 4 the force then
-matches the multipole to 1e-7 in 0.2 s).
+Box truncation: the error falls like the dipole image, ~ (R / half-size)^3; defaults box 20
+in 3D, box 80 in the axisymmetric model (cheap there).  Accuracy against the multipole
+solver: README (validation) and ``benchmarks/bench_fem_vs_multipole.py``.
 
 Materials
 ---------
@@ -59,19 +56,13 @@ Pi(phi) = int mu0 (|H|^2/2 + M_integral(|H|)) dV (particle term inside spheres o
 int (1 + M(H)/H) grad phi . grad v, written in the trial function so that NGSolve's
 ``AssembleLinearization`` gives its exact derivative, mu0[(1 + M/H) I + (dM/dH - M/H) h h^T],
 on the same quadrature (quadratic convergence); an Armijo line search on Pi while far from
-the solution; the stopping test ``residual = sqrt(lambda^2 / E) < newton_rtol`` where lambda^2
+the solution; the stopping test ``residual = sqrt(lambda^2 / E) < rtol`` where lambda^2
 is the Newton decrement (energy-norm size of the Newton step) and E the applied-field
 energy in the particles.  The initial guess is the linear solve with each sphere's
 secant permeability at its isolated-sphere interior field (H_in + M(H_in)/3 = H0).
 Non-convergence is reported (``converged=False``), never raised.  ``residual`` is the
 last Newton decrement (nonlinear), the CG relative residual (3D linear) or 0 (direct
 solve); ``iterations`` counts Newton steps (nonlinear) or CG iterations (3D linear).
-
-Measured accuracy (two spheres, mu_r 1000, gap 0.2R, 100 mT along the axis, vs multipole at
-rtol 1e-8): axisymmetric default 5e-6 in ~0.2 s; 3D default (order 3) 1.5e-4 in ~4 s,
-order 4 5e-5 in ~6 s.  3D at gap 0.5R parallel / perpendicular: 3e-4; isolated sphere in a
-uniform gradient: force 0.4% (order 4: 0.05%) -- in 3D the net force of a weakly loaded
-sphere is a small difference of large stresses, so its error is ~1e-3 mu0 H^2 R^2.
 
 Outputs
 -------

@@ -1,91 +1,70 @@
-"""Geometrically exact planar rod (extensible elastica) for slender strips.
+"""Geometrically exact planar rod (extensible elastica) for slender strips with particles.
 
-The strip lies along x (-length/2..length/2, centred on the origin like ``Particles.row``
-and the FEM ``Strip``) in the x-y plane, its centreline at y = 0; bending is
-in-plane (about z), as when an in-plane field bends a flat strip.  Discretisation: nodes
-r_i, edges e_i = r_(i+1) - r_i of reference length h;
-    stretching  E_s = sum 1/2 EA h (|e_i|/h - 1)^2
+Inputs: the particles (in the strip's mid-plane z = 0), the strip's length, in-plane width w
+and thickness t (m or strings with units), the matrix law (any
+:class:`~magflex.design.hyperelastic.HyperelasticLaw`), the support ``bc``, the number of
+elements.  Outputs (the :class:`~magflex.mechanics.base.MechanicsModel` interface, SI):
+f_int(q) and K(q), particle centres X(q) and their Jacobian, the geometric load stiffness,
+observables (``length_change`` m, ``bending_angle`` deg, fibre stretches), events, the
+mass matrix, the rigid-body modes, an outline and a VTU file.
+
+Kinematics.  The strip lies along x in [-length/2, length/2] (centred on the origin like
+``Particles.row``), its centreline at y = 0; bending is in-plane (about z).  Nodes r_i,
+edges e_i = r_(i+1) - r_i of reference length h;
+    stretching  E_s = sum h t int_w W(lambda - y kappa_e) dy     (matrix law, 5 Gauss fibres)
     bending     E_b = sum 1/2 EI phi_i^2 / v_i,   phi_i = turning angle at node i,
-with v_i the Voronoi length.  A clamped end adds a fixed ghost edge along x and a
-half-length Voronoi cell at the end node.  This converges to the extensible elastica at
-O(h^2) (checked against the exact circle under an end moment) and is exact for
-rotations of any size.
+with v_i the Voronoi length (a clamped end adds a fixed ghost edge and a half cell).  The
+discretisation converges to the extensible elastica at O(h^2) and is exact for rotations of
+any size.  E = 2 G (1 + nu), EI = E t w^3 / 12.
 
-Material: E = 2 G (1 + nu) from the Mooney-Rivlin initial shear modulus; EI = E t w^3 / 12
-(w: in-plane width, t: thickness).  With ``axial_law="mooney-rivlin"`` (the default) the
-matrix follows the law's incompressible uniaxial response,
-    W(l) = c [C10 (l^2 + 2/l - 3) + C01 (2 l + 1/l^2 - 3)],  W'(l) = P(l) = c 2 (l - l^-2)(C10 + C01/l),
-c = E / 3G (so that the small-strain modulus is E), integrated over the width of each matrix
-edge at 5 Gauss fibres (``fibres=True``): the edge's energy is h t int W(lambda - y kappa_e) dy
-less the linear 1/2 EI kappa_e^2 h that the node bending energy already carries (kappa_e: the
-mean curvature of the edge's two turning angles), so that at small strains the model is the
-linear one and at large strains the compressed side of a bent strip softens.  With the
-paper's C01 < 0 the law softens in compression (secant modulus -21% at l = 0.85) and its
-stress returns to zero at l* = -C01/C10 (0.653); below l* the law's energy falls without
-bound (collapse, not material behaviour), so ``internal`` raises
-:class:`~magflex.errors.MechanicsConvergenceError` (a RuntimeError) for a fibre
-compressed below l*, as the FEM matrix rejects such states (its ``stretch_floor``).
-``"linear"`` gives E A (l - 1) and E I.  Measured against the 3D FEM: the linear law is
-8-14% stiffer in compression at 150-170 mT; without the fibres the row along one side
-(compressive bending) is 9-11% stiffer at 150 mT, with them 6%.
-Particles sit at (s_p, e_p): arclength s_p = x of the centre, offset e_p = y of the
-centre across the strip; their centres move with the rod's cross-section.  Magnetic forces
-and particle torques act on the nodes through the exact kinematics, including the
-geometric stiffness of the offset.
+Material (``axial_law="law"``, the default).  The matrix follows its law's incompressible
+uniaxial response W(l), scaled by c = E / 3G so that the small-strain modulus is E,
+integrated over the width of each matrix edge (``fibres=True``) less the linear bending the
+node energy already carries: the model is the linear one at small strains, and the
+compressed side of a bent strip follows the law.  A law whose stress returns to zero in
+compression (the paper's Mooney-Rivlin, at l* = -C01/C10) collapses below l*: ``internal``
+raises :class:`~magflex.errors.MechanicsConvergenceError` there, as the FEM matrix does.
+``axial_law="linear"`` gives E A (l - 1).
 
-Sections over a particle (``rigid_particles``).  The iron does not deform, but the
-section it sits in does: the matrix beside a sphere (0.12 mm on each side of a 0.36 mm
-sphere in the 0.6 mm strip) shears past it.  A rigid section is far too stiff (measured:
-the cantilever's end rotation under a transverse force on a particle -34% against the 3D
-FEM), an unstiffened one too soft (+12%).  With the defaults (``rigid_particles=True``,
-``local_compliance="fem"``) the sections over the particles are fitted, in the same linear
-3D FEM calibration of the clamped strip, to the end responses to loads on the particle
-farthest from the clamp: the EI factor to the end rotation under a torque (which, with no
-axial force, depends on EI alone); the EA factor to the end's axial motion under an axial
-force; and, for particles off the axis (e_p != 0), a neutral-axis shift y_c = zeta e_p
-towards the iron, fitted with EA (least squares) to the end's axial motion under the torque
-as well.  The shift couples stretching and bending as an eccentric stiff inclusion does:
-such an edge's axial strain is taken at y_c, lambda - 1 - y_c kappa (kappa: the edge's mean
-curvature).  Found for the examples: EA x 1.9-2.5, EI x 1.24-1.48, zeta = 0.43 for the
-row along one side (compressive bending).  Checked with responses that are not fitted: the
-end rotation under a transverse particle force within 3% (``test_rod.py``), under an axial
-force on the off-axis row within 1% (without the shift: +35%).  These sections follow the
-matrix law (EA scaled).  Without the FEM: rigid (``True``: x 1e3, linear; iron is ~1e7
-stiffer, 1e3 keeps the conditioning), none (``False``), a factor, or a pair (EA, EI).
+Particles.  Each particle p sits at arclength s_p = x of its centre and offset e_p = y
+across the strip; its centre X_p = A_p + (e_p + u_n) n(c_p) + u_t t(c_p) moves with the
+section: A_p is the attachment point on the centreline, c_p the chord of the particle's
+section (the nodes bounding the edges it covers, ~2R long) and u_p = (u_t, u_n) its local
+offset (below).  Magnetic forces and particle torques act through these exact kinematics,
+with their geometric stiffness.
 
-Local compliance.  A rod sees only the cross-section's stretching and bending; it misses
-the local deformation of the matrix around each rigid sphere that carries its load into the
-strip (for two spheres at gap R pulled together in the paper's strip the bare rod gives a
-third of the 3D FEM gap change).  Each particle is therefore tied to its rod attachment
-point A_p through its own in-plane offset u_p (two extra DOFs, in the frame of its rod edge)
-with the energy 1/2 u^T M^-1 u: the offsets add a local compliance M (2N x 2N, m/N) in series
-with the rod.  Two ways to get M (``local_compliance=``):
+Sections over a particle (``rigid_particles``).  The iron does not deform, but the section
+it sits in does (the matrix beside the sphere shears past it).  With the defaults
+(``rigid_particles=True``, ``local_compliance="fem"``) the sections over the particles are
+fitted, in one linear 3D FEM solve of the clamped strip, to the end responses to loads on
+the particle farthest from the clamp: the EI factor to the end rotation under a torque, the
+EA factor to the end's axial motion under an axial force, and, for rows off the axis, a
+neutral-axis shift y_c = zeta e_p towards the iron (the stretch-bending coupling of an
+eccentric stiff inclusion: such an edge's strain is taken at y_c) fitted with EA to the
+axial motion under the torque.  These sections follow the matrix law.  Without the FEM:
+rigid (``True``: x 1e3), none (``False``), a factor, or a pair (EA, EI).
 
-* ``"fem"`` (the default): condensed from one *linear* 3D FEM solve of the same strip and
-  particles (mixed u-p, the default 3D mesh, clamped at x_min; 2-3 s for the examples,
-  cached per geometry within a process; ``calibration`` holds the fitted values and the
-  3D and rod end responses).  The two models are compared on the self-equilibrated in-plane
-  particle loads S (the 2N - 3 load patterns with no net force and moment, orthogonal to the rigid
-  motions of the particle centres, so support gauges drop out): M = S (S^T (C_3D - C_rod) S) S^T
-  + (Stokes mobility on the rigid-motion subspace), with C the particle compliances of the 3D
-  FEM and of the bare rod.  Exact at small loads for these load patterns by construction; a
-  difference eigenvalue below 1% of the largest (a 3D mesh too coarse to be softer than the
-  rod) is raised to it and reported in ``calibration``.  Why: the spheres fill much of the
-  cross-section (diameter 0.36 mm in 0.6 x 0.5 mm), so the free surfaces make the matrix
-  around them far softer than in an unbounded medium; the analytic ``"stokes"`` model
-  misses this.  Measured against the 3D FEM (``benchmarks/bench_rod_vs_3d.py``): the
-  compression example's length change 100-170 mT ``"fem"`` -2 .. -7%, ``"stokes"`` (with
-  rigid sections) -20 .. -29%.
-* ``"stokes"``: analytic.  Linear incompressible elasticity is Stokes flow with displacement
-  for velocity and G for viscosity; M is the Rotne-Prager-Yamakawa mobility of the spheres in
-  an unbounded medium: M_pp = I / (6 pi G R_p) (the exact drag of a rigid sphere in a large
-  incompressible block, F = 6 pi G R u) and, for p != q at distance d,
-  M_pq = [(1 + (R_p^2 + R_q^2)/(3 d^2)) I + (1 - (R_p^2 + R_q^2)/d^2) e e^T] / (8 pi G d).
-  Right for spheres deep inside a large matrix; no FEM needed.
+Local compliance (``local_compliance=``).  A rod sees only the cross-section's stretching and
+bending, not the local deformation of the matrix around each rigid sphere.  Each particle's
+offset u_p carries the energy 1/2 u^T M^-1 u (a compliance M, 2N x 2N, in series with the rod):
+
+* ``"fem"`` (default): from the same linear 3D FEM solve, compared with the bare rod on the
+  2N - 3 self-equilibrated in-plane load patterns (no net force or moment, so the supports
+  drop out): M = S (S^T (C_3D - C_rod) S) S^T + (Stokes mobility on the rigid motions), mirror
+  symmetries imposed exactly; exact at small loads for these patterns by construction (a
+  difference eigenvalue below 1% of the largest, a 3D mesh too coarse, is raised to it and
+  reported).  Cached per geometry (in memory; ``magflex deform`` also keeps it in the output
+  folder).  Why: the spheres fill much of the cross-section, so the free surfaces make the
+  matrix around them far softer than an unbounded medium.
+* ``"stokes"``: analytic, no FEM: linear incompressible elasticity is Stokes flow (displacement
+  for velocity, G for viscosity); M is the Rotne-Prager-Yamakawa mobility of the spheres in an
+  unbounded medium, M_pp = I / (6 pi G R_p), M_pq = [(1 + s2/3) I + (1 - s2) e e^T] / (8 pi G d),
+  s2 = (R_p^2 + R_q^2)/d^2.  Right for spheres deep inside a large matrix.
 * ``"none"``: the bare rod.
 
-Sphere rotations stay tied to their rod edge (no rotlet compliance).  The local model is
+Sphere rotations stay tied to their section (no rotlet compliance).  The local model is
 linear: an offset beyond LOCAL_LIMIT = 0.25 R is reported (``local_compliance_limit``).
+The accuracy of the calibrated rod against the 3D FEM is in the README (validation).
 """
 from __future__ import annotations
 
