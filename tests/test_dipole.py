@@ -1,8 +1,9 @@
 """Tests of the mutual point-dipole solver (magflex.magnetics.dipole).
 
 Every test compares against an independent truth: closed forms, a dense float64
-reference assembled here from the textbook dipole tensor, finite differences of the
-co-energy, symmetry, or the exact multipole solver.
+reference assembled in tests/oracles.py from the textbook dipole tensor (forces from the
+dipole field gradients), finite differences of the co-energy, symmetry, or the exact
+multipole solver.
 """
 import numpy as np
 import pytest
@@ -16,8 +17,9 @@ from magflex.errors import MagflexInputError
 from magflex.fields import GradientField, UniformField
 from magflex.magnetics import solve
 from magflex.magnetics import dipole
-from magflex.validation.dipole_dense import solve_dense
 from magflex.units import MU0
+
+from oracles import dense_dipoles, mutual_dipole_pair
 
 R = 180e-6
 B0 = 0.1
@@ -50,7 +52,7 @@ def cloud(n, phi=0.08, min_gap=0.1, seed=0, r=R):
 
 
 def dense_reference(pos, radii, mu, H, G=None):
-    return solve_dense(pos, radii, mu, H, G)
+    return dense_dipoles(pos, radii, mu, H, G)
 
 
 def rel(a, b):
@@ -78,8 +80,8 @@ def test_isolated_saturating_sphere():
         h = brentq(lambda x: x + mat.M(x) / 3 - B / MU0, 0, B / MU0, xtol=1e-14, rtol=1e-15)
         m_exact = 4 / 3 * np.pi * R ** 3 * mat.M(h)
         # the per-sphere Newton solve converges to 1e-14; saturation_rtol 1e-6 only applies
-        # to the (here trivial) mutual loop, so 1e-9 is a safe bound
-        np.testing.assert_allclose(res.moments[0, 2], m_exact, rtol=1e-9)
+        # to the (here trivial) mutual loop (measured 6.4e-15)
+        np.testing.assert_allclose(res.moments[0, 2], m_exact, rtol=5e-14, atol=0)
         assert res.converged
 
 
@@ -90,25 +92,22 @@ def test_two_spheres_closed_form(gap_R):
     a = alpha(mu)
     p = Particles([[0, 0, 0], [d, 0, 0]], radius=R, material=LinearMaterial(mu_r=mu))
     k = a / (4 * np.pi * d ** 3)
+    (m_par, F_par), (m_perp, F_perp) = mutual_dipole_pair(a, H0, d)
+    # the model's own closed form holds to the solve tolerance 1e-13 (measured 3e-16);
+    # F ~ m^2 doubles the relative error
     # parallel: mutual induction m = a (H0 + 2 m/(4 pi d^3)); force -3 mu0 m^2/(2 pi d^4)
     res = solve(p, UniformField(B0, direction=(1, 0, 0)), method="dipole", rtol=1e-13)
-    m_par = a * H0 / (1 - 2 * k)
-    np.testing.assert_allclose(res.moments[:, 0], m_par, rtol=1e-11)
-    F = -3 * MU0 * m_par ** 2 / (2 * np.pi * d ** 4)
-    # the model's own closed form holds exactly; 1e-10 covers the 1e-13 solve + round-off
-    np.testing.assert_allclose(res.forces[1, 0], F, rtol=1e-10)
-    np.testing.assert_allclose(res.forces[0, 0], -F, rtol=1e-10)
+    np.testing.assert_allclose(res.moments[:, 0], m_par, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(res.forces[1, 0], F_par, rtol=2e-13, atol=0)
+    np.testing.assert_allclose(res.forces[0, 0], -F_par, rtol=2e-13, atol=0)
     # perpendicular: m = a (H0 - m/(4 pi d^3)); repulsion +3 mu0 m^2/(4 pi d^4)
     res = solve(p, UniformField(B0, direction=(0, 0, 1)), method="dipole", rtol=1e-13)
-    m_perp = a * H0 / (1 + k)
-    np.testing.assert_allclose(res.moments[:, 2], m_perp, rtol=1e-11)
-    np.testing.assert_allclose(res.forces[1, 0], 3 * MU0 * m_perp ** 2 / (4 * np.pi * d ** 4),
-                               rtol=1e-10)
+    np.testing.assert_allclose(res.moments[:, 2], m_perp, rtol=1e-13, atol=0)
+    np.testing.assert_allclose(res.forces[1, 0], F_perp, rtol=2e-13, atol=0)
     np.testing.assert_allclose(res.forces[:, 2], 0, atol=1e-12 * abs(res.forces[1, 0]))
-    if gap_R > 10:  # far apart: the isolated moment alpha H0 is nearly exact (k ~ 1e-5)
-        m0 = a * H0
-        np.testing.assert_allclose(res.forces[1, 0], 3 * MU0 * m0 ** 2 / (4 * np.pi * d ** 4),
-                                   rtol=10 * k)
+    if gap_R > 10:  # far apart: isolated moments a H0 miss the mutual induction, -2k + 3k^2
+        F_iso = 3 * MU0 * (a * H0) ** 2 / (4 * np.pi * d ** 4)
+        assert res.forces[1, 0] / F_iso - 1 == pytest.approx(-2 * k, rel=1e-4)
 
 
 def test_newton_third_law_and_sphere_torques():
@@ -116,16 +115,19 @@ def test_newton_third_law_and_sphere_torques():
     p = Particles(pos, radius=R, material="iron-linear")
     res = solve(p, UniformField("100 mT", direction=(0.2, 0.5, 1)), method="dipole")
     scale = np.abs(res.forces).sum()
-    # pair forces cancel exactly in exact arithmetic; 1e-12 of the force scale is round-off
-    assert np.linalg.norm(res.forces.sum(axis=0)) < 1e-12 * scale
+    # pair forces cancel exactly in exact arithmetic: round-off (measured 7e-17)
+    assert np.linalg.norm(res.forces.sum(axis=0)) < 1e-15 * scale
     # isotropic spheres: m parallel to H_loc, so mu0 m x H_loc vanishes up to the residual
+    # of the default solve (4.7e-11; measured 1.25e-10 of mu0 m H0)
     Tscale = MU0 * np.abs(res.moments).max() * H0
-    assert np.abs(res.sphere_torques).max() < 1e-8 * Tscale
+    assert res.residual < 1e-10
+    assert np.abs(res.sphere_torques).max() < 3e-10 * Tscale
     # rigid assembly in a uniform field: the mutual (internal) torques cancel, so the
     # total torque about any point is mu0 (sum m) x H0
     Hvec = H0 * np.array([0.2, 0.5, 1]) / np.linalg.norm([0.2, 0.5, 1])
     expected = MU0 * np.cross(res.moments.sum(axis=0), Hvec)
-    np.testing.assert_allclose(res.torque, expected, atol=1e-9 * np.abs(expected).max())
+    # (measured 1.9e-13: the sphere torques above, relative to a total 1e3 times smaller)
+    np.testing.assert_allclose(res.torque, expected, rtol=0, atol=5e-13 * np.abs(expected).max())
 
 
 def test_force_is_coenergy_derivative():
@@ -145,8 +147,9 @@ def test_force_is_coenergy_derivative():
             xp[i, a] += h
             xm[i, a] -= h
             dW = (W(xp) - W(xm)) / (2 * h)
-            # central difference: truncation (h/d)^2 ~ 1e-8, round-off ~1e-14 W/(h F) ~ 1e-9
-            assert abs(dW - res.forces[i, a]) < 1e-6 * Fmax, (i, a, dW, res.forces[i, a])
+            # central difference: truncation (h/d)^2 ~ 1e-8 times the relative third
+            # derivative, round-off ~1e-14 W/(h F) ~ 1e-9 (measured 1.2e-9)
+            assert abs(dW - res.forces[i, a]) < 4e-9 * Fmax, (i, a, dW, res.forces[i, a])
 
 
 def test_rotation_invariance():
@@ -158,36 +161,40 @@ def test_rotation_invariance():
     c = np.array([1e-3, -2e-3, 5e-4])
     pr = Particles(pos @ Q.T + c, radius=R, material="iron-linear")
     rr = solve(pr, UniformField("50 mT", direction=Q @ d), method="dipole", rtol=1e-12)
-    # the physics is frame independent; differences are the 1e-12 solve tolerance
-    assert rel(rr.moments, res.moments @ Q.T) < 1e-10
-    assert rel(rr.forces, res.forces @ Q.T) < 1e-10
-    assert abs(rr.coenergy - res.coenergy) < 1e-10 * abs(res.coenergy)
+    # the physics is frame independent; Krylov iterates of a rotated system are the rotated
+    # iterates, so what is left is round-off (measured 6.6e-16, 2e-15, 1.2e-16)
+    assert rel(rr.moments, res.moments @ Q.T) < 1e-14
+    assert rel(rr.forces, res.forces @ Q.T) < 1e-14
+    assert abs(rr.coenergy - res.coenergy) < 1e-14 * abs(res.coenergy)
 
 
 def test_dipole_vs_multipole_gap_dependence():
-    gaps = [10.0, 5.0, 2.0, 1.0, 0.5, 0.2]
+    gaps = [20.0, 10.0, 5.0, 2.0, 1.0, 0.5, 0.2]
     errs, ratios = [], []
+    f = UniformField("100 mT", direction=(1, 0, 0))
     for g in gaps:
         p = Particles.row(2, f"{g} R", material="iron-linear")
-        f = UniformField("100 mT", direction=(1, 0, 0))
-        fd = solve(p, f, method="dipole").forces[1, 0]
-        fm = solve(p, f, method="multipole", rtol=1e-8).forces[1, 0]
+        fd = solve(p, f, method="dipole", rtol=1e-13).forces[1, 0]
+        fm = solve(p, f, method="multipole", rtol=1e-10).forces[1, 0]
         errs.append(abs(fd - fm) / abs(fm))
         ratios.append(fm / fd)
-        if g == 0.2:  # the isolated-moment formula -3 mu0 (alpha H0)^2 / (2 pi d^4)
-            d = 2.2 * R
-            f_iso = 3 * MU0 * (alpha(1000.0) * H0) ** 2 / (2 * np.pi * d ** 4)
-            ratio_iso = abs(fm) / f_iso
-    # at 10R the higher multipoles contribute < 1 % (GUIDE: dipole limit at large r)
-    assert errs[0] < 0.01, errs
+    # far field: mutual dipoles miss the induced quadrupoles, a relative (R/d)^5 correction
+    # to the force (measured log-log slopes -5.02 (20R-10R) and -5.06 (10R-5R); 4.9e-5 at 10R)
+    d = np.array(gaps[:3]) + 2.0
+    slopes = np.diff(np.log(errs[:3])) / np.diff(np.log(d))
+    np.testing.assert_allclose(slopes, -5.0, rtol=0, atol=0.15)
     # the point-dipole error grows monotonically as the gap closes
     assert all(e2 > e1 for e1, e2 in zip(errs, errs[1:])), errs
     # GUIDE sec. 2 says the dipole model underestimates the attraction ~3x at 0.2R for
-    # mu_r 1000.  That figure (2.79 here) belongs to the *isolated-moment* formula; the
-    # self-consistent (mutual) dipoles recover part of the enhancement and are short by
-    # 1.84x.  Both are checked against the exact multipole force.
-    assert 2.0 < ratio_iso < 4.0, ratio_iso
-    assert 1.5 < ratios[-1] < 2.2, ratios
+    # mu_r 1000.  That figure (2.79 here) belongs to the *isolated-moment* formula
+    # -3 mu0 (alpha H0)^2/(2 pi d^4); the self-consistent (mutual) dipoles recover part of
+    # the enhancement and are short by 1.84x (README).  Both against the exact multipole
+    # force (measured 2.7917 and 1.8440).
+    d02 = 2.2 * R
+    f_iso = 3 * MU0 * (alpha(1000.0) * H0) ** 2 / (2 * np.pi * d02 ** 4)
+    assert gaps[-1] == 0.2
+    assert abs(fm) / f_iso == pytest.approx(2.79, abs=0.005)
+    assert ratios[-1] == pytest.approx(1.84, abs=0.005)
 
 
 def test_dense_reference_and_chunking():
@@ -203,12 +210,14 @@ def test_dense_reference_and_chunking():
     for kw in (dict(chunk=7), dict(chunk=1), dict(chunk=13, near_field=0.0),
                dict(chunk=13, memory_limit="5 MB")):  # last one: blocks recomputed, not stored
         r = solve(p, f, method="dipole", rtol=1e-12, **kw)
-        # same operator in a different block order: round-off only
-        assert rel(r.moments, base.moments) < 1e-11, kw
-        assert rel(r.forces, base.forces) < 1e-11, kw
-    # the dense reference is an independent implementation; 1e-12 solve tolerance
-    assert rel(base.moments, m_ref) < 1e-10
-    assert rel(base.forces, F_ref) < 1e-10
+        # same operator in a different block order: round-off only (measured 1.3e-15
+        # moments, 3.2e-14 forces)
+        assert rel(r.moments, base.moments) < 1e-13, kw
+        assert rel(r.forces, base.forces) < 1e-13, kw
+    # the dense reference is an independent implementation; rtol 1e-12 (measured 8.9e-13
+    # moments, 2.1e-12 forces)
+    assert rel(base.moments, m_ref) < 5e-12
+    assert rel(base.forces, F_ref) < 5e-12
 
 
 def test_float32_far_field_accuracy():
@@ -216,15 +225,20 @@ def test_float32_far_field_accuracy():
     p = Particles(pos, radius=R, material="iron-linear")
     f = UniformField("100 mT", direction=(0, 0, 1))
     m_ref, F_ref = dense_reference(pos, np.full(700, R), np.full(700, 1000.0), f.H(pos))
+    # float64 at the default rtol (README: error 1e-10 at N = 1e4; measured here 3.8e-10
+    # moments, 3.2e-10 forces)
+    r = solve(p, f, method="dipole")
+    assert r.converged and rel(r.moments, m_ref) < 1e-9 and rel(r.forces, F_ref) < 1e-9
     r = solve(p, f, method="dipole", precision="float32", chunk=64)
-    # float32 Krylov to the 2e-6 floor: moments/forces within ~1e-5 (condition ~5)
+    # float32 Krylov to the 2e-6 floor (README: 5e-6; measured 1.9e-6 both)
     assert r.info["precision"] == "float32" and r.converged
-    assert rel(r.moments, m_ref) < 5e-5 and rel(r.forces, F_ref) < 5e-5
+    assert rel(r.moments, m_ref) < 5e-6 and rel(r.forces, F_ref) < 5e-6
     # explicit tight tol: mixed-precision refinement against float64 residuals
     r = solve(p, f, method="dipole", precision="float32", chunk=64, rtol=1e-10)
     assert r.converged and r.info["refinements"] >= 1 and r.residual <= 1e-9
     # left: float32 storage of the far weights (1e-7 per pair) bounds the agreement
-    assert rel(r.moments, m_ref) < 1e-6 and rel(r.forces, F_ref) < 1e-6
+    # (measured 1.9e-9 moments, 3.3e-9 forces)
+    assert rel(r.moments, m_ref) < 1e-8 and rel(r.forces, F_ref) < 1e-8
 
 
 def test_gradient_field_single_sphere():
@@ -234,8 +248,9 @@ def test_gradient_field_single_sphere():
     res = solve(p, f, method="dipole")
     m = alpha(1000.0) * f.H(x0[None])[0]
     F = MU0 * f.grad_H(x0[None])[0] @ m  # mu0 (m . grad) H, grad[i, j] = dH_i/dx_j
-    np.testing.assert_allclose(res.moments[0], m, rtol=1e-13)
-    np.testing.assert_allclose(res.forces[0], F, rtol=1e-12, atol=1e-12 * np.abs(F).max())
+    # a single sphere: round-off (measured 1.5e-16, 2e-16)
+    np.testing.assert_allclose(res.moments[0], m, rtol=1e-14, atol=0)
+    np.testing.assert_allclose(res.forces[0], F, rtol=0, atol=1e-14 * np.abs(F).max())
 
 
 def test_non_convergence_is_reported_not_raised():

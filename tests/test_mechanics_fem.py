@@ -1,17 +1,16 @@
 """Finite-strain FEM matrix model (magflex.mechanics.fem) against independent truths."""
 import math
 
+import ngsolve  # noqa: F401  (a hard dependency of `make test`: fail, do not skip)
 import numpy as np
 import pytest
 from scipy.optimize import brentq
 
 import magflex as mf
 from magflex.design.materials import MooneyRivlin
-
-fem = pytest.importorskip("magflex.mechanics.fem")
-from magflex.mechanics.fit import stable_range  # noqa: E402
-from magflex.validation.mechanics import equilibrium, uniaxial_test  # noqa: E402
-pytest.importorskip("ngsolve")
+from magflex.mechanics import fem
+from magflex.mechanics.fit import stable_range
+from magflex.validation.mechanics import equilibrium, uniaxial_test
 
 R = 180e-6
 SILICONE = MooneyRivlin(0.0308e6, -0.0201e6, nu=0.49)
@@ -45,24 +44,27 @@ def test_uniaxial_mooney_rivlin_homogeneous_bar():
     P_true, mu_true = compressible_uniaxial(lam, SILICONE)
     P3, mu3 = uniaxial_test(lam, SILICONE, dim=3)           # mixed Taylor-Hood
     # the homogeneous state lies in the FE space: FE = exact compressible answer up to the
-    # Newton tolerance and the central differences of the truth (~1e-7 relative)
-    np.testing.assert_allclose(P3, P_true, rtol=1e-5)
-    np.testing.assert_allclose(mu3, mu_true, rtol=1e-6)
-    # same state through the plane-stress energy (sigma33 = 0 solved for lambda3)
+    # Newton tolerance and the central differences of the truth (measured 3.3e-10 for P,
+    # 1.2e-12 for the lateral stretch)
+    np.testing.assert_allclose(P3, P_true, rtol=1e-9, atol=0)
+    np.testing.assert_allclose(mu3, mu_true, rtol=4e-12, atol=0)
+    # same state through the plane-stress energy (sigma33 = 0 solved for lambda3; 3.3e-10)
     P2, _ = uniaxial_test(lam, SILICONE, dim=2)
-    np.testing.assert_allclose(P2, P_true, rtol=1e-5)
+    np.testing.assert_allclose(P2, P_true, rtol=1e-9, atol=0)
     # closed form P = 2(l - l^-2)(C10 + C01/l) is the incompressible limit: at nu = 0.49
-    # (K/G = 50) the compressible bar differs by a few % at 50% strain ...
+    # (K/G = 50) the compressible bar differs by a few % at 50% strain (measured 0.019%,
+    # 0.34%, 1.27%, 2.20% at 0.8, 0.9, 1.2, 1.5) ...
     closed = SILICONE.uniaxial_nominal_stress(lam)
     assert np.max(np.abs(P3 / closed - 1)) < 0.03
-    # ... and at nu = 0.4999 (K/G = 5000) by O(G/K) = 2e-4
+    # ... and at nu = 0.4999 (K/G = 5000) by O(G/K) = 2e-4 (measured 2.3e-4, 8.6e-5)
     near = MooneyRivlin(SILICONE.C10, SILICONE.C01, nu=0.4999)
     P4, mu4 = uniaxial_test(lam, near, dim=3)
-    np.testing.assert_allclose(P4, closed, rtol=1e-3)
-    np.testing.assert_allclose(mu4, lam ** -0.5, rtol=1e-3)
+    np.testing.assert_allclose(P4, closed, rtol=6e-4, atol=0)
+    np.testing.assert_allclose(mu4, lam ** -0.5, rtol=2.5e-4, atol=0)
     # incompressible plane-stress reduction (lambda3 = 1/det F2) reproduces it exactly
+    # (measured 1e-15)
     P5, _ = uniaxial_test(lam, SILICONE, dim=2, variant="incompressible")
-    np.testing.assert_allclose(P5, closed, rtol=1e-9)
+    np.testing.assert_allclose(P5, closed, rtol=1e-12, atol=0)
 
 
 @pytest.mark.parametrize("dim", [2, 3])
@@ -82,16 +84,17 @@ def test_patch_affine_displacement_reproduced(dim):
                            rng.uniform(-0.5, 0.5, 40) * R])
     u = m.displacement(np.zeros(0), pts)
     exact = pts[:, :dim] @ (Fm - np.eye(dim)).T
-    # Newton tolerance 1e-10 (units of the length scale) -> 1e-9 relative with margin
-    assert np.max(np.abs(u - exact)) < 1e-8 * np.max(np.abs(exact))
+    # Newton tolerance 1e-10 (units of the length scale; measured 5e-12 in 2D, 2.4e-11 in 3D)
+    assert np.max(np.abs(u - exact)) < 1e-10 * np.max(np.abs(exact))
 
 
 def test_mesh_convergence_rate_of_particle_reaction():
     # two particles in a free sheet (no corner singularities: the clamp-free corners are
     # absent), particle 1 pushed 0.01R along the row; error of the reaction vs a 4x finer
     # mesh.  P2 on P2-curved holes: the reaction (an energy-type functional) converges like
-    # h^(2p) = h^4 for smooth solutions, limited to ~h^3 by the quadratic geometry; we see
-    # ~3.1 and require > 2.5 (P1 would give ~2).
+    # h^(2p) = h^4 for smooth solutions, limited to ~h^3 by the quadratic geometry: we see
+    # 3.14 (pairwise 3.40, 2.87) and require 3 +- 0.3 (P1 would give ~2, an exact geometry
+    # ~4).
     p = mf.Particles.row(2, "1 R", radius=R)
     geo = fem.Strip(8 * R, 4 * R, 3 * R)
     q = np.zeros(3)
@@ -103,7 +106,7 @@ def test_mesh_convergence_rate_of_particle_reaction():
         vals.append(m.internal(q)[0][0])
     err = np.abs(np.array(vals[:-1]) - vals[-1])
     slope = np.polyfit(np.log(hs), np.log(err), 1)[0]
-    assert slope > 2.5, (err, slope)
+    assert abs(slope - 3.0) < 0.3, (err, slope)
 
 
 def _block_stiffness(L, mat, h=0.5, formulation="mixed", order=2):
@@ -120,8 +123,9 @@ def test_rigid_sphere_in_large_block_3d(nu):
     # nu -> 1/2).  The clamped cube of side L stiffens it by 1 + c R/L (the wall reflection
     # of the Stokeslet; measured at nu = 0.49: 23% at L = 20R, 11% at 40R, 5.4% at 80R, the
     # O(R/L) law).  Richardson with L = 40R, 80R removes it, leaving O((R/L)^2) ~ 0.3% and a
-    # mesh error ~0.4% (h = R/2 vs R/3): 2% tolerance.  At nu = 0.4999 this is also the
-    # no-locking check at the incompressible limit.
+    # mesh error ~0.4% (h = R/2 vs R/3); measured -0.026% (nu 0.49) and -0.074% (0.4999):
+    # 0.2% tolerance.  At nu = 0.4999 this is also the no-locking check at the
+    # incompressible limit.
     mat = MooneyRivlin(SILICONE.C10, SILICONE.C01, nu=nu)
     G = mat.G
     Finf = 24 * math.pi * G * R * (1 - nu) / (5 - 6 * nu)
@@ -129,12 +133,14 @@ def test_rigid_sphere_in_large_block_3d(nu):
     K80 = _block_stiffness(80, mat)
     assert K40[0, 0] > K80[0, 0] > Finf               # walls stiffen, less when farther
     extrap = 2 * K80[0, 0] - K40[0, 0]
-    assert abs(extrap / Finf - 1) < 0.02, extrap / Finf
+    assert abs(extrap / Finf - 1) < 0.002, extrap / Finf
     # rotation: torque = 8 pi G R^3 theta for any nu (wall effect ~ (R/L)^3: < 0.1%);
-    # mesh error ~1% at h = R/2
-    assert abs(K80[3, 3] / (8 * math.pi * G * R ** 3) - 1) < 0.02
-    # isotropy of the condensed stiffness (cube symmetry)
-    np.testing.assert_allclose(np.diag(K80)[:3], K80[0, 0], rtol=0.02)
+    # mesh error ~1% at h = R/2 (measured +0.99% both)
+    assert abs(K80[3, 3] / (8 * math.pi * G * R ** 3) - 1) < 0.015
+    # isotropy of the condensed stiffness (cube symmetry; measured 1.8e-4 translation, 3.2e-4
+    # rotation)
+    np.testing.assert_allclose(np.diag(K80)[:3], K80[0, 0], rtol=5e-4, atol=0)
+    np.testing.assert_allclose(np.diag(K80)[3:6], K80[3, 3], rtol=1e-3, atol=0)
 
 
 def test_no_volumetric_locking_3d():
@@ -148,10 +154,10 @@ def test_no_volumetric_locking_3d():
     k49 = _block_stiffness(12, SILICONE, h=1.0)[0, 0]
     k_inc = _block_stiffness(12, near, h=1.0)[0, 0]
     k_inc_fine = _block_stiffness(12, near, h=0.5)[0, 0]
-    assert 1.0 < k_inc / k49 < 1.06
-    assert abs(k_inc / k_inc_fine - 1) < 0.02   # stable under refinement
+    assert 1.0 < k_inc / k49 < 1.06             # (measured 1.036)
+    assert abs(k_inc / k_inc_fine - 1) < 7e-4   # stable under refinement (measured 2.3e-4)
     k_p1 = _block_stiffness(12, near, h=1.0, formulation="displacement", order=1)[0, 0]
-    assert k_p1 > 1.5 * k_inc_fine              # the locking element is far too stiff
+    assert k_p1 > 30 * k_inc_fine               # the locking element is far too stiff (x112)
 
 
 @pytest.mark.parametrize("theta", [0.02, 0.5])
@@ -160,7 +166,8 @@ def test_cantilever_end_moment_vs_elastica(theta):
     # at any rotation.  The moment enters through a rigid particle 10R from the free end of a
     # 60R x 4R strip (rotation measured at the particle, arm 50R from the clamp).  Errors:
     # the rigid inclusion's neighbourhood (~R/arm = 2%), the thickness/curvature coupling at
-    # 0.5 rad (kappa W ~ 0.04: < 0.2%).  Observed +0.75% (small) and +0.8% (0.5 rad): 2%.
+    # 0.5 rad (kappa W ~ 0.04: < 0.2%).  Observed +0.75% (small) and +0.83% (0.5 rad): 2%;
+    # the end face -0.47% and -0.39%: 1%.
     L, W, T = 60 * R, 4 * R, 3 * R
     xp = L / 2 - 10 * R
     m = fem.FEMMechanics(fem.Strip(L, W, T), mf.Particles([[xp, 0, 0]], radius=R), SILICONE,
@@ -173,7 +180,7 @@ def test_cantilever_end_moment_vs_elastica(theta):
     assert abs(q[2] / theta - 1) < 0.02
     # the end face beyond the particle is unloaded: it rotates with the particle (ccw +)
     obs = m.observables(q)
-    assert abs(math.radians(obs["bending_angle"]) / theta - 1) < 0.02
+    assert abs(math.radians(obs["bending_angle"]) / theta - 1) < 0.01
     assert obs["min_stretch"] < 1.0 < obs["max_stretch"]
 
 
@@ -192,8 +199,9 @@ def test_condensed_stiffness_matches_finite_differences():
         e[k] = h
         Kfd[:, k] = (m.internal(q + e)[0] - m.internal(q - e)[0]) / (2 * h)
     # central differences: truncation ~h^2 ~ 1e-8, Newton noise 1e-10/h ~ 1e-6 relative
+    # (measured 1.5e-7)
     scale = np.abs(K).max(axis=0)
-    assert np.max(np.abs(Kfd - K) / scale) < 1e-4
+    assert np.max(np.abs(Kfd - K) / scale) < 4e-7
     # the energy is frame-indifferent: the condensed stiffness is symmetric and positive
     assert np.all(np.linalg.eigvalsh(K) > 0)
 
@@ -210,7 +218,8 @@ def test_condensed_stiffness_3d_rotation_vector():
         e = np.zeros(12)
         e[k] = h
         col = (m.internal(q + e)[0] - m.internal(q - e)[0]) / (2 * h)
-        assert np.max(np.abs(col - K[:, k])) < 1e-4 * np.abs(K[:, k]).max()
+        # (measured 1.3e-8 and 1.1e-8)
+        assert np.max(np.abs(col - K[:, k])) < 4e-8 * np.abs(K[:, k]).max()
 
 
 def test_generalized_load_and_kinematics():
@@ -296,8 +305,8 @@ def test_condensed_extension_fields_are_the_derivative_of_the_solution():
     # (they are ~40% of the unknowns) and recovered element by element.  The extension
     # fields Z (the Newton predictor u(q + dq) ~ u(q) + Z dq), including their lambda3
     # part, must be du/dq: central differences with h = 1e-4 R agree to O(h^2) ~ 1e-8 plus
-    # Newton noise 1e-10/h ~ 1e-6 of the largest entry (1e-5 leaves a margin; a Z without
-    # the local part, or from a stale tangent, is off by O(1)).
+    # Newton noise 1e-10/h ~ 1e-6 of the largest entry (measured 9.6e-7; a Z without the
+    # local part, or from a stale tangent, is off by O(1)).
     m = _row_model()
     assert m.info["condensed_local_dofs"] > 0.3 * m.info["ndof"]
     q = 0.5 * np.array([-0.05 * R, 0.02 * R, 0.1, 0.03 * R, -0.04 * R, -0.05])
@@ -313,7 +322,7 @@ def test_condensed_extension_fields_are_the_derivative_of_the_solution():
         m.internal(q - e)
         um = m._vec().copy()
         dudq = (up - um) / (2 * h / s[k])
-        assert np.max(np.abs(dudq - Z[:, k])) < 1e-5 * np.max(np.abs(Z[:, k]))
+        assert np.max(np.abs(dudq - Z[:, k])) < 3e-6 * np.max(np.abs(Z[:, k]))
         assert np.max(np.abs(dudq[~m._cfree & m._free])) > 0      # lambda3 part is there
 
 

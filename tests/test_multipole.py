@@ -2,14 +2,13 @@
 independent evaluations (co-energy derivative, Maxwell stress)."""
 import numpy as np
 import pytest
-from scipy.optimize import brentq
 from scipy.special import sph_harm_y
 
 import magflex as mf
-from magflex.magnetics import harmonics as hm
 from magflex.units import MU0
 
 from conftest import R, beta, pair
+from oracles import mutual_dipole_pair, saturating_sphere_moment, sphere_quadrature
 
 B100 = mf.UniformField("100 mT", direction=[1, 0, 0])
 H100 = 0.1 / MU0
@@ -23,20 +22,30 @@ def test_isolated_sphere_moment():
     r = solve(mf.Particles([[0, 0, 0]], radius=R, material={"mu_r": 1000}))
     m_exact = 4 * np.pi * R ** 3 * beta(1000) * H100
     assert r.converged
-    assert np.allclose(r.moments[0], [m_exact, 0, 0], rtol=1e-13)  # exact: one degree-1 term
-    assert np.allclose(r.forces, 0, atol=1e-30)
-    # co-energy of a sphere: (mu0/2) m H0
-    assert np.isclose(r.coenergy, 0.5 * MU0 * m_exact * H100, rtol=1e-13)
+    # exact: one degree-1 term (measured 1.5e-16)
+    np.testing.assert_allclose(r.moments[0], [m_exact, 0, 0], rtol=0, atol=1e-13 * m_exact)
+    np.testing.assert_array_equal(r.forces, 0)
+    # co-energy of a sphere: (mu0/2) m H0 (measured 2.2e-16)
+    np.testing.assert_allclose(r.coenergy, 0.5 * MU0 * m_exact * H100, rtol=1e-13, atol=0)
 
 
-@pytest.mark.parametrize("direction,sign,factor", [((1, 0, 0), -1, 1.5), ((0, 1, 0), +1, 0.75)])
-def test_dipole_limit_far_apart(direction, sign, factor):
-    # at centre distance d = 42R the leading correction to the dipole force is O((R/d)^3)
+@pytest.mark.parametrize("direction,k,coef", [((1, 0, 0), 0, 4.0), ((0, 1, 0), 1, -2.0)],
+                         ids=["parallel", "perpendicular"])
+def test_dipole_limit_far_apart(direction, k, coef):
+    # centre distance d = 42R.  Mutual point dipoles (each polarized by the applied field and
+    # the other's dipole field) are exact up to the quadrupole terms, O((R/d)^5) ~ 1e-8
+    # relative (measured 9.2e-8 parallel, 6.1e-8 perpendicular).  Isolated dipoles
+    # (m = alpha H0) miss the mutual induction k = beta (R/d)^3: F/F_iso - 1 = +4k along
+    # the line, -2k across it (measured +3.995 and -1.9985 (R/d)^3).
     d = 42 * R
     r = solve(pair(40.0), mf.UniformField("100 mT", direction=direction))
-    m = 4 * np.pi * R ** 3 * beta(1000) * H100
-    F_dip = sign * factor * 2 * MU0 * m ** 2 / (2 * np.pi * d ** 4)  # 3mu0m^2/(2pi d^4) or half
-    assert np.isclose(r.forces[1, 0], F_dip, rtol=3 * (R / d) ** 3 * 10)
+    alpha = 4 * np.pi * R ** 3 * beta(1000)
+    m_mut, F_mut = mutual_dipole_pair(alpha, H100, d)[k]
+    np.testing.assert_allclose(r.forces[1, 0], F_mut, rtol=2e-7, atol=0)
+    np.testing.assert_allclose(r.forces[0, 0], -F_mut, rtol=2e-7, atol=0)
+    np.testing.assert_allclose(r.moments[:, k], m_mut, rtol=1e-11, atol=0)   # measured 9e-13
+    F_iso = (-3 if k == 0 else 1.5) * MU0 * (alpha * H100) ** 2 / (2 * np.pi * d ** 4)
+    assert (r.forces[1, 0] / F_iso - 1) / (R / d) ** 3 == pytest.approx(coef, abs=0.02)
 
 
 @pytest.mark.parametrize("gap", [0.05, 0.2, 1.0])
@@ -46,8 +55,13 @@ def test_newton_third_law_and_no_net_torque_uniform_field(gap):
     r = solve(mf.Particles(pos, radius=R, material={"mu_r": 500}), f)
     assert r.converged
     Fmax = np.abs(r.forces).max()
-    # internal forces cancel to the solver tolerance (1e-6 of the largest force)
-    assert np.abs(r.forces.sum(0)).max() < 1e-6 * Fmax
+    # the pair interactions of the truncated system cancel exactly: round-off
+    # (measured 2.2e-15 of the largest force at gap 0.05R)
+    assert np.abs(r.forces.sum(0)).max() < 2e-14 * Fmax
+    # and so do their torques: the assembly torque is that of the applied field on the total
+    # moment, mu0 (sum m) x H0 (measured 9.4e-15)
+    T_field = MU0 * np.cross(r.moments.sum(0), f.H(pos)[0])
+    np.testing.assert_allclose(r.torque, T_field, rtol=0, atol=5e-14 * np.abs(T_field).max())
 
 
 def _coenergy(pos, f, degree, mu=1000.0, radii=R):
@@ -71,8 +85,9 @@ def test_force_equals_coenergy_derivative(config):
         e = np.zeros_like(pos)
         e[1, k] = h
         dW = (_coenergy(pos + e, f, r.degree, radii=radii) - _coenergy(pos - e, f, r.degree, radii=radii)) / (2 * h)
-        # central difference error O(h^2 F'') ~ 1e-8 relative; solver 1e-9
-        assert np.isclose(dW, r.forces[1, k], rtol=1e-6, atol=1e-6 * np.abs(r.forces).max())
+        # central difference error O(h^2 F'') ~ 1e-8 relative; solver 1e-9 (measured 2.9e-8
+        # of the largest force, triangle)
+        np.testing.assert_allclose(dW, r.forces[1, k], rtol=0, atol=1e-7 * np.abs(r.forces).max())
 
 
 def _potential(a, A, Hs, Rad, x):
@@ -99,15 +114,18 @@ def test_maxwell_stress_force_equals_multipole_force():
     assert np.allclose(r.info["_frame"], np.eye(3))
     a, A, Hs = r.info["_a"][1], r.info["_A"][1], r.info["_Hs"]
     rho = 1.25 * R   # inside the gap (neighbour surface at 2R from this centre)
-    pts, w, _, _ = hm.sphere_quadrature(40)
+    L = A.shape[0] - 1
+    # T.n has spherical degree <= 2(L + 1) + 1: the rule of degree 2 (L + 1) + 1 is exact
+    pts, w = sphere_quadrature(L + 1)
     x = pts * rho
     h = 1e-5 * R
     H = np.stack([-(_potential(a, A, Hs, R, x + h * e) - _potential(a, A, Hs, R, x - h * e)) / (2 * h)
                   for e in np.eye(3)], axis=1)
     Tn = MU0 * (H * np.sum(H * pts, axis=1)[:, None] - 0.5 * np.sum(H * H, axis=1)[:, None] * pts)
     F_stress = (Tn * w[:, None]).sum(0) * rho ** 2
-    # quadrature exact for the band-limited field; finite differences O(h^2) ~ 1e-10
-    assert np.allclose(F_stress, r.forces[1], rtol=0, atol=1e-7 * np.abs(r.forces[1]).max())
+    # quadrature exact for the band-limited field; finite differences O((h/rho)^2) ~ 6e-11
+    # (measured 7e-11)
+    np.testing.assert_allclose(F_stress, r.forces[1], rtol=0, atol=2e-10 * np.abs(r.forces[1]).max())
 
 
 def test_rotation_invariance():
@@ -119,10 +137,12 @@ def test_rotation_invariance():
     Q = Rotation.from_rotvec([0.3, -1.1, 0.7]).as_matrix()
     r1 = solve(mf.Particles(pos @ Q.T, radius=R, material={"mu_r": 800}),
                mf.UniformField("120 mT", direction=Q @ H), rtol=1e-8)
-    # forces and moments rotate with the assembly, to the solver tolerance
-    assert np.allclose(r1.forces, r0.forces @ Q.T, atol=1e-7 * np.abs(r0.forces).max())
-    assert np.allclose(r1.moments, r0.moments @ Q.T, atol=1e-7 * np.abs(r0.moments).max())
-    assert np.allclose(r1.torque, Q @ r0.torque, atol=1e-7 * np.abs(r0.torque).max())
+    # forces, moments and torque rotate with the assembly, the co-energy is invariant: the
+    # solver works in pair frames, so the rotated problem is the same one up to round-off
+    # (measured 1.6e-15, 2.6e-16, 2.1e-15, 2.2e-16)
+    for a, b in ((r1.forces, r0.forces @ Q.T), (r1.moments, r0.moments @ Q.T), (r1.torque, Q @ r0.torque)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-14 * np.abs(b).max())
+    np.testing.assert_allclose(r1.coenergy, r0.coenergy, rtol=1e-14, atol=0)
 
 
 def test_general_path_agrees_with_collinear_path():
@@ -133,35 +153,53 @@ def test_general_path_agrees_with_collinear_path():
     r2 = solve(mf.Particles(pos, radius=R, material={"mu_r": 1000}),
                mf.UniformField("80 mT", direction=[1, 0.2, 0]), rtol=1e-8)
     assert r1.info["collinear"] and not r2.info["collinear"]
-    assert np.allclose(r1.forces, r2.forces, atol=1e-7 * np.abs(r1.forces).max())
+    # two different linear solvers (per-order LU along the axis, GMRES) on the same system,
+    # both at the inner tolerance min(1e-10, 1e-3 rtol) = 1e-11: measured 3.1e-10
+    np.testing.assert_allclose(r2.forces, r1.forces, rtol=0, atol=1e-9 * np.abs(r1.forces).max())
 
 
 def test_scaling_with_field_and_radius():
     # linear magnetostatics: F = mu0 H0^2 R^2 f(gaps/R, mu): scale field x3, radius x0.1
     r0 = solve(pair(0.3))
     r1 = mf.solve_magnetics(pair(0.3, radius=0.1 * R), mf.UniformField("300 mT"))
-    assert np.allclose(r1.forces, r0.forces * 9 * 0.01, rtol=1e-9)
-    assert np.allclose(r1.moments, r0.moments * 3 * 1e-3, rtol=1e-9)
+    # the solver works in units of R and H0: round-off (measured 2e-16, 1.5e-16, 1.1e-16)
+    for a, b in ((r1.forces, r0.forces * 9 * 0.01), (r1.moments, r0.moments * 3 * 1e-3)):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-14 * np.abs(b).max())
+    np.testing.assert_allclose(r1.coenergy, r0.coenergy * 9 * 1e-3, rtol=1e-14, atol=0)  # W ~ H^2 R^3
 
 
-def test_exponential_convergence_in_degree():
-    p = pair(0.2)
+@pytest.mark.parametrize("gap,Lmax,tol,straight", [(0.2, 34, 0.015, 0.15), (0.5, 22, 0.005, 0.4)])
+def test_exponential_convergence_in_degree(gap, Lmax, tol, straight):
+    # two equal spheres at centre distance d = 2R + D: the exterior field of each is singular
+    # at the limit point of the bispherical coordinates inside it, R e^-mu from its centre
+    # and R e^mu from the other's, cosh mu = d/2R = 1 + D/2R.  Outgoing and local
+    # coefficients both decay like e^(-mu n), so the force error (their products) like
+    # e^(-2 mu L): slope -2 arcosh(1 + D/2R) = -0.887 at 0.2R, -1.386 at 0.5R.  Degrees
+    # stop before the error reaches round-off (~1e-13).  Measured slope/theory 0.9944 and
+    # 0.9992; largest deviation from the straight line 0.054 and 0.13 (in log).
+    p = pair(gap)
     ref = solve(p, degree=120).forces[1, 0]
-    Ls = np.arange(6, 40, 3)
+    Ls = np.arange(6, Lmax, 3) if gap == 0.2 else np.arange(4, Lmax, 2)
     err = np.array([abs(solve(p, degree=int(L)).forces[1, 0] - ref) / abs(ref) for L in Ls])
     slope, icpt = np.polyfit(Ls, np.log(err), 1)
     fit = np.exp(icpt + slope * Ls)
-    assert slope < -0.2                                   # at least e^-0.2 per degree
-    assert np.all(np.abs(np.log(err / fit)) < 1.5)        # straight on a log scale: geometric
-    assert err[-1] < 1e-6
+    expected = -2 * np.arccosh(1 + gap / 2)
+    assert abs(slope / expected - 1) < tol, (slope, expected)
+    assert np.all(np.abs(np.log(err / fit)) < straight)        # straight on a log scale: geometric
 
 
-def test_adaptive_degree_meets_tolerance_at_close_gap():
+@pytest.mark.parametrize("rtol", [1e-4, None], ids=["1e-4", "default"])
+def test_adaptive_degree_meets_tolerance_at_close_gap(rtol):
+    # the error estimate bounds the true error (against degree + 60) and is below rtol
+    # (measured at 0.01R: 9.7e-7 <= 3.8e-5 at rtol 1e-4; 5.4e-10 <= 1.4e-7 at the default
+    # 1e-6)
     p = pair(0.01)
-    r = solve(p, rtol=1e-4)
+    r = solve(p) if rtol is None else solve(p, rtol=rtol)
+    rtol = 1e-6 if rtol is None else rtol
     ref = solve(p, degree=min(r.degree + 60, 300)).forces[1, 0]
     assert r.converged and r.degree > 40
-    assert abs(r.forces[1, 0] - ref) / abs(ref) < 1e-4
+    err = abs(r.forces[1, 0] - ref) / abs(ref)
+    assert err <= r.error_estimate <= rtol, (err, r.error_estimate)
 
 
 def test_nonconvergence_is_reported_not_hidden():
@@ -183,8 +221,9 @@ def test_torque_on_row_is_sin_2theta_with_polarizability_amplitude():
     da = (m_par - m_perp) / H0     # alpha_par - alpha_perp (m^3)
     for th in np.radians([10, 30, 45, 60, 80]):
         T = solve(row(th), f, rtol=1e-9).torque[2]
-        # exact for linear media in a uniform field: W' = (mu0/2) H0.alpha.H0
-        assert np.isclose(T, -0.5 * MU0 * H0 ** 2 * da * np.sin(2 * th), rtol=1e-6)
+        # exact for linear media in a uniform field: W' = (mu0/2) H0.alpha.H0, for the
+        # truncated system too (measured 1.2e-13)
+        np.testing.assert_allclose(T, -0.5 * MU0 * H0 ** 2 * da * np.sin(2 * th), rtol=1e-12, atol=0)
     assert da > 0  # a row is more polarizable along its axis: torque turns it to the field
 
 
@@ -201,7 +240,8 @@ def test_assembly_torque_equals_coenergy_angle_derivative():
                      degree=r.degree).coenergy
     r_c = solve(p, mf.UniformField("100 mT", direction=d), degree=r.degree)
     dW = (W(eps) - W(-eps)) / (2 * eps)
-    assert np.isclose(dW, r_c.torque[2], rtol=1e-6)
+    # truncation O(eps^2) ~ 1e-10; the rest is round-off of W' / eps (measured 2.1e-8)
+    np.testing.assert_allclose(dW, r_c.torque[2], rtol=1e-7, atol=0)
 
 
 def test_gradient_field_on_single_sphere():
@@ -209,37 +249,43 @@ def test_gradient_field_on_single_sphere():
     f = mf.GradientField.axial("100 mT", direction=[0, 0, 1], gradient="2 T/m", axis=[0, 0, 1])
     r = solve(mf.Particles([[0, 0, 0]], radius=R, material={"mu_r": 1000}), f)
     m = 4 * np.pi * R ** 3 * beta(1000) * 0.1 / MU0
-    assert np.allclose(r.forces[0], [0, 0, m * 2.0], rtol=1e-9)  # mu0 m dH/dz = m dB/dz
+    # mu0 m dH/dz = m dB/dz (measured 5.8e-16)
+    np.testing.assert_allclose(r.forces[0], [0, 0, m * 2.0], rtol=0, atol=1e-14 * m * 2.0)
 
 
-def _exact_nonlinear_sphere(mat, H0):
-    # uniformly magnetized sphere: H_in = H0 - M/3, M = M(H_in) (scalar root)
-    Hin = brentq(lambda h: h + mat.M(h) / 3 - H0, 0, H0)
-    return 4 / 3 * np.pi * R ** 3 * float(mat.M(Hin))
-
-
+@pytest.mark.parametrize("saturation_rtol,tol", [(None, 2e-6), (1e-9, 5e-9)], ids=["default", "1e-9"])
 @pytest.mark.parametrize("B", ["10 mT", "1 T", "3 T"])
-def test_saturating_isolated_sphere_is_exact(B):
+def test_saturating_isolated_sphere_is_exact(B, saturation_rtol, tol):
+    # uniformly magnetized sphere: H_in = H0 - M(H_in)/3 (scalar root, tests/oracles.py).
+    # The secant-permeability iteration stops when beta changes by < saturation_rtol:
+    # measured 8.1e-9 / 1.08e-6 / 1.3e-7 at the default 1e-6, <= 1.5e-9 at 1e-9
     mat = mf.FrohlichKennelly(chi0=1000.0, Ms=1.71e6)
-    r = solve(mf.Particles([[0, 0, 0]], radius=R, material=mat), mf.UniformField(B))
+    kw = {} if saturation_rtol is None else {"saturation_rtol": saturation_rtol}
+    r = solve(mf.Particles([[0, 0, 0]], radius=R, material=mat), mf.UniformField(B), **kw)
     H0 = mf.to_si(B, "magnetic_flux_density") / MU0
     assert r.converged
-    assert np.isclose(r.moments[0, 0], _exact_nonlinear_sphere(mat, H0), rtol=1e-6)
+    np.testing.assert_allclose(r.moments[0, 0], saturating_sphere_moment(mat.M, R, H0), rtol=tol, atol=0)
     assert r.moments[0, 0] < 4 / 3 * np.pi * R ** 3 * mat.Ms
 
 
-def test_saturation_reduces_close_gap_force_and_low_field_matches_linear():
+def test_saturating_pair_low_and_high_field_limits():
     fk = mf.FrohlichKennelly(chi0=1000.0, Ms=1.71e6)
-    lin = mf.LinearMaterial(1001.0)
-    for B, expect_close in (("1 mT", True), ("2 T", False)):
-        f = mf.UniformField(B)
-        r_fk = solve(mf.Particles.row(2, "0.2 R", radius=R, material=fk), f)
-        r_li = solve(mf.Particles.row(2, "0.2 R", radius=R, material=lin), f)
-        ratio = r_fk.forces[1, 0] / r_li.forces[1, 0]
-        if expect_close:
-            assert abs(ratio - 1) < 1e-3  # H_in ~ 1 A/m: chi within 1e-3 of chi0
-        else:
-            assert ratio < 0.9           # 2 T is near saturation (mu0 Ms = 2.15 T)
+    pair_fk = mf.Particles.row(2, "0.2 R", radius=R, material=fk)
+    # low field: H_in ~ 2.4 A/m, chi0 H_in/Ms ~ 1.4e-3, and beta moves by ~3/mu of that (more
+    # where the gap concentrates the field), so the linear law mu_r = 1 + chi0 holds to
+    # O(1e-5) (measured 1.7e-5)
+    f = mf.UniformField("1 mT")
+    r_fk = solve(pair_fk, f)
+    r_li = solve(mf.Particles.row(2, "0.2 R", radius=R, material=mf.LinearMaterial(1001.0)), f)
+    assert abs(r_fk.forces[1, 0] / r_li.forces[1, 0] - 1) < 5e-5
+    # deep saturation (200 T): both spheres are uniformly magnetized at ~Ms, whose exterior
+    # field is exactly a dipole's, so F -> -3 mu0 (Ms V)^2/(2 pi d^4); what is left is the
+    # response of the secant permeability, O(beta) = 3.6e-3 (measured +1.8e-3)
+    r = solve(pair_fk, mf.UniformField("200 T"))
+    m_sat = 4 / 3 * np.pi * R ** 3 * fk.Ms
+    F_sat = -3 * MU0 * m_sat ** 2 / (2 * np.pi * (2.2 * R) ** 4)
+    assert abs(r.forces[1, 0] / F_sat - 1) < 3e-3
+    np.testing.assert_allclose(r.moments[:, 0], m_sat, rtol=3e-5, atol=0)   # 1 - 1.1e-5
 
 
 @pytest.mark.parametrize("config", ["row", "triangle", "gradient"])
@@ -263,7 +309,9 @@ def test_analytic_stiffness_matches_finite_differences(config):
             e[k, c] = h
             K[:, 3 * k + c] = ((solve(mk(pos + e), f, degree=r.degree).forces
                                 - solve(mk(pos - e), f, degree=r.degree).forces) / (2 * h)).ravel()
-    # central differences at fixed degree: O(h^2) ~ 1e-10, round-off ~1e-9 of the largest entry
-    assert np.abs(r.stiffness - K).max() < 1e-6 * np.abs(K).max()
+    # central differences at fixed degree: O(h^2) ~ 1e-10, plus the inner solver tolerance
+    # (1e-11) divided by h/R = 1e-5 (measured 2.2e-8 row, 1.2e-9 triangle, 3.9e-10 gradient)
+    assert np.abs(r.stiffness - K).max() < 7e-8 * np.abs(K).max()
     # conservative forces: the stiffness is the (negative) Hessian of -W', hence symmetric
-    assert np.allclose(r.stiffness, r.stiffness.T, atol=1e-7 * np.abs(K).max())
+    # (measured 3e-13)
+    np.testing.assert_allclose(r.stiffness, r.stiffness.T, rtol=0, atol=1e-12 * np.abs(K).max())

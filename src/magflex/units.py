@@ -3,7 +3,7 @@ string/pint quantity with units.  Inside magflex everything is SI floats.
 
 >>> to_si("100 mT", "magnetic_flux_density")
 0.1
->>> to_si("180 um", "length")
+>>> round(to_si("180 um", "length"), 12)
 0.00018
 """
 from __future__ import annotations
@@ -68,6 +68,10 @@ def to_si(value, dimension: str, name: str = "value"):
         return arr
     if not isinstance(q, pint.Quantity):  # a bare number inside a string: SI
         q = Q_(float(q))
+    if q.unitless and dimension != "dimensionless":
+        mag = float(q.magnitude) if np.ndim(q.magnitude) == 0 else np.asarray(q.magnitude, float)
+        _check_finite(mag, name)
+        return mag          # a bare number inside a string ("5"): taken as SI, like a number
     if q.dimensionality != _dim(dimension):
         raise MagflexInputError(
             f"Input {name} must have dimension of {dimension.replace('_', ' ')} "

@@ -26,10 +26,11 @@ def array(value, name: str, shape: tuple, dtype=float) -> np.ndarray:
 
 def unit_vector(value, name: str) -> np.ndarray:
     v = array(value, name, (3,))
-    n = np.linalg.norm(v)
-    if n == 0.0:
+    big = float(np.max(np.abs(v)))
+    if big == 0.0:
         fail(name, "a non-zero 3-vector (a direction)", value)
-    return v / n
+    v = v / big                     # (scaled first: the norm's square must not overflow)
+    return v / np.linalg.norm(v)
 
 
 def positive(value: float, name: str) -> float:

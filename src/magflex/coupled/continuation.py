@@ -356,6 +356,14 @@ class _Tracer:
                         and not (evz["contact"] or ev["contact"])):
                     ds *= 0.5
                     continue
+                # a step into contact that changes the stability without turning B: it has
+                # jumped over the fold at the contact corner (the path would then go on in
+                # the wrong direction along the contact branch): shorter steps resolve it
+                if (evz["contact"] != ev["contact"] and ds > 16 * self.ds_min
+                        and np.sign(t_new[n]) == np.sign(t[n])
+                        and _n_negative(evz["Gq"]) != self.nneg):
+                    ds *= 0.5
+                    continue
                 success = True
                 break
             self.ds = ds

@@ -28,9 +28,6 @@ class _System:
                 f"model with bc={getattr(model, 'bc', None)!r} and "
                 f"{model.rigid_modes(model.q0).shape[1]} rigid-body modes (use bc='free': one "
                 "point and one direction held)")
-        import inspect
-        # models whose internal() can skip the tangent (the chord iterations don't need it)
-        self._lazy = "tangent" in inspect.signature(model.internal).parameters
         self.R = model.particles.radii
         self.gap_floor = gap_floor
         f0, K0 = model.internal(model.q0)
@@ -86,7 +83,7 @@ class _System:
         load_state = self.load.state() if hasattr(self.load, "state") else None
         F, T, KF = self.load(X, B, need_stiffness=jac and frozen is None, columns=cols)
         mag = dict(getattr(self.load, "last", {"converged": True}))
-        fi, Ki = m.internal(q, tangent=False) if (self._lazy and not jac) else m.internal(q)
+        fi, Ki = m.internal(q, tangent=jac)
         fc, Kc, active = self.contact(X)
         fm = m.generalized_load(q, F, T)
         G = fi + P.T @ fc - fm

@@ -77,6 +77,8 @@ class LinearMaterial(MagneticMaterial):
 
     def __post_init__(self):
         set_si_field(self, "density", "density")
+        if not self.density > 0:
+            fail("density", "a positive density", self.density)
         if not isinstance(self.mu_r, (int, float, np.floating)) or isinstance(self.mu_r, bool) \
                 or not np.isfinite(self.mu_r) or self.mu_r < 1.0:
             fail("mu_r", "a finite relative permeability >= 1 (soft magnetic or non-magnetic)",
@@ -104,6 +106,8 @@ class FrohlichKennelly(MagneticMaterial):
     def __post_init__(self):
         set_si_field(self, "Ms", "magnetization")
         set_si_field(self, "density", "density")
+        if not self.density > 0:
+            fail("density", "a positive density", self.density)
         if not isinstance(self.chi0, (int, float, np.floating)) or isinstance(self.chi0, bool) \
                 or not np.isfinite(self.chi0) or self.chi0 <= 0:
             fail("chi0", "a positive initial susceptibility", self.chi0)
@@ -152,6 +156,9 @@ class BHTable(MagneticMaterial):
         if np.any(M < -1e-9 * np.max(np.abs(M))) or np.any(np.diff(M) < -1e-9 * np.max(np.abs(M))):
             fail("B-H table", "a soft magnetic curve with M = B/mu0 - H >= 0 and non-decreasing",
                  "a curve with M decreasing somewhere (check units: H in A/m, B in T)")
+        density = float(to_si(density, "density", "density"))
+        if not density > 0:
+            fail("density", "a positive density", density)
         self.H_table, self.B_table = H, B
         self._M = PchipInterpolator(H, M, extrapolate=False)
         self._dM = self._M.derivative()

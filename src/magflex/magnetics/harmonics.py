@@ -233,23 +233,6 @@ def fz_coefficient(L: int):
     return np.nan_to_num(c)
 
 
-def force_z(a, A):
-    """Dimensionless F_z = -sum (2k+1) c_{k+1,m} Re(A_{k+1,m} conj(a_{k,m})) (times mu0 H^2 R^2)."""
-    L = a.shape[-2] - 1
-    c = fz_coefficient(L)
-    k = np.arange(L)[:, None]
-    term = (2 * k + 1) * c[1:, :] * np.real(A[..., 1:, :] * np.conj(a[..., :-1, :]))
-    return -term.sum(axis=(-2, -1))
-
-
-def torque_z(a, A):
-    """Dimensionless T_z = -sum (2n+1) Re(i m A_nm conj(a_nm)) (times mu0 H^2 R^3)."""
-    L = a.shape[-2] - 1
-    n = np.arange(L + 1)[:, None]
-    m = np.arange(-L, L + 1)[None, :]
-    return -((2 * n + 1) * np.real(1j * m * A * np.conj(a))).sum(axis=(-2, -1))
-
-
 def interaction_sum(a, A):
     """sum (2n+1) Re(A_nm conj(a_nm)): the interaction energy / (mu0 H^2 R^3)."""
     L = a.shape[-2] - 1

@@ -50,7 +50,7 @@ class SpringModel(MechanicsModel):
     def particle_jacobian(self, q):
         return self._P
 
-    def internal(self, q):
+    def internal(self, q, tangent=True):
         X = self.particle_positions(q)
         N = X.shape[0]
         f = np.zeros(3 * N)
