@@ -18,3 +18,40 @@ def pair(gap_R, mu=1000.0, direction=(1, 0, 0), radius=R):
 
 def beta(mu):
     return (mu - 1.0) / (mu + 2.0)
+
+
+C_LAW = 1e-9  # N m^4 / T^2: F = C B^2 / d^4 between particles 0 and 1 of the model problems
+
+
+def dipole_law(X, B):
+    """Attractive central force c B^2/d^4 with its exact stiffness (a model force law)."""
+    r = X[1] - X[0]
+    d = np.linalg.norm(r)
+    e = r / d
+    F1 = -C_LAW * B ** 2 / d ** 4 * e
+    K11 = C_LAW * B ** 2 * (4 / d ** 5 * np.outer(e, e) - (np.eye(3) - np.outer(e, e)) / d ** 5)
+    K = np.block([[K11, -K11], [-K11, K11]])
+    return np.array([-F1, F1]), np.zeros((2, 3)), K
+
+
+def small_rod_design(name="small", material="silicone", B="150 mT", sweep="0:150 mT:6"):
+    """A 3-particle free strip (rod model) that is cheap to calibrate and sweep."""
+    return f"""name = "{name}"
+[particles]
+radius = "180 um"
+material = "iron"
+layout = {{ kind = "row", count = 3, gap = "1.0 R", direction = [1, 0, 0] }}
+[field]
+B = "{B}"
+direction = [1, 0, 0]
+[matrix]
+material = "{material}"
+length = "2.2 mm"
+width = "0.6 mm"
+thickness = "0.5 mm"
+bc = "free"
+model = "rod"
+n_elements = 40
+[deform]
+field = "{sweep}"
+"""

@@ -13,20 +13,8 @@ from magflex.coupled.system import _correct_at_B, _System
 from magflex.geometry import pair_gaps
 from magflex.mechanics.spring import SpringModel
 
-from conftest import R
+from conftest import R, dipole_law, small_rod_design
 
-C_LAW = 1e-9
-
-
-def dipole_law(X, B):
-    """Central attraction c B^2 / d^4 between particles 0 and 1, with its exact stiffness."""
-    r = X[1] - X[0]
-    d = np.linalg.norm(r)
-    e = r / d
-    F1 = -C_LAW * B ** 2 / d ** 4 * e
-    K11 = C_LAW * B ** 2 * (4 / d ** 5 * np.outer(e, e) - (np.eye(3) - np.outer(e, e)) / d ** 5)
-    K = np.block([[K11, -K11], [-K11, K11]])
-    return np.array([-F1, F1]), np.zeros((2, 3)), K
 
 
 def stokes_rod(n=2, gap="0.5 R", bc="clamped"):
@@ -152,25 +140,7 @@ def test_dipole_converged_only_at_the_requested_residual():
 
 def test_stable_law_is_followed_through_pull_in_into_contact(tmp_path, capsys):
     design = tmp_path / "small_stable.toml"
-    design.write_text("""name = "small-stable"
-[particles]
-radius = "180 um"
-material = "iron"
-layout = { kind = "row", count = 3, gap = "1.0 R", direction = [1, 0, 0] }
-[field]
-B = "250 mT"
-direction = [1, 0, 0]
-[matrix]
-material = "silicone-stable"
-length = "2.2 mm"
-width = "0.6 mm"
-thickness = "0.5 mm"
-bc = "free"
-model = "rod"
-n_elements = 40
-[deform]
-field = "0:250 mT:11"
-""")
+    design.write_text(small_rod_design("small-stable", "silicone-stable", "250 mT", "0:250 mT:11"))
     from magflex.cli import main
 
     assert main(["deform", str(design), "--out", str(tmp_path), "--json"]) == 0

@@ -7,20 +7,8 @@ from magflex.coupled import MagneticLoad, trace
 from magflex.mechanics.spring import SpringModel
 from magflex.units import MU0
 
-from conftest import R
+from conftest import C_LAW, R, dipole_law
 
-C_LAW = 1e-9  # N m^4 / T^2: F = C B^2 / d^4 between the two particles
-
-
-def dipole_law(X, B):
-    """Attractive central force c B^2/d^4 with its exact stiffness (a model force law)."""
-    r = X[1] - X[0]
-    d = np.linalg.norm(r)
-    e = r / d
-    F1 = -C_LAW * B ** 2 / d ** 4 * e
-    K11 = C_LAW * B ** 2 * (4 / d ** 5 * np.outer(e, e) - (np.eye(3) - np.outer(e, e)) / d ** 5)
-    K = np.block([[K11, -K11], [-K11, K11]])
-    return np.array([-F1, F1]), np.zeros((2, 3)), K
 
 
 def spring_pair(k=50.0, gap="1.0 R"):

@@ -92,14 +92,6 @@ def test_reference_lists_every_key():
     assert "`matrix.material.alpha  { mu, alpha, nu, density }`" in ref
 
 
-def test_constants_mirror_the_solvers():
-    from magflex.magnetics import METHODS
-    from magflex.magnetics.harmonics import MAX_DEGREE
-
-    assert schema.METHODS == tuple(METHODS)
-    assert schema.MAX_DEGREE == MAX_DEGREE
-
-
 def test_errors_are_value_errors():
     e = error_of(edited(ROW4, "solver.rtol", "abc"))
     assert isinstance(e, MagflexInputError) and isinstance(e, ValueError)
@@ -564,11 +556,6 @@ def test_estimate_against_real_meshes():
         est = schema.estimate_3d_unknowns(m["length"], m["width"], m["thickness"], d.particles.radii)
         assert est["maxh"] == pytest.approx(fem.maxh) and est["h_particle"] == pytest.approx(fem.h_particle)
         assert est["unknowns"] == pytest.approx(fem.fes.ndof, rel=0.25)
-
-
-def test_fem_constants_mirror_the_mechanics():
-    fem = pytest.importorskip("magflex.mechanics.fem")
-    assert schema.FEM_MIN_CLEARANCE == fem.MIN_CLEARANCE and schema.FEM_MIN_GAP == fem.MIN_GAP
 
 
 def test_show_writes_values_as_toml():

@@ -13,27 +13,11 @@ import pytest
 
 from magflex.cli import main
 
+from conftest import small_rod_design
+
 EXAMPLES = Path(__file__).resolve().parents[1] / "src" / "magflex" / "examples"
 
-SMALL_ROD = """name = "small"
-[particles]
-radius = "180 um"
-material = "iron"
-layout = { kind = "row", count = 3, gap = "1.0 R", direction = [1, 0, 0] }
-[field]
-B = "150 mT"
-direction = [1, 0, 0]
-[matrix]
-material = "silicone"
-length = "2.2 mm"
-width = "0.6 mm"
-thickness = "0.5 mm"
-bc = "free"
-model = "rod"
-n_elements = 40
-[deform]
-field = "0:150 mT:6"
-"""
+SMALL_ROD = small_rod_design()
 
 CASES = {   # name -> (design file, extra CLI arguments, output sub-folder)
     "rod": (None, [], "small"),

@@ -12,7 +12,8 @@ the uninterrupted run exactly), ``calibration.json`` (the rod's 3D calibration, 
 a resumed run), ``steps.json`` / ``steps.csv`` (loading and unloading states at the
 requested fields: ``B`` T, ``length_change`` m, ``bending_angle`` deg,
 ``particle_positions`` m, ``min_gap`` m, ``converged``, ``stable``, ``events``),
-``deformation.png`` and ``deformed_<k>.vtu`` (ParaView).  A complete run re-run with the
+``deformation.png``, ``deformed_<k>.vtu`` (every converged loading state) and
+``deformation.pvd`` (ParaView collection over the field).  A complete run re-run with the
 same folder returns its saved result without computing.
 
 ``converged`` is True only if every requested state converged; the command exits 3
@@ -28,7 +29,7 @@ import numpy as np
 from .coupled import MagneticLoad, trace
 from .coupled.system import DEFAULT_GAP_FLOOR
 from .errors import MagflexInputError
-from .io import write_csv, write_json
+from .io import write_csv, write_json, write_pvd
 from .io.checkpoint import checkpoint
 from .io.plot import pyplot, save_figure
 from .io.runstore import RunStore, signature
@@ -163,14 +164,20 @@ def _run(design, sweep, store, kind, method, opts, gap_floor, direction, progres
     shown = sorted({good[0], good[len(good) // 2], good[-1]})
     # the models solve warm-started: visit the reported states in order (the FEM matrix
     # cannot jump from the reference to a large deformation in one solve)
-    for k in range(shown[-1] + 1):
+    for k in range(len(path.loading) if vtu else shown[-1] + 1):
         if path.loading[k].converged:
             mech.internal(path.loading[k].q, tangent=False)
     if vtu:
-        for k in shown:
-            name = f"deformed_{k:02d}.vtu"
-            written = mech.export_vtu(path.loading[k].q, store.path(name))
-            files.append(Path(written).name)
+        # every converged loading state, and a ParaView collection over the field (its
+        # "time" is the field in T: the slider of a PVD series steps through the sweep)
+        series = []
+        for k, p in enumerate(path.loading):
+            if p.converged:
+                written = Path(mech.export_vtu(p.q, store.path(f"deformed_{k:02d}.vtu")))
+                files.append(written.name)
+                series.append((p.B, written.name))
+        write_pvd(store.path("deformation.pvd"), series)
+        files.append("deformation.pvd")
     if plot:
         plot_path(mech, path, store.path("deformation.png"), title=design.name)
         files.append("deformation.png")

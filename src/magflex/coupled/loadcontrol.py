@@ -59,7 +59,7 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=100):
     ell = float(np.min(sysm.R))
     sigma, res_prev, its = 1.0, None, 0
     for kick in range(4):
-        ev = sysm.evaluate(q, B)
+        ev = sysm.evaluate(q, B, field_derivative=False)
         H = 0.5 * (ev["Gq"] + ev["Gq"].T)
         w, V = np.linalg.eigh(H)
         if w[0] < -1e-10 * np.abs(H).max():
@@ -76,7 +76,7 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=100):
             # a fresh magnetic stiffness every 5th step, the frozen one in between (one
             # evaluation per step either way)
             refresh = frozen is None or k % 5 == 0
-            ev = sysm.evaluate(q, B, frozen=None if refresh else frozen)
+            ev = sysm.evaluate(q, B, frozen=None if refresh else frozen, field_derivative=False)
             if refresh:
                 frozen = ev
             res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
@@ -91,7 +91,7 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=100):
             if len(hist) > 25 and min(hist[-20:]) > 0.5 * min(hist[:-20]):
                 # no progress in 20 iterations (e.g. a collapse that finds no stable state):
                 # give up rather than spend minutes (each step may cost a high-degree solve)
-                return q, sysm.evaluate(q, B), its, False
+                return q, sysm.evaluate(q, B, field_derivative=False), its, False
             D = np.maximum(np.abs(np.diag(ev["Gq"])), 1e-12 * np.abs(np.diag(ev["Gq"])).max())
             for _ in range(40):
                 A = ev["Gq"] + sigma * np.diag(D)
@@ -116,12 +116,12 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=100):
             dq = _limit(model, q, np.concatenate([dq / ell, [0.0]]), ell, sysm.R)[:-1] * ell
             q = q + dq
         else:
-            return q, sysm.evaluate(q, B), its, False
+            return q, sysm.evaluate(q, B, field_derivative=False), its, False
         q, ev, n_its, _, conv = _correct_at_B(sysm, q, B, tol, max_newton, ev)
         its += n_its
         if not conv:
             return q, ev, its, False
-        ev = sysm.evaluate(q, B)
+        ev = sysm.evaluate(q, B, field_derivative=False)
         if _n_negative(ev["Gq"]) == 0:
             return q, ev, its, True
     return q, ev, its, False
@@ -167,7 +167,7 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales, journal=Non
             saved = load.state() if stateful else None
             if stateful:
                 load.set_state(p._load_ev)
-            p._ev = sysm.evaluate(p.q, p.B)
+            p._ev = sysm.evaluate(p.q, p.B, field_derivative=False)
             if stateful:
                 load.set_state(saved)
         return p._ev
@@ -304,10 +304,10 @@ def _load_controlled(points, sysm, targets, tol, max_newton, scales, journal=Non
             q, ev_near, bracket = on_segment(Bt)
             if q is not None:
                 # on the traced stable segment: Newton from the Hermite interpolant converges
-                # in one or two steps; then the polish and the state's own stability
+                # in one or two steps; then the state's own stability
                 q, ev, its, res, conv = _correct_at_B(sysm, q, float(Bt), tol, max_newton, ev_near)
                 if conv:
-                    q, ev = _polish_on_segment(sysm, q, float(Bt), *bracket)
+                    q, ev = _on_segment_state(sysm, q, float(Bt), ev, ev_near, *bracket)
                 pt = state(q, ev, Bt, its, res, conv, [])
             elif loading and loading[-1].converged:
                 q, ev, its, res, conv, events = step(loading[-2] if len(loading) > 1 else None,
@@ -352,7 +352,7 @@ def _polish(sysm, q, B):
     fresh, the magnetic stiffness that of q, a step ~ tolerance away).  Two runs that
     reached the state by different iterations (e.g. a resumed one) then agree to round-off
     instead of to the tolerance."""
-    ev = sysm.evaluate(q, B)
+    ev = sysm.evaluate(q, B, field_derivative=False)
     try:
         dq = np.linalg.solve(ev["Gq"], -ev["G"])
     except np.linalg.LinAlgError:
@@ -360,7 +360,7 @@ def _polish(sysm, q, B):
     if not np.all(np.isfinite(dq)) or float(np.max(np.abs(dq))) <= 1e-14 * max(float(np.max(np.abs(q))), 1e-300):
         return q, ev
     try:
-        ev2 = sysm.evaluate(q + dq, B, frozen=ev)
+        ev2 = sysm.evaluate(q + dq, B, frozen=ev, field_derivative=False)
     except EXPECTED_FAILURES:
         return q, ev
     if np.linalg.norm(ev2["G"]) <= np.linalg.norm(ev["G"]):
@@ -368,35 +368,26 @@ def _polish(sysm, q, B):
     return q, ev
 
 
-def _polish_on_segment(sysm, q, B, a, b, u):
-    """:func:`_polish` for a state between the traced stable states a and b (at the
-    fraction u of the segment), without a magnetic stiffness solve where it is not needed:
-    the Jacobian at q has the exact mechanical tangent and the magnetic stiffness
-    interpolated between a's and b's; the state is stable when the smallest eigenvalue of
-    the symmetric part exceeds twice the first-order change of the softest eigenvalues
-    under the magnetic stiffness's change across the whole segment (the interpolation
-    error is a fraction of that change).  Where that does not decide it, the exact
-    magnetic stiffness at the state is computed (:func:`_polish`)."""
+def _on_segment_state(sysm, q, B, ev, near, a, b, u):
+    """Stability of a converged state between the traced stable states a and b (at the
+    fraction u of the segment), without another magnetic stiffness solve where it is not
+    needed.  ``ev`` is the corrector's evaluation at q: its mechanical tangent is exact, its
+    magnetic stiffness that of a nearby traced state (``near``, or a refreshed one); here it is replaced (algebraically:
+    Gq does not need a new evaluation) by the one interpolated between a's and b's.  The
+    state is stable when the smallest eigenvalue of that Jacobian's symmetric part is at
+    least half the smaller of the two traced states' own (nothing on the segment approaches
+    an instability); otherwise the exact magnetic stiffness at the state decides
+    (:func:`_polish`).  Returns (q, ev) with the Jacobian used."""
     ea, eb = a._ev, b._ev
-    blend = {"KF": (1 - u) * ea["KF"] + u * eb["KF"], "dFdB": (1 - u) * ea["dFdB"] + u * eb["dFdB"]}
-    try:
-        ev = sysm.evaluate(q, B, frozen=blend)
-        dq = np.linalg.solve(ev["Gq"], -ev["G"])
-        if np.all(np.isfinite(dq)):
-            ev2 = sysm.evaluate(q + dq, B, frozen=blend)
-            if np.linalg.norm(ev2["G"]) <= np.linalg.norm(ev["G"]):
-                q, ev = q + dq, ev2
-    except EXPECTED_FAILURES:
-        return _polish(sysm, q, B)
+    KF = (1 - u) * ea["KF"] + u * eb["KF"]
     P = sysm.model.particle_jacobian(q)
-    H = 0.5 * (ev["Gq"] + ev["Gq"].T)
-    w, V = np.linalg.eigh(H)
-    # first-order change of the softest eigenvalues if the magnetic stiffness were that of
-    # either end instead of the interpolated one: the interpolation error is smaller
-    dK = P.T @ (eb["KF"] - ea["KF"]) @ P
-    soft = V[:, :3]
-    shift = float(np.max(np.abs(np.einsum("ik,ij,jk->k", soft, 0.5 * (dK + dK.T), soft))))
-    if w[0] > 2.0 * shift + 1e-10 * np.abs(H).max():
+    ev = dict(ev, KF=KF, Gq=ev["Gq"] + P.T @ (ev["KF"] - KF) @ P)
+
+    def lam_min(e):
+        return float(np.linalg.eigvalsh(0.5 * (e["Gq"] + e["Gq"].T))[0])
+
+    ends = min(lam_min(ea), lam_min(eb))
+    if ends > 0 and lam_min(ev) >= 0.5 * ends:
         return q, ev
     return _polish(sysm, q, B)
 

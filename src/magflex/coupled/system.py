@@ -67,8 +67,11 @@ class _System:
                 K[3 * u:3 * u + 3, 3 * v:3 * v + 3] += sg * Kb
         return f, K, active
 
-    def evaluate(self, q, B, jac=True, frozen=None):
+    def evaluate(self, q, B, jac=True, frozen=None, field_derivative=True):
         """Residual G at (q, B) and, with ``jac``, its Jacobian (Gq, GB).
+
+        ``field_derivative=False`` skips GB = dG/dB (one magnetic solve for saturating
+        materials): Newton at a fixed field and stability checks need only Gq.
 
         ``frozen``: an earlier full evaluation whose magnetic stiffness dF/dX (and dF/dB
         for saturating materials) is reused; the mechanical tangent, the contact terms and
@@ -91,17 +94,20 @@ class _System:
                "load_state": load_state,
                "scale": max(float(np.linalg.norm(fi)), float(np.linalg.norm(fm)))}
         if jac:
-            if frozen is not None:
-                KF = frozen["KF"]
-                dFdB = (self.load.dF_dB(X, B, F) if (self.load.linear or self.load.force_law is not None)
-                        else frozen["dFdB"])
+            if not field_derivative:
+                dFdB = None
+            elif frozen is not None and frozen.get("dFdB") is not None and not (
+                    self.load.linear or self.load.force_law is not None):
+                dFdB = frozen["dFdB"]
             else:
                 dFdB = self.load.dF_dB(X, B, F)
+            if frozen is not None:
+                KF = frozen["KF"]
             # the geometric term takes every force on the particles: the magnetic forces and
             # the contact forces (-fc), which in contact nearly balance each other
             Fc = -fc.reshape(-1, 3)
             Gq = Ki + P.T @ Kc @ P - P.T @ KF @ P - m.load_geometric_stiffness(q, F + Fc)
-            GB = -P.T @ dFdB.ravel()
+            GB = None if dFdB is None else -P.T @ dFdB.ravel()
             out.update(Gq=Gq, GB=GB, KF=KF, dFdB=dFdB)
         return out
 
@@ -137,11 +143,11 @@ def _correct_at_B(sysm, q, B, tol, max_newton, frozen):
     its = 0
     for its in range(1, 3 * max_newton + 1):
         try:
-            ev = sysm.evaluate(q, B, frozen=frozen)
+            ev = sysm.evaluate(q, B, frozen=frozen, field_derivative=False)
             q_ev = q
             res = float(np.linalg.norm(ev["G"]) / sysm.fscale)
             if res > 0.25 * prev and refreshed < 3 and its > 1:
-                ev = frozen = sysm.evaluate(q, B)
+                ev = frozen = sysm.evaluate(q, B, field_derivative=False)
                 refreshed += 1
             prev = res
             dq = np.linalg.solve(ev["Gq"], -ev["G"])

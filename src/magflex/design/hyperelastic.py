@@ -45,6 +45,14 @@ class HyperelasticLaw:
     density: float
     name: str
 
+    def _check_common(self):
+        """Poisson's ratio and density (a density with units is converted to SI)."""
+        set_si_field(self, "density", "density")
+        if isinstance(self.nu, bool) or not (0.0 <= float(self.nu) < 0.5):
+            fail("nu (Poisson's ratio)", "in [0, 0.5)", self.nu)
+        if not self.density > 0:
+            fail("density", "a positive density", self.density)
+
     @property
     def K(self) -> float:
         """Bulk modulus from G and nu (small strain), Pa."""
@@ -96,14 +104,10 @@ class MooneyRivlin(HyperelasticLaw):
     def __post_init__(self):
         for name in ("C10", "C01"):
             set_si_field(self, name, "pressure")
-        set_si_field(self, "density", "density")
         if not (np.isfinite(self.C10) and np.isfinite(self.C01)) or self.C10 + self.C01 <= 0:
             fail("C10 + C01", "positive (initial shear modulus G = 2(C10 + C01) > 0)",
                  (self.C10, self.C01))
-        if not (0.0 <= self.nu < 0.5):
-            fail("nu (Poisson's ratio)", "in [0, 0.5)", self.nu)
-        if not self.density > 0:
-            fail("density", "a positive density", self.density)
+        self._check_common()
 
     @property
     def G(self) -> float:
@@ -161,11 +165,7 @@ class Ogden(HyperelasticLaw):
                      "mu * alpha > 0 (each term stable: positive moduli)", m * a)
         object.__setattr__(self, "mu", mu)
         object.__setattr__(self, "alpha", al)
-        set_si_field(self, "density", "density")
-        if not (0.0 <= self.nu < 0.5):
-            fail("nu (Poisson's ratio)", "in [0, 0.5)", self.nu)
-        if not self.density > 0:
-            fail("density", "a positive density", self.density)
+        self._check_common()
 
     @property
     def G(self) -> float:

@@ -72,8 +72,8 @@ class MooneyRivlinFit:
                 "data_stretch_min": self.data_stretch_range[0], "data_stretch_max": self.data_stretch_range[1]}
 
 
-def fit_mooney_rivlin(stretch, stress) -> MooneyRivlinFit:
-    """Least-squares C10, C01 from uniaxial stretch (-) and nominal stress (Pa)."""
+def _uniaxial_data(stretch, stress):
+    """(stretch, nominal stress) as checked float arrays."""
     lam = np.asarray(stretch, dtype=float)
     P = np.asarray(stress, dtype=float)
     if lam.shape != P.shape or lam.ndim != 1 or lam.size < 3:
@@ -82,6 +82,12 @@ def fit_mooney_rivlin(stretch, stress) -> MooneyRivlinFit:
     if np.any(lam <= 0) or not np.all(np.isfinite(lam)) or not np.all(np.isfinite(P)):
         raise MagflexInputError("Input stretch must be positive and finite (stretch = 1 + engineering "
                                 "strain); instead received values outside (0, inf)")
+    return lam, P
+
+
+def fit_mooney_rivlin(stretch, stress) -> MooneyRivlinFit:
+    """Least-squares C10, C01 from uniaxial stretch (-) and nominal stress (Pa)."""
+    lam, P = _uniaxial_data(stretch, stress)
     A = np.stack([2 * (lam - lam ** -2), 2 * (lam - lam ** -2) / lam], axis=1)
     (C10, C01), *_ = np.linalg.lstsq(A, P, rcond=None)
     res = P - A @ [C10, C01]
@@ -217,14 +223,7 @@ def fit_ogden(stretch, stress, alpha=(2.0, 4.0), G=None) -> OgdenFit:
     stress in Pa), with mu_p alpha_p >= 0 for every term: a law stable for every stretch.
     ``G`` (Pa or a string with units) fixes the initial shear modulus 1/2 sum mu_p alpha_p
     (the first term takes the remainder, which must come out >= 0)."""
-    lam = np.asarray(stretch, dtype=float)
-    P = np.asarray(stress, dtype=float)
-    if lam.shape != P.shape or lam.ndim != 1 or lam.size < 3:
-        raise MagflexInputError("Input uniaxial data must be two equal 1-D columns with at least "
-                                f"3 points; instead received shapes {lam.shape} and {P.shape}")
-    if np.any(lam <= 0) or not np.all(np.isfinite(lam)) or not np.all(np.isfinite(P)):
-        raise MagflexInputError("Input stretch must be positive and finite; instead received "
-                                "values outside (0, inf)")
+    lam, P = _uniaxial_data(stretch, stress)
     al = np.array([float(a) for a in alpha])
     if al.size < 1 or np.any(al == 0) or not np.all(np.isfinite(al)):
         raise MagflexInputError(f"Input alpha must be non-zero exponents; instead received {alpha!r}")
