@@ -195,3 +195,16 @@ def test_fem_mass_matrix_is_the_kinetic_energy_of_the_quasi_static_field():
     m_particle = 7870 * 4 / 3 * np.pi * R ** 3
     assert M[0, 0] - m_particle == pytest.approx(kinetic, rel=1e-6)
     assert M[2, 2] >= 0.4 * m_particle * R ** 2                    # rotary inertia 2/5 m R^2 at least
+
+
+def test_a_net_magnetic_torque_on_a_free_body_is_reported():
+    # a free strip in a field at 45 deg to its row: the row is torqued towards the field,
+    # which a free body cannot resist statically (the held point reacts it)
+    p, model = stokes_rod(n=3, gap="0.5 R", bc="free")
+    path = trace(model, MagneticLoad(p, direction=[1, 1, 0]), B_max=0.03, B_targets="0:30 mT:3")
+    on = [pt for pt in path.loading if pt.B > 0]
+    assert on and all(any(e["kind"] == "unbalanced_load" and e["net_torque"] > 0.1 for e in pt.events)
+                      for pt in on)
+    # along the row: no net load, no event
+    path = trace(model, MagneticLoad(p, direction=[1, 0, 0]), B_max=0.03, B_targets="0:30 mT:3")
+    assert not any(e["kind"] == "unbalanced_load" for pt in path.loading for e in pt.events)

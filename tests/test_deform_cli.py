@@ -118,3 +118,16 @@ def test_every_figure_variant_is_a_valid_design():
         for key, val in variants:
             d = _variant(EXAMPLES / f"{name}.toml", **{key: val})
             assert build_model(d, "rod").n > 0
+
+
+def test_deform_direction_overrides_the_designs_field(tmp_path, capsys):
+    # the bending example's row along x in a field along x: compression, no bending
+    rc = main(["deform", str(EXAMPLES / "bending.toml"), "--field", "0:40 mT:3", "--direction", "1,0,0",
+               "--out", str(tmp_path), "--json"])
+    assert rc == 0
+    s = json.loads(capsys.readouterr().out)["steps"]
+    assert abs(s[-1]["bending_angle"]) < 1e-6 and s[-1]["length_change"] < 0
+    rc = main(["deform", str(EXAMPLES / "bending.toml"), "--field", "0:40 mT:3", "--out", str(tmp_path),
+               "--json"])
+    s45 = json.loads(capsys.readouterr().out)["steps"]
+    assert rc == 0 and s45[-1]["bending_angle"] > 1.0          # at 45 deg it bends

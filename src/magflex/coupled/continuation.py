@@ -323,6 +323,9 @@ class _Tracer:
                 not any(p.stable for p in pts[-self.max_unstable:]):
             self.message = (f"traced {len(pts)} states: stopped after {self.max_unstable} unstable "
                             f"states in a row (max_unstable) at B = {B:.4g} T")
+        elif self._closed_loop():
+            self.message = (f"traced {len(pts)} states: the path returned to a state it had "
+                            f"traced (B = {B:.4g} T, a closed loop of branches); nothing further to trace")
         elif B > BEYOND_FIELD * self.B_max:
             self.message = (f"traced {len(pts)} states: stopped at B = {B:.4g} T, beyond "
                             f"{BEYOND_FIELD:g} x the largest requested field on an unstable branch")
@@ -426,6 +429,23 @@ class _Tracer:
                 e = dict(e, B=B)
                 self.events.append(e)
                 pt.events.append(e)
+
+    def _closed_loop(self):
+        """Whether the newest state repeats an earlier traced state (not one of the last
+        few) in the same direction: the branches form a loop, which the path would go round
+        again."""
+        pts = self.points
+        if len(pts) < 8:
+            return False
+        n = self.model.n
+        y = lambda p: np.concatenate([p.q / self.ell, [p.B / self.Bs]])
+        last = pts[-1]
+        yl = y(last)
+        for p in pts[:-5]:
+            if (np.linalg.norm(y(p) - yl) < 1e-3 * max(1.0, np.linalg.norm(yl))
+                    and float(np.asarray(p._t) @ np.asarray(last._t)) > 0.9):
+                return True
+        return False
 
     def _done(self, pt):
         """Whether the trace ends after the state ``pt`` (sets the message)."""

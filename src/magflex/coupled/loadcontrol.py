@@ -42,7 +42,7 @@ def _hermite_at_B(a, b, Bt, scales):
     return y(u)[:-1] * ell, u
 
 
-def _settle(sysm, q, B, tol, max_newton, max_iter=100):
+def _settle(sysm, q, B, tol, max_newton, max_iter=150):
     """The stable equilibrium at field B that the state q falls into under load control.
 
     Pseudo-transient continuation (implicit gradient flow): (G_q + sigma D) dq = -G with D
@@ -51,8 +51,8 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=100):
     goes downhill), ending in Newton as sigma -> 0.  Started from a state that is no longer
     an equilibrium (past a fold) it follows the snap; from an unstable equilibrium it is
     first pushed along the most unstable mode (0.02 R, downhill).  Gaps may shrink by at
-    most half per step.  Gives up after ``max_iter`` steps, or when the residual has not
-    halved in 20 steps.  Returns (q, ev, iterations, converged); ``ev`` has a fresh
+    most half per step.  Gives up after ``max_iter`` steps, or when in 20 steps the residual
+    has not halved and no particle has travelled 0.05 R.  Returns (q, ev, iterations, converged); ``ev`` has a fresh
     Jacobian.
     """
     model = sysm.model
@@ -70,7 +70,7 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=100):
         elif kick and _converged(ev, tol, sysm.noise):
             return q, ev, its, True
         frozen = None
-        hist = []
+        hist, track = [], []
         for k in range(max_iter):
             its += 1
             # a fresh magnetic stiffness every 5th step, the frozen one in between (one
@@ -88,9 +88,12 @@ def _settle(sysm, q, B, tol, max_newton, max_iter=100):
                                       1e-10, 1e6))
             res_prev = res
             hist.append(res)
-            if len(hist) > 25 and min(hist[-20:]) > 0.5 * min(hist[:-20]):
-                # no progress in 20 iterations (e.g. a collapse that finds no stable state):
-                # give up rather than spend minutes (each step may cost a high-degree solve)
+            track.append(ev["X"].copy())
+            if (len(hist) > 25 and min(hist[-20:]) > 0.5 * min(hist[:-20])
+                    and float(np.max(np.abs(track[-1] - track[-21]))) < 0.05 * ell):
+                # no progress in 20 iterations -- the residual has not halved and the
+                # particles have not travelled (a snap into contact travels for many steps
+                # at a roughly constant imbalance): no stable state this way (e.g. a collapse)
                 return q, sysm.evaluate(q, B, field_derivative=False), its, False
             D = np.maximum(np.abs(np.diag(ev["Gq"])), 1e-12 * np.abs(np.diag(ev["Gq"])).max())
             for _ in range(40):
