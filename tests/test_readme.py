@@ -26,7 +26,7 @@ def test_readme_deformation_example_runs(tmp_path, monkeypatch, capsys):
     s, path = ns["summary"], ns["path"]
     assert s["converged"] and path.converged
     angles = [st["bending_angle"] for st in s["steps"]]
-    assert angles[0] == 0.0 and 0 < angles[1] < angles[2] < angles[3]     # bends with the field
+    assert abs(angles[0]) < 1e-12 and 0 < angles[1] < angles[2] < angles[3]     # bends with the field
     assert (tmp_path / "out" / "bending" / "steps.json").exists()
     # the stable law has the paper law's G: at these small strains the two agree closely
     stable = [p.observables["bending_angle"] for p in path.loading]
