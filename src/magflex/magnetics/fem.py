@@ -461,6 +461,7 @@ def solve(particles, field, order: int = 3, maxh=None, box: float | None = None,
 
     try:
         import ngsolve as ngs
+        from netgen.libngpy._meshing import NgException
     except ImportError:  # optional dependency
         raise MissingDependencyError("NGSolve", "fem", "method='fem'") from None
 
@@ -592,7 +593,9 @@ def solve(particles, field, order: int = 3, maxh=None, box: float | None = None,
             total_lin += lin
             if newton_hist:
                 state.update(res=newton_hist[-1][1])
-        except Exception as exc:  # numerical breakdown: report, do not raise
+        except (NgException, ArithmeticError, np.linalg.LinAlgError) as exc:
+            # numerical breakdown (NGSolve's own error, a singular or overflowing step):
+            # reported as not converged, not raised
             converged_nl, msg = False, f"Newton iteration failed: {exc}"
         state.update(its=len(newton_hist), ok=converged_nl, msg=msg, lin_its=total_lin)
     t_solve = time.perf_counter() - ts
