@@ -292,10 +292,13 @@ def test_eccentric_row_stretch_bending_coupling():
     F[int(np.argmax(p.positions[:, 0])), 0] = 1e-6
     fem = FEMMechanics(Strip("3 mm", "0.8 mm", "0.5 mm"), p, dim=3, bc="clamped")
     _, K3 = fem.internal(fem.q0)
-    o3 = fem.observables(np.linalg.solve(K3, fem.generalized_load(fem.q0, F, np.zeros((4, 3)))))
-    th3 = np.radians(o3["bending_angle"]) / 1e-6          # rad/N; linear: 1 uN moves ~0.06 um
-    # the calibration saw the same 3D response (measured 4.8e-5: its smaller probe load)
-    assert c["end_response_3d"]["Fx"][0] == pytest.approx(th3, rel=2e-4)
+    dq = np.linalg.solve(K3, fem.generalized_load(fem.q0, F, np.zeros((4, 3))))
+    # rad/N, central difference (linear: 1 uN moves ~0.06 um; the calibration's own probe
+    # moves 1e-3 R = 0.18 um)
+    th3 = np.radians(fem.observables(dq)["bending_angle"] - fem.observables(-dq)["bending_angle"]) / 2e-6
+    # the calibration saw the same 3D response (measured ...; a one-sided difference was off
+    # by 4.8e-5 here and by 3.5e-4 on another machine, from Newton's stopping at a 1e-5 R probe)
+    assert c["end_response_3d"]["Fx"][0] == pytest.approx(th3, rel=2e-5)
     thr = c["end_response_rod"]["Fx"][0]
     assert abs(thr / th3 - 1) < 0.01, (thr, th3)
     # the fitted responses are met (least squares on two equations in two unknowns;

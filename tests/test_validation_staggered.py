@@ -166,10 +166,12 @@ def test_agrees_with_trace_on_a_2d_fem_matrix():
                  gap_floor="0.05 R", newton_rtol=1e-7)
     res = staggered(model, MagneticLoad(p, options={"rtol": 1e-8}), Bs, rtol=1e-6)
     assert path.converged and res.converged
+    # (at B = 0 both are round-off about zero: the tolerance is on the path's motion scale)
+    qscale = max(float(np.max(np.abs(a.q))) for a in path.loading)
     for a, b in zip(path.loading, res.states):
         la, lb = a.observables["length_change"], b.observables["length_change"]
         assert abs(la - lb) <= 1e-5 * abs(la) + 1e-15
-        np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-5 * np.max(np.abs(a.q)) + 1e-18)
+        np.testing.assert_allclose(b.q, a.q, rtol=0, atol=1e-5 * float(np.max(np.abs(a.q))) + 1e-12 * qscale)
     assert res.states[-1].observables["length_change"] < -0.04 * R   # the strip shortened
 
 

@@ -50,3 +50,16 @@ class MissingDependencyError(ImportError):
         self.package, self.extra = package, extra
         super().__init__(f"{purpose} needs {package}, which is not installed: "
                          f'pip install "magflex[{extra}]"')
+
+
+def numerical_breakdowns() -> tuple:
+    """The exception types that mean a numerical solve broke down (a singular or overflowing
+    step, a solver giving up, NGSolve's own error when it is installed) -- a result to
+    report as not converged.  Input errors and bugs are not among them and propagate."""
+    import numpy as np
+    types = (SolverError, ArithmeticError, np.linalg.LinAlgError)
+    try:
+        from netgen.libngpy._meshing import NgException
+    except ImportError:  # NGSolve is optional
+        return types
+    return types + (NgException,)

@@ -9,6 +9,7 @@ string/pint quantity with units.  Inside magflex everything is SI floats.
 from __future__ import annotations
 
 import math
+import tokenize
 from functools import lru_cache
 
 import numpy as np
@@ -21,6 +22,13 @@ MU0 = 4e-7 * math.pi  # vacuum permeability, H/m (the paper's value; SI 2019 dif
 ureg = pint.UnitRegistry()
 Q_ = ureg.Quantity
 
+#: What pint's string parser raises on text that is not a quantity: its own errors, the
+#: tokenizer's, its parser's internal assertions ("1 +", "()"), arithmetic ("1 / 0") and
+#: conversion errors (an integer too large for a float).  Anything else is a bug and propagates.
+QUANTITY_PARSE_ERRORS = (pint.PintError, tokenize.TokenError, SyntaxError, AssertionError,
+                         ValueError, TypeError, AttributeError, KeyError, IndexError,
+                         ArithmeticError)
+
 #: dimension name -> (pint dimensionality string, SI unit used internally)
 DIMENSIONS = {
     "length": ("[length]", "m"),
@@ -32,6 +40,8 @@ DIMENSIONS = {
     "field_gradient": ("[mass] / [current] / [time] ** 2 / [length]", "T/m"),
     "force": ("[length] * [mass] / [time] ** 2", "N"),
     "time": ("[time]", "s"),
+    "current": ("[current]", "A"),
+    "mass": ("[mass]", "kg"),
     "frequency": ("1 / [time]", "Hz"),
     "dimensionless": ("", ""),
 }
@@ -56,7 +66,7 @@ def to_si(value, dimension: str, name: str = "value"):
     if isinstance(value, str):
         try:
             q = Q_(value.strip())
-        except Exception as exc:  # pint raises many types
+        except QUANTITY_PARSE_ERRORS as exc:
             raise MagflexInputError(
                 f"Input {name} must be a quantity in {si_unit or 'dimensionless'} units "
                 f"(e.g. '1 {si_unit}'); instead received {value!r} ({exc})") from None
@@ -80,6 +90,15 @@ def to_si(value, dimension: str, name: str = "value"):
     mag = np.asarray(mag, dtype=float) if np.ndim(mag) else float(mag)
     _check_finite(mag, name)
     return mag
+
+
+def vector_to_si(value, dimension: str, name: str = "value", size: int = 3) -> np.ndarray:
+    """A vector of ``size`` entries, each a number (SI) or a string with units
+    (``["1 mm", 0, "2 mm"]``), in SI."""
+    if isinstance(value, str) or np.ndim(value) != 1 or len(value) != size:
+        raise MagflexInputError(f"Input {name} must be {size} values of {dimension.replace('_', ' ')} "
+                                f"(numbers in SI or strings with units); instead received {value!r}")
+    return np.array([float(to_si(v, dimension, f"{name}[{i}]")) for i, v in enumerate(value)])
 
 
 def set_si_field(obj, attr, dimension):

@@ -80,15 +80,17 @@ def atomic_write_text(path, text: str) -> Path:
         fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
     except OSError as exc:
         raise AtomicWriteError(f"cannot write {str(path)!r}: {exc.strerror}") from None
+    replaced = False
     try:
         with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
             fh.write(text)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        _unlink_quietly(tmp)
-        raise
+        replaced = True
+    finally:   # on any failure (a kill included) no temporary file is left behind
+        if not replaced:
+            _unlink_quietly(tmp)
     return path
 
 

@@ -107,7 +107,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from ..errors import MagflexInputError, OverlapError
+from ..errors import MagflexInputError, OverlapError, numerical_breakdowns
 from ..geometry import min_gap, nearest_gaps, pair_gaps
 from ..fields import UniformField
 from ..units import MU0
@@ -642,6 +642,7 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
         disp = float(np.max(np.linalg.norm(Xb - X0, axis=1)))
         return float(np.max(np.linalg.norm(Xb - Xa, axis=1))) / max(disp, atol_si)
 
+    breakdowns = numerical_breakdowns()
     done = []          # (B, q) of converged states: predictor data
     states = []
     ok_all, message = True, ""
@@ -681,14 +682,12 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
                         failure = f"magnetic solve did not converge: {msgm}"
                 except OverlapError as exc:
                     failure = f"magnetic solve failed: {exc}"
-                except MagflexInputError:
-                    raise   # bad options etc.: an input error, not a convergence event
-                except Exception as exc:  # noqa: BLE001  (meshing / solver breakdown: report)
+                except breakdowns as exc:  # meshing / solver breakdown: report
                     failure = f"magnetic solve failed: {type(exc).__name__}: {exc}"
             if failure is None and coupling_stiffness is not None and Kt is None:
                 try:
                     Kt = coupling(X, B)
-                except Exception as exc:  # noqa: BLE001
+                except breakdowns as exc:
                     failure = f"coupling stiffness failed: {type(exc).__name__}: {exc}"
             if failure is None:
                 try:

@@ -11,7 +11,7 @@ from typing import Any, Callable
 import numpy as np
 
 from ...errors import DesignFileError
-from ...units import DIMENSIONS, Q_, ureg
+from ...units import DIMENSIONS, QUANTITY_PARSE_ERRORS, Q_, ureg
 
 
 # ---------------------------------------------------------------------------------------
@@ -151,7 +151,7 @@ def _parse_quantity(s: str, dim: str):
         return None, " (powers of numbers are not evaluated: write e.g. 1e10)"
     try:
         q = Q_(txt)
-    except Exception:  # pint raises many types
+    except QUANTITY_PARSE_ERRORS:
         return None, " (not a number with units)"
     try:       # (a number without units is a dimensionless Quantity, like to_si sees it)
         if q.dimensionality != _dimensionality(dim):
@@ -161,7 +161,7 @@ def _parse_quantity(s: str, dim: str):
         if np.ndim(mag):
             return None, " (not a single value)"
         return float(mag), None
-    except Exception:  # e.g. an integer too large for a float
+    except QUANTITY_PARSE_ERRORS:
         return None, " (not a number with units)"
 
 
@@ -200,6 +200,27 @@ class Kind:
     def fail(self, path, v, note=""):
         _bad(path, self.describe(), v, note)
 
+    def in_range(self, x, path, v):
+        """``x`` (the SI value read from ``v``) if finite and in ``self.rng``; else fail."""
+        if not math.isfinite(x):
+            self.fail(path, v, _NOT_FINITE)
+        if x not in self.rng:
+            self.fail(path, v)
+        return x
+
+    def si_value(self, v, path, dim=None):
+        """``v`` as an SI float -- a plain number, or (with ``dim``) a string with units of
+        ``dim`` -- finite and in ``self.rng``."""
+        if isinstance(v, str) and dim is not None:
+            x, why = _parse_quantity(v, dim)
+            if x is None:
+                self.fail(path, v, why)
+        else:
+            x = _as_number(v)
+            if x is None:
+                self.fail(path, v, " (a boolean)" if isinstance(v, bool) else "")
+        return self.in_range(x, path, v)
+
 
 @dataclass(frozen=True)
 class Number(Kind):
@@ -212,14 +233,7 @@ class Number(Kind):
         return self.rng.describe(self.noun)
 
     def check(self, v, path, ctx):
-        x = _as_number(v)
-        if x is None:
-            self.fail(path, v, " (a boolean)" if isinstance(v, bool) else "")
-        if not math.isfinite(x):
-            self.fail(path, v, _NOT_FINITE)
-        if x not in self.rng:
-            self.fail(path, v)
-        return x
+        return self.si_value(v, path)
 
 
 @dataclass(frozen=True)
@@ -260,19 +274,7 @@ class Quantity(Kind):
                 + (f" or a number in {si})" if si else ")"))
 
     def check(self, v, path, ctx):
-        if isinstance(v, str):
-            x, why = _parse_quantity(v, self.dim)
-            if x is None:
-                self.fail(path, v, why)
-        else:
-            x = _as_number(v)
-            if x is None:
-                self.fail(path, v, " (a boolean)" if isinstance(v, bool) else "")
-        if not math.isfinite(x):
-            self.fail(path, v, _NOT_FINITE)
-        if x not in self.rng:
-            self.fail(path, v)
-        return x
+        return self.si_value(v, path, self.dim)
 
 
 @dataclass(frozen=True)
@@ -292,24 +294,8 @@ class Gap(Kind):
                 x = float(txt)
             except ValueError:
                 self.fail(path, v)
-            if not math.isfinite(x):
-                self.fail(path, v, _NOT_FINITE)
-            if x not in self.rng:
-                self.fail(path, v)
-            return ("R", x)
-        if isinstance(v, str):
-            x, why = _parse_quantity(v, "length")
-            if x is None:
-                self.fail(path, v, why)
-        else:
-            x = _as_number(v)
-            if x is None:
-                self.fail(path, v, " (a boolean)" if isinstance(v, bool) else "")
-        if not math.isfinite(x):
-            self.fail(path, v, _NOT_FINITE)
-        if x not in self.rng:
-            self.fail(path, v)
-        return ("m", x)
+            return ("R", self.in_range(x, path, v))
+        return ("m", self.si_value(v, path, "length"))
 
 
 @dataclass(frozen=True)

@@ -74,8 +74,12 @@ class MeshMixin:
         from netgen.occ import Axes, Box, OCCGeometry, Pnt, Sphere, WorkPlane, X, Z
 
         geo, dim, ell = self.geometry, self.dim, self.ell
-        Pg = geo.polygon / ell
-        T = geo.thickness / ell
+        # Netgen's meshes are chaotic in their input: centres one ulp apart (a design file's
+        # "mm" against metres) gave another mesh and a calibration 3.5e-4 apart.  Rounded to
+        # 1e-12 (in units of the radius) the same design always gets the same mesh.
+        Xn, Rn = np.round(Xn, 12), np.round(Rn, 12)
+        Pg = np.round(geo.polygon / ell, 12)
+        T = round(geo.thickness / ell, 12)
         xlo, xhi = Pg[:, 0].min(), Pg[:, 0].max()
         tol = 1e-9 * max(1.0, xhi - xlo)
         M = Pg.shape[0]

@@ -107,10 +107,16 @@ def _calibrate(rod, fa, fb, calibrate):
         loads["Fx"][0][i, 0] = 1.0
 
         def fem_response(kind):
+            # the observables come from the relaxed (nonlinear) 3D state at q: a central
+            # difference at a displacement of 1e-3 R cancels the quadratic term, and at this
+            # amplitude Newton's step tolerance (1e-10 R) is 1e-7 of the response (at 1e-5 R
+            # it was 1e-5 of it, and ~3e-4 of the small coupled rotation under Fx: whether
+            # Newton took one more step then varied between machines)
             dq = np.linalg.solve(K, fem.generalized_load(fem.q0, *loads[kind]))
-            eps = 1e-5 / max(float(np.max(np.abs(dq))) / float(np.min(p.radii)), 1e-300)
-            o = fem.observables(eps * dq)
-            return np.array([np.radians(o["bending_angle"]), o["length_change"]]) / eps
+            eps = 1e-3 / max(float(np.max(np.abs(dq))) / float(np.min(p.radii)), 1e-300)
+            o = [fem.observables(s * eps * dq) for s in (1.0, -1.0)]
+            obs = [np.array([np.radians(v["bending_angle"]), v["length_change"]]) for v in o]
+            return (obs[0] - obs[1]) / (2.0 * eps)
 
         def rod_response(kind, fa_, fb_, zeta_=0.0):
             r = bare(fa_, fb_, "clamped", zeta_)
