@@ -27,16 +27,33 @@ import numpy as np
 
 from ..fields import UniformField
 from ..geometry import min_gap
-from ..validate import unit_vector
+from ..validate import fail, unit_vector
 
 KEEP_RANGE = (0.9, 1.5)   # a kept degree is used while the smallest gap is in this range x its gap
 CHECK_FRACTION = 0.1      # re-check a kept degree at degree + 2 when the gap moved by this much
 DEFAULT_RTOL = 1e-6       # the multipole solver's default tolerance
 
 
+def program_field(program, t=0.0):
+    """The load of a field program at time t as a function of the path's load parameter B
+    (T): the whole program (uniform part, gradient, sources) scaled by B / its amplitude, so
+    that B is the uniform part's magnitude; a program without a uniform part (a gradient or
+    magnets alone) is scaled by B / (1 T)."""
+    from ..units import to_si
+
+    t = float(to_si(t, "time", "t"))
+    amp = program.amplitude
+    ref = amp if amp > 0 else 1.0
+
+    def field(B):
+        return program.at(t, scale=B / ref)
+    return field
+
+
 class MagneticLoad:
     """Magnetic forces (and stiffness) on the particles at centres X in a uniform field
-    B * direction; see the module docstring.
+    B * direction, or in ``field(B)`` (any applied field, e.g. :func:`program_field`: a
+    gradient then gives a net force on the body); see the module docstring.
 
     ``force_law`` replaces the solver by a callable ``(X, B) -> (F, T, K)`` (for model
     problems and tests; it is taken as exact).  ``fd_step``: relative step (in units of the
@@ -44,9 +61,12 @@ class MagneticLoad:
     """
 
     def __init__(self, particles, direction=(1.0, 0.0, 0.0), method="multipole",
-                 options=None, force_law=None, fd_step=1e-5):
+                 options=None, force_law=None, fd_step=1e-5, field=None):
         self.particles = particles
         self.direction = unit_vector(direction, "direction")
+        if field is not None and not callable(field):
+            fail("field", "a callable B -> AppliedField (e.g. program_field(program, t))", field)
+        self.field = field if field is not None else self._uniform
         self.method = method
         self.options = dict(options or {})
         self.force_law = force_law
@@ -59,6 +79,9 @@ class MagneticLoad:
         self._checked = None    # (smallest gap at the last check, its error estimate)
         self._mu = None         # effective permeabilities of the last solve (warm start)
         self.last = {"converged": True, "error_estimate": 0.0, "degree": None, "message": ""}
+
+    def _uniform(self, B):
+        return UniformField(B=B, direction=self.direction)
 
     # -- state (for exact resumption) ------------------------------------------------------
     def state(self) -> dict:
@@ -135,7 +158,7 @@ class MagneticLoad:
                          "message": "zero field"}
             return z, z.copy(), np.zeros((3 * N, 3 * N))
         p = self.particles.moved(X)
-        f = UniformField(B=B, direction=self.direction)
+        f = self.field(B)
         if self.method == "multipole":
             stiff = (True if columns is None else list(columns)) if need_stiffness else False
             opts = self._multipole_options(X)

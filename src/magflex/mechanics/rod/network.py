@@ -1,0 +1,329 @@
+"""Rod networks: planar robot bodies made of arms clamped to a rigid base.
+
+Each arm is a :class:`~magflex.mechanics.rod.model.RodModel` of its own strip (length,
+in-plane width, thickness, particles), calibrated the same way as a single strip, in its
+*arm frame*: arclength s from the root (s = 0) to the tip (s = length) along the arm's axis,
+y across it (+y to the left of the axis), z out of the plane.  The arm's root sits at
+``root`` (m, body frame) with its axis at ``angle`` (rad, counterclockwise from +x); the
+body-frame position of an arm-frame point (s, y) is
+
+    X = root + Rot(angle) (s, y).
+
+The base is rigid and held (each arm is clamped at its root: ``bc="clamped"``), so the
+arms' elastic energies add and the network's stiffness is block-diagonal over the arms;
+what couples them is the magnetic field of all particles and contact (below).  Joints are
+rigid (a clamped root); an elastic joint is not modelled.
+
+Generalized coordinates: the arms' q in order.  Particles: the arms' particles in order (the
+network's ``particles`` are in the body frame).  Everything of the
+:class:`~magflex.mechanics.base.MechanicsModel` interface maps through the fixed rotations:
+forces and torques into each arm's frame, positions and Jacobians out of it.
+
+Contact (``contact=``, a :class:`~magflex.mechanics.contact.ContactModel`) adds its penalty
+energy over the arms' centreline nodes to the elastic energy: ``internal`` then includes the
+contact forces, and ``contact_report(q)`` gives the normal forces, gaps and contact points.
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ...design.particles import Particles
+from ...errors import MagflexInputError
+from ...units import to_si, vector_to_si
+from ...validate import fail
+from ..base import MechanicsModel
+
+
+def rotation2(angle):
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s], [s, c]])
+
+
+def rotation3(angle):
+    Q = np.eye(3)
+    Q[:2, :2] = rotation2(angle)
+    return Q
+
+
+class Arm:
+    """One arm of a body (module docstring): a strip of ``length`` x ``width`` (in-plane) x
+    ``thickness`` with its root at ``root`` (body frame, m) and its axis at ``angle`` (rad or
+    "30 deg"), carrying ``particles`` given in the arm frame (s along the arm from the root,
+    y across), or placed by :meth:`row`."""
+
+    def __init__(self, length, width, thickness, particles, angle=0.0, root=(0.0, 0.0),
+                 n_elements=40, name=None):
+        self.length = float(to_si(length, "length", "length"))
+        self.width = float(to_si(width, "length", "width"))
+        self.thickness = float(to_si(thickness, "length", "thickness"))
+        for nm, v in (("length", self.length), ("width", self.width), ("thickness", self.thickness)):
+            if not v > 0:
+                fail(f"arm {name or ''} {nm}".replace("  ", " "), "a positive length", v)
+        self.angle = float(to_si(angle, "dimensionless", "angle"))
+        self.root = vector_to_si(root, "length", "root", size=2)
+        if not isinstance(particles, Particles):
+            fail("particles", "magflex Particles in the arm frame (s from the root, y across)", particles)
+        self.particles = particles
+        self.n_elements = int(n_elements)
+        self.name = name or "arm"
+        X = particles.positions
+        R = particles.radii
+        for i, (s, y, z) in enumerate(X):
+            if not (R[i] <= s <= self.length - R[i]) or abs(y) + R[i] > self.width / 2 * (1 + 1e-12):
+                raise MagflexInputError(
+                    f"Input {self.name}.particles[{i}] at s = {s:.4g} m, y = {y:.4g} m (radius "
+                    f"{R[i]:.4g} m) must be inside the arm: s in [R, length - R] = [{R[i]:.4g}, "
+                    f"{self.length - R[i]:.4g}] m and |y| + R <= width/2 = {self.width / 2:.4g} m")
+
+    @classmethod
+    def with_row(cls, length, width, thickness, count, gap, radius="180 um", material="iron",
+                 side="center", at=None, row_angle=0.0, angle=0.0, root=(0.0, 0.0), n_elements=40,
+                 name=None):
+        """An arm with a row of ``count`` particles (surface ``gap``, a length or "0.5 R").
+
+        ``side``: ``"center"`` (on the axis), ``"left"`` / ``"right"`` (touching the arm's
+        left (+y) / right (-y) edge less ``margin`` = 0, i.e. |y| = width/2 - R), or an offset
+        y (m or a string).  ``at``: the arclength of the row's centre (default: the middle of
+        the arm).  ``row_angle``: the row's angle to the arm's axis (rad or "20 deg")."""
+        from ...design.particles import parse_gap
+
+        L = float(to_si(length, "length", "length"))
+        w = float(to_si(width, "length", "width"))
+        R = float(to_si(radius, "length", "radius"))
+        D = parse_gap(gap, R)
+        if side in ("center", "centre"):
+            y = 0.0
+        elif side == "left":
+            y = w / 2 - R
+        elif side == "right":
+            y = -(w / 2 - R)
+        else:
+            y = float(to_si(side, "length", "side"))
+        s0 = L / 2 if at is None else float(to_si(at, "length", "at"))
+        a = float(to_si(row_angle, "dimensionless", "row_angle"))
+        p = Particles.row(count, D, radius=R, direction=(np.cos(a), np.sin(a), 0.0),
+                          center=(s0, y, 0.0), material=material)
+        return cls(L, w, thickness, p, angle=angle, root=root, n_elements=n_elements, name=name)
+
+    def to_body(self, pts):
+        """Arm-frame points (..., 2) -> body frame."""
+        return self.root + np.asarray(pts, float) @ rotation2(self.angle).T
+
+    def outline(self):
+        """The arm's rectangle (5, 2) in the body frame (closed)."""
+        L, h = self.length, self.width / 2
+        return self.to_body(np.array([[0, -h], [L, -h], [L, h], [0, h], [0, -h]], float))
+
+
+class RodNetwork(MechanicsModel):
+    """Arms clamped to a rigid, held base (module docstring).
+
+    ``base``: the base's outline (M, 2) m in the body frame, for pictures, drawings and the
+    FEM body (optional).  ``contact``: a :class:`~magflex.mechanics.contact.ContactModel`
+    or None.  Remaining keywords go to every arm's :class:`RodModel` (e.g.
+    ``local_compliance``).
+    """
+
+    bc = "clamped"
+
+    def __init__(self, arms, material="silicone", base=None, contact=None, **rod_options):
+        from .model import RodModel
+
+        if not arms:
+            fail("arms", "at least one Arm", arms)
+        for k, a in enumerate(arms):
+            if not isinstance(a, Arm):
+                fail(f"arms[{k}]", "an Arm", a)
+        self.arms = list(arms)
+        self.material = material
+        self.rods = []
+        for a in self.arms:
+            # the rod's strip is centred on its origin: arclength s is x + length/2
+            pl = a.particles.moved(a.particles.positions - np.array([a.length / 2, 0.0, 0.0]))
+            self.rods.append(RodModel(pl, a.length, a.width, a.thickness, material, bc="clamped",
+                                      n_elements=a.n_elements, **rod_options))
+        self.mat = self.rods[0].mat
+        sizes = [r.n for r in self.rods]
+        self._q_slices = [slice(s, s + n) for s, n in zip(np.cumsum([0] + sizes[:-1]), sizes)]
+        counts = [len(a.particles) for a in self.arms]
+        self._p_slices = [slice(s, s + n) for s, n in zip(np.cumsum([0] + counts[:-1]), counts)]
+        self.n = int(sum(sizes))
+        self.q0 = np.zeros(self.n)
+        self._Q3 = [rotation3(a.angle) for a in self.arms]
+        self._shift = [np.array([a.length / 2, 0.0, 0.0]) for a in self.arms]
+        X = np.vstack([self._to_body(k, r.particles.positions) for k, r in enumerate(self.rods)])
+        R = np.concatenate([a.particles.radii for a in self.arms])
+        mats = [m for a in self.arms for m in a.particles.materials]
+        self.particles = Particles(X, radius=R, material=mats)     # (checks overlaps)
+        self.base = None if base is None else np.asarray(base, float)
+        self.contact = contact
+        if contact is not None:
+            contact.attach(self)
+        self.calibration = {f"{a.name}": r.calibration for a, r in zip(self.arms, self.rods)}
+        self.calibration_keys = [r.calibration_key for r in self.rods]
+
+    # -- frames -----------------------------------------------------------------------------
+    def _to_body(self, k, Xrod):
+        a = self.arms[k]
+        pts = (np.asarray(Xrod, float) + self._shift[k]) @ self._Q3[k].T
+        pts[:, :2] += a.root
+        return pts
+
+    def split(self, q):
+        q = np.asarray(q, float)
+        if q.shape != (self.n,):
+            fail("q", f"{self.n} generalized coordinates", f"shape {q.shape}")
+        return [q[s] for s in self._q_slices]
+
+    def arm_nodes(self, q):
+        """Centreline nodes (n_k + 1, 2) of every arm in the body frame, m."""
+        return [self.arms[k].to_body(r.nodes(qk) + self._shift[k][:2])
+                for k, (r, qk) in enumerate(zip(self.rods, self.split(q)))]
+
+    def node_gradient_to_q(self, k, g_body):
+        """dE/dq_k from dE/d(arm k's body-frame nodes) (n_k + 1, 2)."""
+        g_arm = np.asarray(g_body, float) @ rotation2(self.arms[k].angle)   # Rot^T g, row-wise
+        r = self.rods[k]
+        out = np.zeros(r.n)
+        out[:r.nr] = g_arm.ravel()[r.free]
+        return out
+
+    def node_jacobian(self, k):
+        """d(body-frame nodes of arm k, flattened)/dq_k: a constant matrix (2(n+1), n_k)."""
+        r = self.rods[k]
+        J = np.zeros((r.nodes0.size, r.n))
+        J[r.free, np.arange(r.nr)] = 1.0
+        Q = np.kron(np.eye(r.nodes0.shape[0]), rotation2(self.arms[k].angle))
+        return Q @ J
+
+    # -- the MechanicsModel interface -----------------------------------------------------
+    def elastic(self, q, tangent=True):
+        """The arms' elastic (f_int, K), without contact."""
+        f = np.zeros(self.n)
+        K = np.zeros((self.n, self.n)) if tangent else None
+        for r, s, qk in zip(self.rods, self._q_slices, self.split(q)):
+            fk, Kk = r.internal(qk, tangent=tangent)
+            f[s] = fk
+            if tangent:
+                K[s, s] = Kk
+        return f, K
+
+    def internal(self, q, tangent=True):
+        f, K = self.elastic(q, tangent)
+        if self.contact is not None:
+            fc, Kc = self.contact.forces(q, tangent)
+            f = f + fc
+            if tangent:
+                K = K + Kc
+        return f, K
+
+    def particle_positions(self, q):
+        return np.vstack([self._to_body(k, r.particle_positions(qk))
+                          for k, (r, qk) in enumerate(zip(self.rods, self.split(q)))])
+
+    def particle_jacobian(self, q):
+        N = len(self.particles)
+        P = np.zeros((3 * N, self.n))
+        for k, (r, qk) in enumerate(zip(self.rods, self.split(q))):
+            ps, s = self._p_slices[k], self._q_slices[k]
+            Pk = r.particle_jacobian(qk).reshape(-1, 3, r.n)
+            P[3 * ps.start:3 * ps.stop, s] = np.einsum("ij,pjn->pin", self._Q3[k], Pk).reshape(-1, r.n)
+        return P
+
+    def _local(self, k, V):
+        """Body-frame vectors of arm k's particles -> arm frame (rows)."""
+        return np.asarray(V, float)[self._p_slices[k]] @ self._Q3[k]
+
+    def generalized_load(self, q, F, T):
+        N = len(self.particles)
+        F = np.asarray(F, float).reshape(N, 3)
+        T = np.zeros((N, 3)) if T is None else np.asarray(T, float).reshape(N, 3)
+        out = np.zeros(self.n)
+        for k, (r, qk) in enumerate(zip(self.rods, self.split(q))):
+            out[self._q_slices[k]] = r.generalized_load(qk, self._local(k, F), self._local(k, T))
+        return out
+
+    def load_geometric_stiffness(self, q, F):
+        N = len(self.particles)
+        F = np.asarray(F, float).reshape(N, 3)
+        K = np.zeros((self.n, self.n))
+        for k, (r, qk) in enumerate(zip(self.rods, self.split(q))):
+            s = self._q_slices[k]
+            K[s, s] = r.load_geometric_stiffness(qk, self._local(k, F))
+        return K
+
+    def torque_load_stiffness(self, q, T):
+        """d(torque load)/dq: none for in-plane torques (the rod's torques act on angles)."""
+        return np.zeros((self.n, self.n))
+
+    def mass_matrix(self, q):
+        M = np.zeros((self.n, self.n))
+        for r, s, qk in zip(self.rods, self._q_slices, self.split(q)):
+            M[s, s] = r.mass_matrix(qk)
+        return M
+
+    def tips(self, q):
+        """Tip centre (arms, 2) of every arm in the body frame, m."""
+        return np.array([nodes[-1] for nodes in self.arm_nodes(q)])
+
+    def observables(self, q):
+        tips = self.tips(q)
+        tips0 = self.tips(self.q0)
+        out = {}
+        for k, (a, r, qk) in enumerate(zip(self.arms, self.rods, self.split(q))):
+            o = r.observables(qk)
+            out[f"{a.name}.bending_angle"] = o["bending_angle"]
+            out[f"{a.name}.tip_x"], out[f"{a.name}.tip_y"] = map(float, tips[k])
+            out[f"{a.name}.min_stretch"] = o["min_stretch"]
+        if len(self.arms) >= 2:
+            out["opening"] = float(np.linalg.norm(tips[1] - tips[0]))
+            out["opening_change"] = out["opening"] - float(np.linalg.norm(tips0[1] - tips0[0]))
+        out["min_stretch"] = min(out[f"{a.name}.min_stretch"] for a in self.arms)
+        # the quantities every path picture shows: the first arm's bending and tip motion
+        out["bending_angle"] = out[f"{self.arms[0].name}.bending_angle"]
+        out["length_change"] = float(np.linalg.norm(tips[0] - tips0[0]))
+        if self.contact is not None:
+            rep = self.contact.report(q)
+            out["contact_force"] = rep["total_normal_force"]
+            out["grip_force"] = rep["object_normal_force"]
+            out["contact"] = bool(rep["n_active"] > 0)
+        return out
+
+    def check(self, q):
+        events = []
+        for a, r, qk in zip(self.arms, self.rods, self.split(q)):
+            events += [{**e, "arm": a.name} for e in r.check(qk)]
+        if self.contact is not None:
+            events += self.contact.check(q)
+        return events
+
+    def outline(self, q):
+        """Deformed outlines for pictures: each arm's strip (closed polygons, m), then the
+        base's outline."""
+        out = []
+        for k, (r, qk) in enumerate(zip(self.rods, self.split(q))):
+            out.append(self.arms[k].to_body(r.outline(qk)[0] + self._shift[k][:2]))
+        if self.base is not None:
+            out.append(np.vstack([self.base, self.base[:1]]))
+        return out
+
+    def export_vtu(self, q, path):
+        """ParaView file of the deformed arms (quads between each arm's band edges) with
+        ``displacement_m``; returns the path."""
+        from ...io.vtk import write_vtu
+
+        pts, ref, quads = [], [], []
+        base = 0
+        for k, (r, qk) in enumerate(zip(self.rods, self.split(q))):
+            bot, top = r.band(qk)
+            bot0, top0 = r.band(r.q0)
+            n = bot.shape[0]
+            sh = self._shift[k][:2]
+            P = self.arms[k].to_body(np.vstack([bot, top]) + sh)
+            P0 = self.arms[k].to_body(np.vstack([bot0, top0]) + sh)
+            pts.append(P)
+            ref.append(P0)
+            quads += [(base + i, base + i + 1, base + n + i + 1, base + n + i) for i in range(n - 1)]
+            base += 2 * n
+        pts, ref = np.vstack(pts), np.vstack(ref)
+        return write_vtu(path, pts, quads, {"displacement_m": pts - ref})

@@ -1,0 +1,186 @@
+"""Rod networks and contact against independent truth: a one-arm network is the strip rod;
+a turned network turns its answer; the gripper closes mirror-symmetrically; a cantilever
+propped on a rigid disc and two arms pressed together carry the Euler-Bernoulli contact
+forces; a flat jaw holds mu N."""
+import numpy as np
+import pytest
+
+import magflex as mf
+from magflex.coupled import MagneticLoad, trace
+from magflex.coupled.load import program_field
+from magflex.errors import MagflexInputError
+from magflex.fields.program import FieldProgram
+from magflex.mechanics.rod.network import Arm, RodNetwork
+from magflex.robots import ContactModel, RigidObject
+
+from conftest import R
+
+BARE = dict(local_compliance="none", rigid_particles=False)   # no 3D calibration: fast
+
+
+def newton(model, F, q=None, tol=1e-13, iters=40, increments=10):
+    """Equilibrium f_int(q) = P(q)^T F at fixed particle forces F (N, 3), the load applied
+    in ``increments`` steps (a contact that closes needs them: one linear step from the
+    reference would put the arms far through each other)."""
+    q = model.q0.copy() if q is None else q.copy()
+    for s in np.linspace(0, 1, increments + 1)[1:]:
+        for _ in range(iters):
+            f, K = model.internal(q)
+            r = f - model.generalized_load(q, s * F, None)
+            dq = np.linalg.solve(K - model.load_geometric_stiffness(q, s * F), -r)
+            q += dq
+            if np.abs(dq).max() < tol:
+                break
+        else:
+            raise AssertionError("Newton did not converge")
+    return q
+
+
+def test_one_arm_network_is_the_strip_rod():
+    L, w, t = 3e-3, 0.8e-3, 0.5e-3
+    p = mf.Particles.row(4, "1.0 R", radius=R, material="iron", center=[0.1e-3, 0.2e-3, 0])
+    rod = mf.RodModel(p, L, w, t, bc="clamped", n_elements=40, local_compliance="stokes")
+    arm = Arm(L, w, t, p.moved(p.positions + [L / 2, 0, 0]), root=(-L / 2, 0.0), n_elements=40)
+    net = RodNetwork([arm], local_compliance="stokes")
+    np.testing.assert_allclose(net.particles.positions, p.positions, atol=1e-18)
+    load = lambda: MagneticLoad(p, direction=(1, 0, 0))
+    B = np.linspace(0, 0.15, 4)
+    a = trace(rod, load(), B_max=0.15, B_targets=B)
+    b = trace(net, load(), B_max=0.15, B_targets=B)
+    assert a.converged and b.converged
+    for pa, pb in zip(a.loading, b.loading):
+        np.testing.assert_allclose(pb.positions, pa.positions, rtol=0, atol=1e-10 * L)
+        assert pb.observables["bending_angle"] == pytest.approx(pa.observables["bending_angle"], abs=1e-9)
+
+
+def test_a_turned_network_turns_its_answer():
+    L, w, t = 3e-3, 0.6e-3, 0.5e-3
+    mk = lambda ang: Arm.with_row(L, w, t, 4, "1.0 R", R, side="center", angle=ang, root=(1e-3, -2e-3),
+                                  n_elements=30)
+    F = np.zeros((4, 3))
+    F[3] = [2e-5, 1e-4, 0]                       # N: a tip-side force, arm frame
+    q0 = newton(RodNetwork([mk(0.0)], **BARE), F)
+    ang = np.radians(35.0)
+    Q = np.array([[np.cos(ang), -np.sin(ang), 0], [np.sin(ang), np.cos(ang), 0], [0, 0, 1]])
+    n1 = RodNetwork([mk(ang)], **BARE)
+    q1 = newton(n1, F @ Q.T)
+    X0 = RodNetwork([mk(0.0)], **BARE).particle_positions(q0) - [1e-3, -2e-3, 0]
+    X1 = n1.particle_positions(q1) - [1e-3, -2e-3, 0]
+    np.testing.assert_allclose(X1, X0 @ Q.T, atol=1e-12 * L)
+    # the Jacobian maps like the positions: finite differences
+    h = 1e-9
+    P = n1.particle_jacobian(q1)
+    for c in (0, 7, 20):
+        e = np.zeros(n1.n)
+        e[c] = h
+        fd = (n1.particle_positions(q1 + e) - n1.particle_positions(q1 - e)).ravel() / (2 * h)
+        np.testing.assert_allclose(P[:, c], fd, atol=1e-6)
+
+
+def test_gripper_closes_mirror_symmetrically():
+    from magflex.robots import gripper
+
+    rob = gripper(n_elements=24)
+    net = rob.network(**BARE)
+    load = MagneticLoad(net.particles, field=program_field(rob.program, 0.0))
+    path = trace(net, load, B_max=0.08, B_targets=[0.0, 0.04, 0.08])
+    assert path.converged
+    o = [p.observables for p in path.loading]
+    assert o[0]["opening_change"] == pytest.approx(0.0, abs=1e-15)
+    # the jaws close, more at the larger field (F ~ B^2 at small strains)
+    assert o[2]["opening_change"] < o[1]["opening_change"] < 0
+    X = path.loading[-1].positions
+    np.testing.assert_allclose(X[4:, 0], X[:4, 0], atol=1e-9 * 3e-3)
+    np.testing.assert_allclose(X[4:, 1], -X[:4, 1], atol=1e-9 * 3e-3)
+    assert o[2]["upper.bending_angle"] == pytest.approx(-o[2]["lower.bending_angle"], abs=1e-9)
+
+
+def _cantilever(L=3e-3, w=0.6e-3, t=0.5e-3, ne=60, r_p=20e-6):
+    """A bare strip with one small particle near its tip (the load point) along +x."""
+    p = mf.Particles([[L - r_p, 0, 0]], radius=r_p, material="iron")
+    return Arm(L, w, t, p, n_elements=ne), L - r_p
+
+
+def test_cantilever_propped_on_a_disc_carries_the_closed_form_reaction():
+    # Euler-Bernoulli: a support at a (touching at rest) under a load P at b > a carries
+    # N = P (3b - a) / (2a).  The rod is extensible and geometrically exact: at a tip
+    # deflection of 1e-4 L the nonlinear terms are ~1e-8; the penalty (1e4 E per length)
+    # sinks in ~1e-6 of the deflection; the rod's discretisation is O(h^2).
+    arm, b = _cantilever()
+    L, w = arm.length, arm.width
+    a = 2e-3                                       # a node (h = 50 um)
+    disc = RigidObject("disc", (a, -w / 2 - 40e-6), radius=40e-6)
+    E = 2 * mf.matrix_material("silicone").G * 1.49
+    net = RodNetwork([arm], contact=ContactModel([disc], stiffness=1e4 * E), **BARE)
+    EI = E * arm.thickness * w ** 3 / 12
+    P = 3 * EI / b ** 3 * 1e-4 * L                 # ~1e-4 L of free tip deflection
+    F = np.array([[0.0, -P, 0.0]])
+    q = newton(net, F)
+    rep = net.contact.report(q)
+    N_ref = P * (3 * b - a) / (2 * a)
+    assert rep["n_active"] == 1
+    # measured -1.4e-4 (n = 60 elements; -4.7e-5 at 120; -8e-4 with the default penalty 100 E)
+    assert rep["object_normal_force"] == pytest.approx(N_ref, rel=5e-4)
+    # the disc carries that force, downwards
+    np.testing.assert_allclose(rep["object_force"][0], [0.0, -N_ref], rtol=2e-3, atol=1e-6 * N_ref)
+
+
+def test_two_arms_pressed_together_touch_at_the_tips():
+    # two parallel arms, centrelines w + g apart, loads P towards each other at b: the tips
+    # touch when each tip has moved g/2; linear superposition gives the contact force
+    # N = 3EI/L^3 (P b^2 (3L - b)/(6EI) - g/2)
+    arm, b = _cantilever(ne=60)
+    L, w, t = arm.length, arm.width, arm.thickness
+    g = 20e-6
+    up = Arm(L, w, t, arm.particles, root=(0.0, (w + g) / 2), n_elements=60, name="up")
+    lo = Arm(L, w, t, arm.particles, root=(0.0, -(w + g) / 2), n_elements=60, name="lo")
+    E = 2 * mf.matrix_material("silicone").G * 1.49
+    net = RodNetwork([up, lo], contact=ContactModel([], stiffness=1e4 * E), **BARE)
+    EI = E * t * w ** 3 / 12
+    P = 3 * EI / b ** 3 * g                        # twice the load that just closes the gap
+    F = np.array([[0.0, -P, 0.0], [0.0, P, 0.0]])
+    q = newton(net, F)
+    rep = net.contact.report(q)
+    N_ref = 3 * EI / L ** 3 * (P * b ** 2 * (3 * L - b) / (6 * EI) - g / 2)
+    assert rep["n_active"] >= 1 and all(c["with"] in ("up", "lo") for c in rep["contacts"])
+    assert rep["total_normal_force"] == pytest.approx(N_ref, rel=5e-4)     # measured 1.3e-4
+    X = net.particle_positions(q)
+    np.testing.assert_allclose(X[0, :2] * [1, -1], X[1, :2], atol=1e-12)   # mirror images
+    tips = net.tips(q)
+    assert tips[0, 1] - tips[1, 1] == pytest.approx(w, rel=1e-3)           # touching, not through
+
+
+def test_flat_jaw_holds_mu_times_the_normal_force():
+    arm, b = _cantilever()
+    L, w = arm.length, arm.width
+    box = RigidObject("box", (2.2e-3, -w / 2 - 0.1e-3, 0), size=(0.6e-3, 0.2e-3, 0.2e-3), friction=0.4)
+    E = 2 * mf.matrix_material("silicone").G * 1.49
+    net = RodNetwork([arm], contact=ContactModel([box], stiffness=1e4 * E), **BARE)
+    P = 3 * E * arm.thickness * w ** 3 / 12 / b ** 3 * 1e-4 * L
+    q = newton(net, np.array([[0.0, -P, 0.0]]))
+    rep = net.contact.report(q)
+    N = rep["object_normal_force"]
+    assert N > 0 and all(c["normal"] == pytest.approx([0.0, 1.0], abs=1e-12) for c in rep["contacts"])
+    for e in ([1, 0], [-1, 0]):
+        assert net.contact.hold_force(q, e) == pytest.approx(0.4 * N, rel=1e-12)
+    # pulling it away from the jaw (along its normal) takes nothing
+    assert net.contact.hold_force(q, [0, -1]) == 0.0
+
+
+def test_network_and_contact_reject_bad_input():
+    arm, _ = _cantilever()
+    with pytest.raises(MagflexInputError, match="object.center"):
+        RodNetwork([arm], contact=ContactModel([RigidObject("disc", (1e-3, 0), radius=1e-4)]), **BARE)
+    with pytest.raises(MagflexInputError, match="inside the arm"):
+        Arm(1e-3, 0.3e-3, 0.3e-3, mf.Particles([[0.5e-3, 0.1e-3, 0]], radius=R))
+    with pytest.raises(MagflexInputError, match="arms"):
+        RodNetwork([])
+    with pytest.raises(MagflexInputError, match="friction"):
+        RigidObject("disc", (0, 0), radius=1e-4, friction=-1)
+
+
+def test_program_field_scales_the_whole_program():
+    prog = FieldProgram("50 mT", (1, 0, 0), gradient="2 T/m")
+    f = program_field(prog, 0.0)(0.1)              # B = 100 mT: everything doubled
+    np.testing.assert_allclose(f.B(np.zeros((1, 3)))[0], [0.1, 0, 0], rtol=1e-14)
+    np.testing.assert_allclose(f.grad_H(np.zeros((1, 3)))[0] * mf.MU0, np.diag([4.0, -2, -2]), rtol=1e-14)
