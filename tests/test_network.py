@@ -184,3 +184,25 @@ def test_program_field_scales_the_whole_program():
     f = program_field(prog, 0.0)(0.1)              # B = 100 mT: everything doubled
     np.testing.assert_allclose(f.B(np.zeros((1, 3)))[0], [0.1, 0, 0], rtol=1e-14)
     np.testing.assert_allclose(f.grad_H(np.zeros((1, 3)))[0] * mf.MU0, np.diag([4.0, -2, -2]), rtol=1e-14)
+
+
+def test_mirror_image_arms_share_one_calibration_and_stay_mirrored():
+    # the swimmer's tails carry their rows on opposite sides: one 3D calibration, mirrored
+    # (two meshes would differ by their discretisation and break the body's symmetry)
+    pytest.importorskip("ngsolve")
+    from magflex.robots import swimmer
+
+    rob = swimmer(n_elements=24)
+    net = rob.network()
+    assert net.calibration_keys[0] == net.calibration_keys[1]
+    ca, cb = net.calibration["upper"], net.calibration["lower"]
+    assert ca.get("mirrored") is True and "mirrored" not in cb
+    assert ca["end_response_3d"]["Fx"][0] == -cb["end_response_3d"]["Fx"][0]
+    load = MagneticLoad(net.particles, field=program_field(rob.program, 0.0))
+    path = trace(net, load, B_max=0.12, B_targets=[0.0, 0.12])
+    assert path.converged
+    X = path.loading[-1].positions
+    np.testing.assert_allclose(X[4:, 0], X[:4, 0], atol=1e-9 * 3e-3)
+    np.testing.assert_allclose(X[4:, 1], -X[:4, 1], atol=1e-9 * 3e-3)
+    o = path.loading[-1].observables
+    assert o["opening_change"] < 0           # inner rows: the tail ends close

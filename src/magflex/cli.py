@@ -101,6 +101,48 @@ def cmd_deform(args):
     return 0 if summary["converged"] else 3
 
 
+def cmd_robot(args):
+    from .robots.designfile import load_robot
+    from .robots.sweep import run
+
+    d = load_robot(args.design)
+    if args.model != "rod":
+        raise MagflexInputError(f"Input --model {args.model!r} is not available for robots yet: "
+                                "robot bodies are solved with the rod network (--model rod)")
+    path, summary = run(d, args.field, out=args.out, method=args.method, resume=not args.restart,
+                        progress=None if not args.json else False)
+    folder = Path(args.out) / d.name
+    for note in summary.get("notes", []):
+        print(f"magflex: note: {note}", file=sys.stderr)
+    if args.json:
+        json.dump(summary, sys.stdout, indent=1, default=float)
+        sys.stdout.write("\n")
+    else:
+        print(f"robot: {d.path}  template: {summary['template']}  magnetics: {summary['method']}")
+        print(f"{'B (mT)':>8} {'opening (mm)':>13} {'change (um)':>12} {'grip (mN)':>10} "
+              f"{'contact':>8} {'conv':>5}  events")
+        for st in summary["steps"]:
+            print(f"{st['B'] * 1e3:8.1f} {_fmt(st['opening'], 1e3, 13, 4)} "
+                  f"{_fmt(st['opening_change'], 1e6, 12, 2)} {st['grip_force'] * 1e3:10.4f} "
+                  f"{str(st['contact']):>8} {str(st['converged']):>5}  "
+                  f"{','.join(sorted({e['kind'] for e in st['events']}))}")
+        if summary.get("hold"):
+            h = summary["hold"]
+            print(f"hold force at {h['B'] * 1e3:g} mT: {h['hold_force_N'] * 1e3:.4g} mN "
+                  f"(grip {h['grip_force_N'] * 1e3:.4g} mN)")
+        if summary.get("transport"):
+            t = summary["transport"]
+            print(f"transport: submerged weight {t['submerged_weight_N'] * 1e6:.4g} uN, friction limit "
+                  f"{t['friction_limit_N'] * 1e6:.4g} uN, threshold gradient "
+                  f"{t['threshold_gradient_T_per_m']:.4g} T/m along the axis; moves: {t['moves']}")
+        print(f"{summary['message']}  ({summary['time_s']:.1f} s); results in {folder}/")
+    if not summary["converged"]:
+        print(f"magflex: not converged: {summary['message'].split('; ')[0]}; the last converged "
+              f"field is {summary.get('last_converged_B', 0) * 1e3:g} mT; see {folder}/steps.json",
+              file=sys.stderr)
+    return 0 if summary["converged"] else 3
+
+
 def _fmt(v, scale, width, digits):
     return f"{'nan':>{width}}" if v is None else f"{v * scale:{width}.{digits}f}"
 
@@ -206,6 +248,18 @@ def build_parser():
     d.add_argument("--restart", action="store_true", help="ignore a previous partial run")
     d.add_argument("--json", action="store_true", help="print one JSON object with a `steps` list")
     d.set_defaults(func=cmd_deform)
+
+    r = sub.add_parser("robot", help="quasi-static field sweep of a robot (gripper, swimmer, ...)")
+    r.add_argument("design", help="TOML robot design file with a [robot] section")
+    r.add_argument("--field", help="sweep 'start:stop unit:count', e.g. '0:100 mT:21' "
+                                   "(default: the file's robot.field)")
+    r.add_argument("--model", choices=["rod", "fem", "fem3d"], default="rod",
+                   help="mechanics model (robots: rod network only, for now)")
+    r.add_argument("--method", choices=["multipole", "dipole", "fem"], help="magnetic solver")
+    r.add_argument("--out", default="out", help="output folder (results go to OUT/<design name>/)")
+    r.add_argument("--restart", action="store_true", help="ignore a previous partial run")
+    r.add_argument("--json", action="store_true", help="print one JSON object with a `steps` list")
+    r.set_defaults(func=cmd_robot)
 
     ft = sub.add_parser("fit", help="fit material laws to measured data")
     ft.add_argument("law", choices=["mooney-rivlin", "ogden", "bh"])

@@ -9,12 +9,18 @@ h apart its envelope ripples by w/2 - sqrt(w^2/4 - h^2/4), 2 um for the default 
 Node pairs of two arms that overlap at rest (where both are joined to the base) never
 touch.
 
-Penalty.  A node in contact (g < 0) carries the energy 1/2 k_i g^2 with k_i = ``stiffness``
-x its Voronoi length: ``stiffness`` (N/m^2, default 100 E of the matrix: the body pressed
-on an object sinks in by f / (100 E) for a line force f, ~1e-4 of the arms' tip compliance
-for the default strips) is a stiffness per unit length of contact line.  The normal force
-of node i is N_i = -k_i g >= 0.  Energy, forces and the tangent (exact, with the curvature
-term of the distance) go into the network's ``internal``.
+Penalty.  A node in contact (g < 0) carries the energy k_i e^2 phi(-g/e) with k_i =
+``stiffness`` x its Voronoi length and phi(x) = x^3/6 (0 <= x <= 1), x^2/2 - x/2 + 1/6
+(x > 1): the stiffness rises linearly from 0 to k_i over the first ``smoothing`` e of
+penetration (default 1 um, 1e-3 of a 1 mm arm), then stays k_i.  A plain quadratic penalty
+jumps in stiffness at g = 0: the equilibrium path then has a corner at contact onset, where
+arclength continuation loses its way (it turned back onto the traced branch).  The normal
+force is N_i = k_i e phi'(-g/e) >= 0 (= k_i (-g - e/2) once deeper than e: the surface is
+in effect e/2 further in, 0.5 um).  ``stiffness`` (N/m^2, default 100 E of the matrix: the
+body pressed on an object sinks in by f / (100 E) for a line force f, ~1e-4 of the arms' tip
+compliance for the default strips) is a stiffness per unit length of contact line.  Energy,
+forces and the tangent (exact, with the curvature term of the distance) go into the
+network's ``internal``.
 
 Friction.  The quasi-static closing is frictionless (the arms slide on the object as they
 close; a Coulomb stick would make the grip depend on the loading path, which a
@@ -38,15 +44,29 @@ import numpy as np
 from ..validate import fail
 
 DEFAULT_STIFFNESS_E = 100.0   # x the matrix's Young's modulus: the default penalty per length
+DEFAULT_SMOOTHING = 1e-6      # m: the depth over which the penalty stiffness ramps up
+
+
+def penalty(g, k, eps):
+    """(E, dE/dg, d2E/dg2) of the smoothed penalty (module docstring) at gaps g < 0."""
+    x = -np.asarray(g, float) / eps
+    ramp = x <= 1.0
+    E = np.where(ramp, x ** 3 / 6.0, x ** 2 / 2.0 - x / 2.0 + 1.0 / 6.0) * k * eps ** 2
+    dE = -np.where(ramp, x ** 2 / 2.0, x - 0.5) * k * eps
+    d2E = np.where(ramp, x, 1.0) * k
+    return E, dE, d2E
 
 
 class ContactModel:
     """Penalty contact of a network's arms with ``objects`` and (``arms=True``) with each
     other (module docstring)."""
 
-    def __init__(self, objects=(), arms=True, stiffness=None):
+    def __init__(self, objects=(), arms=True, stiffness=None, smoothing=DEFAULT_SMOOTHING):
         self.objects = list(objects)
         self.arms = bool(arms)
+        self.eps = float(smoothing)
+        if not self.eps > 0:
+            fail("contact smoothing", "a positive length (m)", smoothing)
         self.stiffness = None if stiffness is None else float(stiffness)
         if self.stiffness is not None and not self.stiffness > 0:
             fail("contact stiffness", "a positive stiffness per length (N/m^2)", stiffness)
@@ -112,9 +132,10 @@ class ContactModel:
         f = np.zeros(net.n)
         K = np.zeros((net.n, net.n)) if tangent else None
         for c in self._contacts(q):
-            g, n, H, k = c["gap"], c["n"], c["H"], c["k"]
-            gv = k * g * n                                  # dE/dx of the node (body frame)
-            Hb = k * (np.outer(n, n) + g * H)               # d2E/dx2
+            n, H = c["n"], c["H"]
+            _, dE, d2E = penalty(c["gap"], c["k"], self.eps)
+            gv = dE * n                                     # dE/dx of the node (body frame)
+            Hb = d2E * np.outer(n, n) + dE * H              # d2E/dx2
             ends = [(c["arm"], c["node"], 1.0)]
             if "other_arm" in c:
                 ends.append((c["other_arm"], c["other_node"], -1.0))
@@ -138,7 +159,7 @@ class ContactModel:
         rows, tot, on_obj = [], 0.0, 0.0
         Fobj = np.zeros((len(self.objects), 2))
         for c in cs:
-            N = -c["k"] * c["gap"]
+            N = -float(penalty(c["gap"], c["k"], self.eps)[1])
             tot += N
             other = (self.objects[c["object"]].name if "object" in c
                      else self.net.arms[c["other_arm"]].name)
@@ -162,7 +183,7 @@ class ContactModel:
         for c in self._contacts(q):
             if c.get("object") != obj:
                 continue
-            N = -c["k"] * c["gap"]
+            N = -float(penalty(c["gap"], c["k"], self.eps)[1])
             n = c["n"]
             t = np.array([-n[1], n[0]])
             P += N * (float(n @ e) + mu * abs(float(t @ e)))

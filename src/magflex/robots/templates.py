@@ -52,12 +52,23 @@ class Robot:
         self.axis = a / np.linalg.norm(a)
         self.template = template
         self.parameters = dict(parameters or {})
+        self.material = "silicone"
 
     def network(self, contact=True, contact_stiffness=None, **rod_options) -> RodNetwork:
         """The rod-network model of the body (with contact of its arms with the objects and
         with each other, unless ``contact=False``)."""
         cm = ContactModel(self.objects, arms=True, stiffness=contact_stiffness) if contact else None
-        return RodNetwork(self.arms, base=self.base, contact=cm, **rod_options)
+        return RodNetwork(self.arms, material=self.material, base=self.base, contact=cm, **rod_options)
+
+    def describe(self) -> dict:
+        """A JSON-able description (run signatures, outputs), SI."""
+        return {"name": self.name, "template": self.template, "parameters": self.parameters,
+                "arms": [{"name": a.name, "length": a.length, "width": a.width,
+                          "thickness": a.thickness, "angle": a.angle, "root": a.root.tolist(),
+                          "n_elements": a.n_elements, "particles": a.particles.positions.tolist(),
+                          "radii": a.particles.radii.tolist()} for a in self.arms],
+                "objects": [o.to_dict() for o in self.objects], "program": self.program.to_dict(),
+                "material": str(self.material), "axis": self.axis.tolist()}
 
     def __repr__(self):
         return f"Robot({self.name!r}, {len(self.arms)} arms, {len(self.objects)} objects)"

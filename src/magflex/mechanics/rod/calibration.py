@@ -16,11 +16,50 @@ _RIGID = 1e3  # stiffness multiplier over particles: iron is ~1e7 stiffer; 1e3 k
 #              (the particle segments then add 0.1% compliance)
 
 
+def _mirrored(rod) -> bool:
+    """True when the rod's particles lie, on the whole, at y < 0: such a rod is calibrated
+    as its mirror image (y -> -y) and the result mirrored back, so that a row and its mirror
+    image (the two tails of a swimmer, the two jaws of a gripper) get exactly mirrored
+    calibrations from one 3D solve (two separate meshes would differ by their discretisation
+    and break the body's symmetry)."""
+    y = rod.particles.positions[:, 1]
+    first = y[np.abs(y) > 1e-12 * rod.w]
+    return bool(first.size and first[np.argmax(np.abs(first))] < 0)
+
+
+def _mirror_rod(rod):
+    import copy
+
+    m = copy.copy(rod)
+    m.particles = rod.particles.moved(rod.particles.positions * np.array([1.0, -1.0, 1.0]))
+    return m
+
+
+def _mirror_result(out):
+    """A calibration (fa, fb, M, info) of the mirror image, mirrored back: in-plane
+    compliances flip their x-y couplings; end rotations under an axial force and axial
+    motions under a torque change sign."""
+    fa, fb, M, info = out
+    info = dict(info)
+    if M is not None:
+        S = np.tile([1.0, -1.0], M.shape[0] // 2)
+        M = M * np.outer(S, S)
+    for k in ("end_response_3d", "end_response_rod"):
+        if k in info:
+            T, F = info[k]["T"], info[k]["Fx"]
+            info[k] = {"T": [T[0], -T[1]], "Fx": [-F[0], F[1]]}
+    info["mirrored"] = True
+    return fa, fb, M, info
+
+
 def calibration_key(rod, fa, fb, calibrate) -> str:
     """A digest of everything the calibration depends on: strip, law, discretisation,
-    section factors, particles (positions relative to the length, rounded to 1e-12)."""
+    section factors, particles (positions relative to the length, rounded to 1e-12; a rod
+    with its particles at y < 0 by its mirror image's)."""
     import hashlib
 
+    if _mirrored(rod):
+        rod = _mirror_rod(rod)
     p, mat = rod.particles, rod.mat
     key = (rod.L, rod.w, rod.t, mat.describe() if hasattr(mat, "describe") else (mat.C10, mat.C01),
            mat.nu, rod.ne, fa, fb, bool(calibrate),
@@ -57,14 +96,14 @@ def fem_calibration(rod, fa, fb, calibrate):
     from threadpoolctl import threadpool_limits
 
     key = calibration_key(rod, fa, fb, calibrate)
-    if key in _FEM_CACHE:
-        return _FEM_CACHE[key]
-    # one BLAS thread: threaded reductions change the calibration by ~1e-7 from run to run
-    # (the cached or resumed sweeps must be reproducible)
-    with threadpool_limits(1):
-        out = _calibrate(rod, fa, fb, calibrate)
-    _FEM_CACHE[key] = out
-    return out
+    flip = _mirrored(rod)
+    if key not in _FEM_CACHE:
+        # one BLAS thread: threaded reductions change the calibration by ~1e-7 from run to
+        # run (the cached or resumed sweeps must be reproducible)
+        with threadpool_limits(1):
+            _FEM_CACHE[key] = _calibrate(_mirror_rod(rod) if flip else rod, fa, fb, calibrate)
+    out = _FEM_CACHE[key]
+    return _mirror_result(out) if flip else out
 
 
 def _calibrate(rod, fa, fb, calibrate):

@@ -286,7 +286,7 @@ class RodNetwork(MechanicsModel):
             rep = self.contact.report(q)
             out["contact_force"] = rep["total_normal_force"]
             out["grip_force"] = rep["object_normal_force"]
-            out["contact"] = bool(rep["n_active"] > 0)
+            out["contact_count"] = float(rep["n_active"])     # (a float: observables are numbers)
         return out
 
     def check(self, q):

@@ -1,0 +1,107 @@
+"""`magflex robot`: design files, the sweep's outputs, reuse of a complete run, bad input,
+and the transporter's floor balance against hand-computed numbers."""
+import json
+
+import numpy as np
+import pytest
+
+from magflex.cli import main
+
+GRIPPER = """
+name = "{name}"
+[robot]
+template = "gripper"
+field = "0:60 mT:4"
+local_compliance = "stokes"
+[robot.parameters]
+n_elements = 24
+{extra}
+[program]
+B = "60 mT"
+direction = [1, 0, 0]
+"""
+
+
+def write(tmp_path, text, name="g"):
+    f = tmp_path / f"{name}.toml"
+    f.write_text(text)
+    return f
+
+
+def test_robot_sweep_json_files_and_reuse(tmp_path, capsys):
+    f = write(tmp_path, GRIPPER.format(name="g", extra=""))
+    out = tmp_path / "out"
+    assert main(["robot", str(f), "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["converged"] and [st["B"] for st in s["steps"]] == pytest.approx([0, 0.02, 0.04, 0.06])
+    op = [st["opening"] for st in s["steps"]]
+    assert op[0] == pytest.approx(2 * (0.5e-3 + 3e-3 * np.sin(np.pi / 4)), rel=1e-12)   # the V at rest
+    assert op[3] < op[2] < op[1] < op[0]                   # the jaws close
+    assert all(st["grip_force"] == 0.0 and not st["contact"] for st in s["steps"])
+    for name in ("steps.json", "steps.csv", "robot.png", "robot.pvd", "robot_03.vtu", "run.json"):
+        assert (out / "g" / name).exists(), name
+    assert s["units"]["opening"] == "m" and s["units"]["grip_force"] == "N"
+    # a second run with the same folder reuses it
+    assert main(["robot", str(f), "--out", str(out), "--json"]) == 0
+    s2 = json.loads(capsys.readouterr().out)
+    assert s2["resumed"].startswith("complete run reused")
+    assert [st["opening"] for st in s2["steps"]] == op
+
+
+def test_gripper_grips_a_bead_and_holds_it(tmp_path, capsys):
+    obj = '[object]\nshape = "sphere"\nradius = "1.3 mm"\ncenter = ["2.0 mm", 0, 0]\nfriction = 0.5\n'
+    text = GRIPPER.format(name="gb", extra="").replace('field = "0:60 mT:4"', 'field = "0:100 mT:3"')
+    f = write(tmp_path, text + obj, "gb")
+    assert main(["robot", str(f), "--out", str(tmp_path), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    last = s["steps"][-1]
+    assert last["contact"] and last["grip_force"] > 0
+    assert any(e["kind"] == "object_contact" for e in last["events"])
+    # the hold force: each contact gives N (n.e + mu |t.e|) <= N sqrt(1 + mu^2)
+    assert 0 < s["hold_force"] <= np.sqrt(1 + 0.5 ** 2) * last["grip_force"] * (1 + 1e-12)
+
+
+@pytest.mark.parametrize("extra, section, match", [
+    ("jaw_lenght = \"3 mm\"", "", "robot.parameters.jaw_lenght"),
+    ("half_angle = \"100 deg\"", "", "half_angle"),
+    ("", '[object]\nshape = "sphere"\nradius = "1 mm"\ncenter = ["1 mm", "1.5 mm", 0]\n', "object.center"),
+    ("", '[environment]\nfloor_friction = -1\n', "environment.floor_friction"),
+])
+def test_robot_bad_input_exits_2_naming_the_entry(tmp_path, capsys, extra, section, match):
+    f = write(tmp_path, GRIPPER.format(name="bad", extra=extra) + section, "bad")
+    assert main(["robot", str(f), "--out", str(tmp_path)]) == 2
+    assert match in capsys.readouterr().err
+
+
+def test_robot_program_errors_name_the_key(tmp_path, capsys):
+    text = GRIPPER.format(name="p", extra="").replace('B = "60 mT"', 'B = "60 mm"')
+    assert main(["robot", str(write(tmp_path, text, "p")), "--out", str(tmp_path)]) == 2
+    assert "program.B" in capsys.readouterr().err
+    text = GRIPPER.format(name="p", extra="") + 'waveform = "square"\nperiod = "-1 s"\n'
+    assert main(["robot", str(write(tmp_path, text, "p2")), "--out", str(tmp_path)]) == 2
+    assert "program.period" in capsys.readouterr().err
+
+
+def test_floor_balance_by_hand():
+    from magflex.robots import swimmer
+    from magflex.robots.sweep import body_mass_volume, floor_balance
+    from magflex.robots.objects import RigidObject
+
+    obj = RigidObject("sphere", (2.35e-3, 0, 0), radius=0.35e-3, mass=1e-6)
+    rob = swimmer(obj=obj, n_elements=16)
+    net = rob.network(local_compliance="none")
+    m, V = body_mass_volume(net)
+    # two tails 3 x 0.8 x 0.5 mm and a head 1 x 2.4 x 0.5 mm of silicone, eight iron spheres
+    V_ref = 2 * 3e-3 * 0.8e-3 * 0.5e-3 + 1e-3 * 2.4e-3 * 0.5e-3
+    m_ref = 1030 * V_ref + 8 * (7870 - 1030) * 4 / 3 * np.pi * 180e-6 ** 3
+    assert V == pytest.approx(V_ref, rel=1e-12) and m == pytest.approx(m_ref, rel=1e-12)
+    env = {"floor_friction": 0.4, "fluid_density": 1000.0, "gravity": True}
+    X = net.particles.positions
+    fb = floor_balance(rob, net, X, 0.1, env)
+    W = (m_ref + 1e-6 - 1000 * (V_ref + 4 / 3 * np.pi * 0.35e-3 ** 3)) * 9.81
+    assert fb["submerged_weight_N"] == pytest.approx(W, rel=1e-12)
+    assert fb["threshold_gradient_T_per_m"] == pytest.approx(0.4 * W / abs(fb["force_per_gradient_N_per_T_per_m"]), rel=1e-12)
+    # a uniform field pulls nowhere; the gradient force points up the gradient (+x)
+    scale = abs(fb["force_per_gradient_N_per_T_per_m"])
+    assert np.abs(fb["uniform_field_net_force_N"]).max() < 1e-6 * scale
+    assert fb["force_per_gradient_N_per_T_per_m"] > 0
