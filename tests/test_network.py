@@ -111,7 +111,8 @@ def test_cantilever_propped_on_a_disc_carries_the_closed_form_reaction():
     a = 2e-3                                       # a node (h = 50 um)
     disc = RigidObject("disc", (a, -w / 2 - 40e-6), radius=40e-6)
     E = 2 * mf.matrix_material("silicone").G * 1.49
-    net = RodNetwork([arm], contact=ContactModel([disc], stiffness=1e4 * E), **BARE)
+    # (the penalty's 1 um stiffness ramp would be deeper than this 0.3 um deflection: 1e-10 m)
+    net = RodNetwork([arm], contact=ContactModel([disc], stiffness=1e4 * E, smoothing=1e-10), **BARE)
     EI = E * arm.thickness * w ** 3 / 12
     P = 3 * EI / b ** 3 * 1e-4 * L                 # ~1e-4 L of free tip deflection
     F = np.array([[0.0, -P, 0.0]])
@@ -119,7 +120,7 @@ def test_cantilever_propped_on_a_disc_carries_the_closed_form_reaction():
     rep = net.contact.report(q)
     N_ref = P * (3 * b - a) / (2 * a)
     assert rep["n_active"] == 1
-    # measured -1.4e-4 (n = 60 elements; -4.7e-5 at 120; -8e-4 with the default penalty 100 E)
+    # measured -2.2e-4 (n = 60 elements; -1.6e-4 at 120; -1.1e-3 with the default penalty 100 E)
     assert rep["object_normal_force"] == pytest.approx(N_ref, rel=5e-4)
     # the disc carries that force, downwards
     np.testing.assert_allclose(rep["object_force"][0], [0.0, -N_ref], rtol=2e-3, atol=1e-6 * N_ref)
@@ -135,7 +136,7 @@ def test_two_arms_pressed_together_touch_at_the_tips():
     up = Arm(L, w, t, arm.particles, root=(0.0, (w + g) / 2), n_elements=60, name="up")
     lo = Arm(L, w, t, arm.particles, root=(0.0, -(w + g) / 2), n_elements=60, name="lo")
     E = 2 * mf.matrix_material("silicone").G * 1.49
-    net = RodNetwork([up, lo], contact=ContactModel([], stiffness=1e4 * E), **BARE)
+    net = RodNetwork([up, lo], contact=ContactModel([], stiffness=1e4 * E, smoothing=1e-10), **BARE)
     EI = E * t * w ** 3 / 12
     P = 3 * EI / b ** 3 * g                        # twice the load that just closes the gap
     F = np.array([[0.0, -P, 0.0], [0.0, P, 0.0]])
@@ -155,7 +156,7 @@ def test_flat_jaw_holds_mu_times_the_normal_force():
     L, w = arm.length, arm.width
     box = RigidObject("box", (2.2e-3, -w / 2 - 0.1e-3, 0), size=(0.6e-3, 0.2e-3, 0.2e-3), friction=0.4)
     E = 2 * mf.matrix_material("silicone").G * 1.49
-    net = RodNetwork([arm], contact=ContactModel([box], stiffness=1e4 * E), **BARE)
+    net = RodNetwork([arm], contact=ContactModel([box], stiffness=1e4 * E, smoothing=1e-10), **BARE)
     P = 3 * E * arm.thickness * w ** 3 / 12 / b ** 3 * 1e-4 * L
     q = newton(net, np.array([[0.0, -P, 0.0]]))
     rep = net.contact.report(q)

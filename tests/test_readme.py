@@ -41,3 +41,14 @@ def test_readme_design_file_example_loads(tmp_path):
     f.write_text(block)
     d = load_design(f)
     assert len(d.particles) == 4 and np.isclose(d.field.B0, 0.1, rtol=1e-15)
+
+
+def test_readme_robot_example_runs(capsys):
+    ns = {}
+    exec(compile(python_blocks()[2], "README example 3", "exec"), ns)
+    path, net = ns["path"], ns["net"]
+    assert path.converged
+    o = [p.observables for p in path.loading]
+    assert o[-1]["opening"] < o[0]["opening"]             # the jaws close
+    assert o[-1]["grip_force"] > 0 and o[0]["grip_force"] == 0.0
+    assert 0 < net.contact.hold_force(path.loading[-1].q, [-1, 0]) < 2 * o[-1]["grip_force"]

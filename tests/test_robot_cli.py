@@ -105,3 +105,33 @@ def test_floor_balance_by_hand():
     scale = abs(fb["force_per_gradient_N_per_T_per_m"])
     assert np.abs(fb["uniform_field_net_force_N"]).max() < 1e-6 * scale
     assert fb["force_per_gradient_N_per_T_per_m"] > 0
+
+
+def test_overlapping_arms_and_a_magnet_inside_the_body_are_refused(tmp_path, capsys):
+    arms = """
+name = "x"
+[robot]
+local_compliance = "none"
+[[robot.arms]]
+name = "a"
+length = "3 mm"
+width = "0.6 mm"
+thickness = "0.5 mm"
+angle = "10 deg"
+row = { count = 2, gap = "1.0 R" }
+[[robot.arms]]
+name = "b"
+length = "3 mm"
+width = "0.6 mm"
+thickness = "0.5 mm"
+angle = "-10 deg"
+root = ["0 mm", "0.2 mm"]
+row = { count = 2, gap = "1.0 R" }
+"""
+    assert main(["robot", str(write(tmp_path, arms, "x")), "--out", str(tmp_path)]) == 2
+    assert "arms 'a' and 'b' must not overlap" in capsys.readouterr().err
+    magnet = GRIPPER.format(name="m", extra="") + (
+        '[[program.magnets]]\nshape = "cylinder"\ndiameter = "1 mm"\nheight = "1 mm"\n'
+        'polarization = "1 T"\nposition = ["1 mm", "1.5 mm", "0 mm"]\n')
+    assert main(["robot", str(write(tmp_path, magnet, "m")), "--out", str(tmp_path)]) == 2
+    assert "program.magnets[0].position" in capsys.readouterr().err

@@ -17,8 +17,9 @@ or by hand: ``mf.RodModel(particles, "3 mm", "0.6 mm", "0.5 mm", "silicone")`` (
 ``mf.FEMMechanics(mf.Strip(...), particles, dim=2)``), ``mf.MagneticLoad(particles,
 direction)`` and ``mf.trace(model, load, B_max="100 mT")``.
 """
-from . import deform, examples
+from . import deform, examples, robots
 from .coupled import EquilibriumPath, MagneticLoad, PathPoint, trace
+from .coupled.load import program_field
 from .deform import build_model
 from .design.body import Outline, Strip
 from .design.designfile import load_design
@@ -29,6 +30,7 @@ from .errors import (ConvergenceError, DesignFileError, MagflexInputError,
                      MechanicsConvergenceError, MissingDependencyError, OverlapError,
                      SolverError)
 from .fields import GradientField, MagpylibField, UniformField
+from .fields.program import FieldProgram
 from .magnetics import MagneticResult
 from .magnetics import solve as solve_magnetics
 from .mechanics.fem import FEMMechanics
@@ -39,7 +41,8 @@ __version__ = "0.2.0"
 
 __all__ = ["Particles", "LinearMaterial", "FrohlichKennelly", "BHTable", "MooneyRivlin",
            "magnetic_material", "matrix_material", "Strip", "Outline", "load_design", "examples",
-           "UniformField", "GradientField", "MagpylibField", "solve_magnetics", "MagneticResult",
+           "UniformField", "GradientField", "MagpylibField", "FieldProgram", "program_field",
+           "robots", "solve_magnetics", "MagneticResult",
            "RodModel", "FEMMechanics", "MagneticLoad", "trace", "EquilibriumPath", "PathPoint",
            "deform", "build_model", "MagflexInputError", "DesignFileError", "OverlapError",
            "SolverError", "ConvergenceError", "MechanicsConvergenceError",

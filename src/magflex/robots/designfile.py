@@ -228,6 +228,7 @@ class RobotDesign:
                 robot = _general(r, obj)
         if program is not None:
             robot.program = program
+        robot.check_sources()
         robot.material = material
         robot.name = self.name
         robot.axis = np.asarray(r.get("axis", [1, 0]), float) / np.linalg.norm(r.get("axis", [1, 0]))

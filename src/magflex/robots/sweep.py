@@ -30,6 +30,7 @@ from ..io.plot import pyplot, save_figure
 from ..io.runstore import RunStore, signature
 
 G_EARTH = 9.81   # m/s^2
+MAX_UNSTABLE = 4  # unstable states traced past a fold before the trace stops (see run)
 
 
 def polygon_area(P) -> float:
@@ -143,8 +144,11 @@ def run(design, sweep=None, out="out", method=None, progress=None, resume=True, 
                             field=program_field(robot.program, design.time))
         resumed = store.resume_records()
         n_prev = len(resumed["points"]) + len(resumed["steps"])
+        # past a pull-in the unstable branch runs back down towards contact at ever smaller
+        # gaps (multipole degrees of 40 and more, minutes per state for two rows): a few
+        # unstable states locate the fold, and load control settles the snap into contact
         path = trace(net, load, B_max=float(sweep.max()), B_targets=sweep, gap_floor=design.gap_floor,
-                     progress=progress, journal=store, resume=resumed)
+                     progress=progress, journal=store, resume=resumed, max_unstable=MAX_UNSTABLE)
         return path, _outputs(design, robot, net, path, store, method, opts, n_prev, cal_file, vtu, plot)
     finally:
         store.close()
@@ -164,6 +168,12 @@ def _step(net, p):
 def _outputs(design, robot, net, path, store, method, opts, n_prev, cal_file, vtu, plot):
     steps = [_step(net, p) for p in path.loading]
     unl = [_step(net, p) for p in path.unloading]
+    # a grip that is lost along the loading (an object that slips out) is an event, not a
+    # failure: the first requested field without object contact after one with it
+    for prev, cur in zip(steps, steps[1:]):
+        if prev["converged"] and cur["converged"] and prev["grip_force"] > 0 and cur["grip_force"] == 0:
+            cur["events"] = list(cur["events"]) + [{"kind": "grip_lost", "B": cur["B"],
+                                                    "after_B": prev["B"]}]
     good = [p for p in path.loading if p.converged]
     last = good[-1]
     hold = None

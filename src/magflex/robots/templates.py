@@ -54,6 +54,23 @@ class Robot:
         self.parameters = dict(parameters or {})
         self.material = "silicone"
 
+    def check_sources(self):
+        """A magnet or coil of the program must lie outside the body (at every point of its
+        path): its field is not defined inside the matrix the rod model holds."""
+        from ..geometry import point_polygon
+
+        parts = [a.outline()[:-1] for a in self.arms] + ([self.base] if self.base is not None else [])
+        t = max(a.thickness for a in self.arms)
+        for k, src in enumerate(self.program.sources):
+            pts = (src.positions if src.times is not None else [src.position(0.0)])
+            for pt in pts:
+                if abs(pt[2]) >= t / 2:
+                    continue
+                for P in parts:
+                    if point_polygon(np.asarray(P, float), np.asarray(pt[:2], float))[0]:
+                        fail(f"program.magnets[{k}].position", "outside the robot's body (a source "
+                             "inside the matrix)", np.asarray(pt).tolist())
+
     def network(self, contact=True, contact_stiffness=None, **rod_options) -> RodNetwork:
         """The rod-network model of the body (with contact of its arms with the objects and
         with each other, unless ``contact=False``)."""

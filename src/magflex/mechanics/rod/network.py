@@ -154,6 +154,7 @@ class RodNetwork(MechanicsModel):
         X = np.vstack([self._to_body(k, r.particles.positions) for k, r in enumerate(self.rods)])
         R = np.concatenate([a.particles.radii for a in self.arms])
         mats = [m for a in self.arms for m in a.particles.materials]
+        self._check_arms_apart()
         self.particles = Particles(X, radius=R, material=mats)     # (checks overlaps)
         self.base = None if base is None else np.asarray(base, float)
         self.contact = contact
@@ -161,6 +162,26 @@ class RodNetwork(MechanicsModel):
             contact.attach(self)
         self.calibration = {f"{a.name}": r.calibration for a, r in zip(self.arms, self.rods)}
         self.calibration_keys = [r.calibration_key for r in self.rods]
+
+    def _check_arms_apart(self):
+        """Arms may overlap only where they join the base: two arms' bands must be apart at
+        every pair of points farther than the two half widths from both roots."""
+        nodes = self.arm_nodes(self.q0)
+        for a in range(len(self.arms)):
+            for b in range(a + 1, len(self.arms)):
+                A, B = self.arms[a], self.arms[b]
+                reach = A.width / 2 + B.width / 2
+                sa = np.linspace(0, A.length, nodes[a].shape[0])
+                sb = np.linspace(0, B.length, nodes[b].shape[0])
+                D = np.linalg.norm(nodes[a][:, None] - nodes[b][None], axis=2)
+                far = (sa[:, None] > reach) & (sb[None, :] > reach)
+                bad = (D < reach * (1 - 1e-9)) & far
+                if np.any(bad):
+                    i, j = np.argwhere(bad)[0]
+                    raise MagflexInputError(
+                        f"Input arms {A.name!r} and {B.name!r} must not overlap away from the base; "
+                        f"instead they overlap at s = {sa[i]:.4g} m of {A.name!r} and s = {sb[j]:.4g} m "
+                        f"of {B.name!r} (centrelines {D[i, j]:.4g} m apart, widths need {reach:.4g} m)")
 
     # -- frames -----------------------------------------------------------------------------
     def _to_body(self, k, Xrod):
