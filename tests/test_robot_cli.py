@@ -135,3 +135,34 @@ row = { count = 2, gap = "1.0 R" }
         'polarization = "1 T"\nposition = ["1 mm", "1.5 mm", "0 mm"]\n')
     assert main(["robot", str(write(tmp_path, magnet, "m")), "--out", str(tmp_path)]) == 2
     assert "program.magnets[0].position" in capsys.readouterr().err
+
+
+def test_fabricate_writes_the_mould_1_to_1(tmp_path, capsys):
+    pytest.importorskip("ngsolve")
+    import csv
+
+    import ezdxf
+
+    from magflex import examples
+
+    assert main(["fabricate", str(examples.path("swimmer")), "--out", str(tmp_path), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    folder = tmp_path / "swimmer"
+    doc = ezdxf.readfile(folder / "swimmer_mould.dxf")
+    polys = [e for e in doc.modelspace() if e.dxftype() == "LWPOLYLINE"]
+    circles = [e for e in doc.modelspace() if e.dxftype() == "CIRCLE"]
+    assert len(polys) == 1 and polys[0].closed and len(circles) == 8
+    P = np.array([tuple(p)[:2] for p in polys[0].get_points()])
+    area = 0.5 * abs(np.sum(P[:, 0] * np.roll(P[:, 1], -1) - P[:, 1] * np.roll(P[:, 0], -1)))
+    assert area == pytest.approx(1 * 2.4 + 2 * 3 * 0.8, rel=1e-9)          # mm^2: head + tails
+    assert all(c.dxf.radius == pytest.approx(0.18) for c in circles)
+    rows = list(csv.DictReader((folder / "swimmer_particles.csv").open()))
+    assert len(rows) == 8 and {round(abs(float(r["y_mm"])), 9) for r in rows} == {0.6}   # 0.8 - 0.2
+    svg = (folder / "swimmer_mould.svg").read_text()
+    assert 'width="5.0000mm"' in svg and 'height="3.4000mm"' in svg              # 1:1 plus 0.5 mm margins
+    assert s["checks"]["min_wall_clearance_m"] == pytest.approx(20e-6, rel=1e-9)
+    # a placing needle that needs 30 um from the wall cannot make it
+    assert main(["fabricate", str(examples.path("swimmer")), "--out", str(tmp_path), "--min-edge", "30 um"]) == 2
+    assert "from its wall" in capsys.readouterr().err
+    assert main(["fabricate", str(examples.path("gripper")), "--out", str(tmp_path), "--min-gap", "0.2 mm"]) == 2
+    assert "apart" in capsys.readouterr().err

@@ -143,6 +143,25 @@ def cmd_robot(args):
     return 0 if summary["converged"] else 3
 
 
+def cmd_fabricate(args):
+    from .robots.designfile import load_robot
+    from .robots.fabricate import fabricate
+
+    d = load_robot(args.design)
+    s = fabricate(d.robot, out=args.out, name=d.name, min_gap=args.min_gap, min_edge=args.min_edge)
+    if args.json:
+        json.dump(s, sys.stdout, indent=1)
+        sys.stdout.write("\n")
+    else:
+        (x0, y0), (x1, y1) = s["bounding_box_mm"]
+        c = s["checks"]
+        print(f"{d.name}: mould {x1 - x0:.3f} x {y1 - y0:.3f} mm, {s['thickness_mm']:.3g} mm deep; "
+              f"{s['particles']} spheres; closest gap {c['min_particle_gap_m'] * 1e6:.1f} um, "
+              f"closest to the wall {c['min_wall_clearance_m'] * 1e6:.1f} um")
+        print(f"wrote {', '.join(s['files'])} to {Path(args.out) / d.name}/")
+    return 0
+
+
 def _fmt(v, scale, width, digits):
     return f"{'nan':>{width}}" if v is None else f"{v * scale:{width}.{digits}f}"
 
@@ -260,6 +279,14 @@ def build_parser():
     r.add_argument("--restart", action="store_true", help="ignore a previous partial run")
     r.add_argument("--json", action="store_true", help="print one JSON object with a `steps` list")
     r.set_defaults(func=cmd_robot)
+
+    fb = sub.add_parser("fabricate", help="mould outline and particle placement (SVG, DXF, CSV)")
+    fb.add_argument("design", help="TOML robot design file")
+    fb.add_argument("--out", default="out", help="output folder (files go to OUT/<design name>/)")
+    fb.add_argument("--min-gap", default="10 um", help="smallest surface gap between spheres")
+    fb.add_argument("--min-edge", default="10 um", help="smallest sphere-to-wall clearance")
+    fb.add_argument("--json", action="store_true")
+    fb.set_defaults(func=cmd_fabricate)
 
     ft = sub.add_parser("fit", help="fit material laws to measured data")
     ft.add_argument("law", choices=["mooney-rivlin", "ogden", "bh"])
