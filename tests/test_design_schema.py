@@ -61,11 +61,19 @@ def assert_error(raw, key_path, *fragments, **kw):
 
 @pytest.mark.parametrize("path", sorted(EXAMPLES.glob("*.toml")), ids=lambda p: p.name)
 def test_examples_load_and_pass_the_schema(path):
+    raw = tomllib.loads(path.read_text())
     t = time.perf_counter()
+    if "robot" in raw:                    # a robot design file (`magflex robot`)
+        from magflex.robots.designfile import load_robot
+
+        d = load_robot(path)
+        assert time.perf_counter() - t < 1.0
+        assert len(d.robot.arms) >= 1 and d.sweep.max() > 0
+        return
     d = load_design(path)
     assert time.perf_counter() - t < 1.0
     assert len(d.particles) >= 1
-    schema.check_raw(tomllib.loads(path.read_text()), base=path.parent)
+    schema.check_raw(raw, base=path.parent)
 
 
 def test_key_sets_come_from_the_schema_and_keep_their_meaning():
@@ -132,7 +140,7 @@ def test_quantity_accepts_strings_with_units_and_si_numbers():
 
 @pytest.mark.parametrize("value, note", [
     ("3 T", '"3 T" (a magnetic flux density)'), ("100 mT", '"100 mT" (a magnetic flux density)'),
-    ("1 kg", '"1 kg" (units \'kilogram\')'),
+    ("1 kg", '"1 kg" (a mass)'), ("1 kg m", "(units 'kilogram * meter')"),
     (math.nan, "nan (not a finite number)"), (math.inf, "inf (not a finite number)"),
     ("nan mm", '"nan mm" (not a finite number)'), ("1e400 mm", "(not a finite number)"),
     (True, "true (a boolean)"), ([1, 2], "[1, 2]"), ({"a": 1}, "{ a = 1 }"), (-1, "-1"), (0, "0"),

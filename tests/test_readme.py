@@ -51,4 +51,6 @@ def test_readme_robot_example_runs(capsys):
     o = [p.observables for p in path.loading]
     assert o[-1]["opening"] < o[0]["opening"]             # the jaws close
     assert o[-1]["grip_force"] > 0 and o[0]["grip_force"] == 0.0
-    assert 0 < net.contact.hold_force(path.loading[-1].q, [-1, 0]) < 2 * o[-1]["grip_force"]
+    q = path.loading[-1].q      # jaws behind the bead's equator: nothing holds it outwards
+    assert net.contact.hold_force(q, [1, 0]) == 0.0
+    assert 0 < net.contact.hold_force(q, [-1, 0]) < 2 * o[-1]["grip_force"]

@@ -57,8 +57,13 @@ def test_gripper_grips_a_bead_and_holds_it(tmp_path, capsys):
     last = s["steps"][-1]
     assert last["contact"] and last["grip_force"] > 0
     assert any(e["kind"] == "object_contact" for e in last["events"])
-    # the hold force: each contact gives N (n.e + mu |t.e|) <= N sqrt(1 + mu^2)
-    assert 0 < s["hold_force"] <= np.sqrt(1 + 0.5 ** 2) * last["grip_force"] * (1 + 1e-12)
+    # these V jaws close on the bead behind its equator: pulled out of the jaws (+x) it is
+    # held by nothing (hold 0) and the normal forces alone push it out (a +x resultant);
+    # pulled back towards the base each contact gives N (n.e + mu |t.e|) <= N sqrt(1 + mu^2)
+    h = s["hold"]
+    assert s["hold_force"] == 0.0 and h["squeezed_out"] and h["object_force_N"][0] > 0
+    assert any(e["kind"] == "object_squeezed_out" for e in last["events"])
+    assert 0 < h["hold_force_back_N"] <= np.sqrt(1 + 0.5 ** 2) * last["grip_force"] * (1 + 1e-12)
 
 
 @pytest.mark.parametrize("extra, section, match", [

@@ -128,8 +128,10 @@ def cmd_robot(args):
                   f"{','.join(sorted({e['kind'] for e in st['events']}))}")
         if summary.get("hold"):
             h = summary["hold"]
-            print(f"hold force at {h['B'] * 1e3:g} mT: {h['hold_force_N'] * 1e3:.4g} mN "
-                  f"(grip {h['grip_force_N'] * 1e3:.4g} mN)")
+            print(f"hold force at {h['B'] * 1e3:g} mT: {h['hold_force_N'] * 1e3:.4g} mN out of the "
+                  f"jaws, {h['hold_force_back_N'] * 1e3:.4g} mN back towards the base (grip "
+                  f"{h['grip_force_N'] * 1e3:.4g} mN)" + ("; the contacts lie behind the object's "
+                  "equator and squeeze it out" if h["squeezed_out"] else ""))
         if summary.get("transport"):
             t = summary["transport"]
             print(f"transport: submerged weight {t['submerged_weight_N'] * 1e6:.4g} uN, friction limit "

@@ -178,10 +178,19 @@ def _outputs(design, robot, net, path, store, method, opts, n_prev, cal_file, vt
     last = good[-1]
     hold = None
     if robot.objects and net.contact is not None:
-        pull = -robot.axis          # out of the jaws: from the tips back past the object
-        hold = {"B": last.B, "direction": pull.tolist(),
-                "hold_force_N": net.contact.hold_force(last.q, pull),
-                "grip_force_N": net.contact.report(last.q)["object_normal_force"]}
+        pull = robot.axis           # out of the jaws: towards their open end (+axis)
+        rep = net.contact.report(last.q)
+        out_ = net.contact.hold_force(last.q, pull)
+        push = float(np.asarray(rep["object_force"][0]) @ pull)
+        hold = {"B": last.B, "direction": pull.tolist(), "hold_force_N": out_,
+                "hold_force_back_N": net.contact.hold_force(last.q, -pull),
+                "grip_force_N": rep["object_normal_force"], "object_force_N": rep["object_force"][0],
+                # the contacts lie behind the object's equator: their normal forces alone push
+                # it out of the jaws (the holder or the floor carries object_force)
+                "squeezed_out": bool(rep["object_normal_force"] > 0 and out_ == 0.0 and push > 0)}
+        if hold["squeezed_out"]:
+            steps[-1]["events"] = list(steps[-1]["events"]) + [
+                {"kind": "object_squeezed_out", "B": last.B, "push_N": push}]
     transport = None
     if robot.template == "transporter" or np.any(robot.program.G) or robot.program.sources:
         transport = floor_balance(robot, net, last.positions, last.B, design.environment, method, opts)

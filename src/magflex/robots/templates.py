@@ -39,7 +39,8 @@ TEMPLATES = ("gripper", "swimmer", "transporter")
 
 class Robot:
     """A planar robot: arms on a rigid base, objects, the field program, the robot's axis
-    (the direction a held object is pulled out along, and the transport direction)."""
+    (from the base towards the arm tips: the direction a held object is pulled out along,
+    and the transport direction)."""
 
     def __init__(self, name, arms, base=None, objects=(), program=None, axis=(1.0, 0.0),
                  template=None, parameters=None):

@@ -116,6 +116,8 @@ _DIM_TEXT = {
     "force": ("1 mN", "force"),
     "time": ("1 s", "time"),
     "frequency": ("10 Hz", "frequency"),
+    "mass": ("1 mg", "mass"),
+    "current": ("1 A", "current"),
     "dimensionless": ("0.5", "number"),
 }
 # pint evaluates Python-style arithmetic: a numeric power ("10**10**10 mm") can take
