@@ -207,3 +207,49 @@ def test_mirror_image_arms_share_one_calibration_and_stay_mirrored():
     np.testing.assert_allclose(X[4:, 1], -X[:4, 1], atol=1e-9 * 3e-3)
     o = path.loading[-1].observables
     assert o["opening_change"] < 0           # inner rows: the tail ends close
+
+
+def test_elastic_root_adds_its_compliance_to_a_cantilever():
+    # an end moment M on a bare strip with a root compliance c: tip rotation M (L/EI + c),
+    # tip deflection M (L^2/(2 EI) + c L) at small M (the rod is exact for a uniform
+    # moment: a circle); and the tangent is the energy's gradient's
+    arm, _ = _cantilever(ne=40)
+    L = arm.length
+    rod0 = RodNetwork([arm], **BARE).rods[0]
+    EI = rod0.EI0
+    c = 0.3 * L / EI
+    net = RodNetwork([arm], joints=[c], **BARE)
+    rod = net.rods[0]
+    M = 1e-3 * EI / L                      # a tip rotation of ~1e-3 rad
+    q, _ = rod.solve(rod.end_moment_load(M))
+    assert np.radians(rod.end_angle(q)) == pytest.approx(M * (L / EI + c), rel=1e-6)
+    assert rod.nodes(q)[-1, 1] == pytest.approx(M * (L ** 2 / (2 * EI) + c * L), rel=2e-3)
+    rng = np.random.default_rng(1)
+    qq = np.zeros(rod.n)
+    qq[:rod.nr] = np.cumsum(rng.normal(size=rod.nr)) * 1e-7
+    f, _ = rod.internal(qq)
+    h = 1e-9
+    fd = np.array([(rod.energy(qq + h * e) - rod.energy(qq - h * e)) / (2 * h) for e in np.eye(rod.n)])
+    assert np.abs(fd - f).max() < 1e-7 * np.abs(f).max()
+
+
+def test_calibrated_joints_reproduce_the_body_fem_and_keep_the_mirror():
+    pytest.importorskip("ngsolve")
+    from magflex.robots import gripper
+
+    net = gripper(n_elements=24).network(contact=False, joints="calibrated", local_compliance="stokes")
+    c = net.joint_compliances
+    info = net.calibration["joints"]
+    assert c[0] == c[1] > 0                                  # mirror-image jaws: one value
+    # with the root compliance the network moves the outermost particle under the unit torque
+    # as the 3D FEM of the body did (mean of the two jaws: the mesh's asymmetry is averaged)
+    N = len(net.particles)
+    for k, i in enumerate((3, 7)):
+        T = np.zeros((N, 3))
+        T[i, 2] = 1.0
+        _, K = net.elastic(net.q0)
+        dq = np.linalg.solve(K, net.generalized_load(net.q0, np.zeros((N, 3)), T))
+        a = net.arms[k]
+        nrm = np.array([-np.sin(a.angle), np.cos(a.angle), 0.0])
+        u = float(nrm @ (net.particle_jacobian(net.q0) @ dq).reshape(N, 3)[i])
+        assert u == pytest.approx(np.mean(info["sideways_fem_m_per_Nm"]), rel=1e-6)

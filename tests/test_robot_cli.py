@@ -13,6 +13,7 @@ name = "{name}"
 template = "gripper"
 field = "0:60 mT:4"
 local_compliance = "stokes"
+joints = "rigid"
 [robot.parameters]
 n_elements = 24
 {extra}

@@ -105,6 +105,8 @@ ROBOT = Table({
     "axis": Key(Vector(Number(), n=2, nonzero=True), default=[1, 0], doc="robot axis (pull-out)"),
     "local_compliance": Key(Enum(("fem", "stokes", "none")), default="fem",
                             doc="the arms' local compliance (fem: calibrated by a 3D FEM per arm)"),
+    "joints": Key(Enum(("calibrated", "rigid")), default="calibrated",
+                  doc="the arms' roots: calibrated (elastic, by a 3D FEM of the body) or rigid"),
     "contact_stiffness": Key(Quantity("pressure", POSITIVE), doc="penalty per contact length "
                              "(N/m^2; default 100 E of the matrix)"),
 })
@@ -233,7 +235,8 @@ class RobotDesign:
         robot.name = self.name
         robot.axis = np.asarray(r.get("axis", [1, 0]), float) / np.linalg.norm(r.get("axis", [1, 0]))
         self.robot = robot
-        self.rod_options = {"local_compliance": r.get("local_compliance", "fem")}
+        self.rod_options = {"local_compliance": r.get("local_compliance", "fem"),
+                            "joints": r.get("joints", "calibrated")}
         self.contact_stiffness = si["robot"].get("contact_stiffness")
 
 

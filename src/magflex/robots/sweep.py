@@ -129,17 +129,22 @@ def run(design, sweep=None, out="out", method=None, progress=None, resume=True, 
                                               "returned without computing"]
             return None, summary
         cal_file = store.path("calibration.json")
+        from ..mechanics.rod import joints as rodjoints
+
         if cal_file.exists():
             try:
                 for rec in json.loads(cal_file.read_text()):
-                    rodcal.preload_calibration(rec)
+                    (rodjoints.preload_joints if "joints_key" in rec else rodcal.preload_calibration)(rec)
             except (json.JSONDecodeError, KeyError, TypeError, ValueError):
                 store.notes.append(f"{cal_file} is not a list of calibration records: recomputed")
         net = robot.network(contact_stiffness=getattr(design, "contact_stiffness", None),
                             **getattr(design, "rod_options", {}))
         recs = [rodcal.export_calibration(k) for k in dict.fromkeys(net.calibration_keys) if k]
+        if net.joints_key is not None:
+            recs.append(rodjoints.export_joints(net.joints_key))
+        recs = [r for r in recs if r is not None]
         if recs:
-            write_json(cal_file, [r for r in recs if r is not None])
+            write_json(cal_file, recs)
         load = MagneticLoad(net.particles, method=method, options=opts,
                             field=program_field(robot.program, design.time))
         resumed = store.resume_records()

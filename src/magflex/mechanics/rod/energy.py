@@ -71,7 +71,10 @@ class EnergyMixin:
             y3, y4 = _YG[3] * self.w / 2, _YG[4] * self.w / 2
             v[..., f] += (half * (_WG[3] * y3 * (P[..., 1] - P[..., 3]) + _WG[4] * y4 * (P[..., 0] - P[..., 4]))
                           - self.EI0 * self._kappa_edges(phi)[..., f])
-        return N, v @ self._S      # d kappa_k / d phi_j = S[k, j] / h
+        g = v @ self._S            # d kappa_k / d phi_j = S[k, j] / h
+        if getattr(self, "joint_compliance", 0.0) and self.ghost_start:
+            g[..., 0] *= (self.h / 2) / self._vor()[0]   # (the clamp angle's material share)
+        return N, g
 
     def _gradient_full(self, r):
         """dE/dr (..., n+1, 2) for node coordinates r (..., n+1, 2): batched over leading
@@ -147,7 +150,9 @@ class EnergyMixin:
         n_ang = self.ne - 1 + int(self.ghost_start) + int(self.ghost_end)
         v = np.full(n_ang, self.h)
         if self.ghost_start:
-            v[0] = self.h / 2
+            # an elastic root (joint_compliance c, rad per N m, in series with the clamp's
+            # half cell): the clamp angle's stiffness EI/(h/2) becomes 1/(h/(2 EI) + c)
+            v[0] = self.h / 2 + self._EI_nodes()[0] * getattr(self, "joint_compliance", 0.0)
         if self.ghost_end:
             v[-1] = self.h / 2
         return v

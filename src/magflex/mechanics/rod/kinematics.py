@@ -144,5 +144,12 @@ class KinematicsMixin:
         return np.arctan2(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0], np.sum(a * b, axis=-1))
 
     def _kappa_edges(self, phi):
-        """Mean curvature of each edge (1/m) from the turning angles at its two ends."""
+        """Mean curvature of each edge (1/m) from the turning angles at its two ends.  With
+        an elastic root (``joint_compliance``) the clamp angle is the joint's turn plus the
+        material's bend of the half cell: only the latter, its share (h/2)/v_0 of the angle,
+        is the first edge's curvature (the joint's turn would read as a kink of the matrix)."""
+        c = getattr(self, "joint_compliance", 0.0)
+        if c and self.ghost_start:
+            phi = np.array(phi, float, copy=True)
+            phi[..., 0] *= (self.h / 2) / self._vor()[0]
         return phi @ self._S.T / self.h

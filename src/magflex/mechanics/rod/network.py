@@ -9,10 +9,14 @@ body-frame position of an arm-frame point (s, y) is
 
     X = root + Rot(angle) (s, y).
 
-The base is rigid and held (each arm is clamped at its root: ``bc="clamped"``), so the
-arms' elastic energies add and the network's stiffness is block-diagonal over the arms;
-what couples them is the magnetic field of all particles and contact (below).  Joints are
-rigid (a clamped root); an elastic joint is not modelled.
+The base is held and each arm is joined to it at its root (``bc="clamped"``), so the arms'
+elastic energies add and the network's stiffness is block-diagonal over the arms; what
+couples them is the magnetic field of all particles and contact (below).  ``joints``:
+``"rigid"`` (a clamped root), ``"calibrated"`` (an elastic root whose rotational
+compliance makes each arm's rotation under a torque on its outermost particle equal that of
+a linear 3D FEM of the whole body clamped on the base's back face: the base is silicone too,
+and a jaw turns in it; :mod:`magflex.mechanics.rod.joints`) or one compliance per arm
+(rad per N m).
 
 Generalized coordinates: the arms' q in order.  Particles: the arms' particles in order (the
 network's ``particles`` are in the body frame).  Everything of the
@@ -126,7 +130,8 @@ class RodNetwork(MechanicsModel):
 
     bc = "clamped"
 
-    def __init__(self, arms, material="silicone", base=None, contact=None, **rod_options):
+    def __init__(self, arms, material="silicone", base=None, contact=None, joints="rigid",
+                 **rod_options):
         from .model import RodModel
 
         if not arms:
@@ -162,6 +167,21 @@ class RodNetwork(MechanicsModel):
             contact.attach(self)
         self.calibration = {f"{a.name}": r.calibration for a, r in zip(self.arms, self.rods)}
         self.calibration_keys = [r.calibration_key for r in self.rods]
+        self.joints_key = None
+        if isinstance(joints, str) and joints == "calibrated":
+            from .joints import calibrate_joints
+
+            joints, self.joints_key, info = calibrate_joints(self)
+            self.calibration["joints"] = info
+        elif isinstance(joints, str) and joints != "rigid":
+            fail("joints", "'rigid', 'calibrated' or one root compliance (rad per N m) per arm", joints)
+        if not isinstance(joints, str):
+            c = np.asarray(joints, float).ravel()
+            if c.shape != (len(self.arms),) or not np.all(np.isfinite(c)) or np.any(c < 0):
+                fail("joints", f"{len(self.arms)} root compliances >= 0 (rad per N m)", joints)
+            for r, ck in zip(self.rods, c):
+                r.joint_compliance = float(ck)
+        self.joint_compliances = [float(getattr(r, "joint_compliance", 0.0)) for r in self.rods]
 
     def _check_arms_apart(self):
         """Arms may overlap only where they join the base: two arms' bands must be apart at
