@@ -81,7 +81,7 @@ def test_gripper_closes_mirror_symmetrically():
     from magflex.robots import gripper
 
     rob = gripper(n_elements=24)
-    net = rob.network(**BARE)
+    net = rob.network(joints="rigid", **BARE)
     load = MagneticLoad(net.particles, field=program_field(rob.program, 0.0))
     path = trace(net, load, B_max=0.08, B_targets=[0.0, 0.04, 0.08])
     assert path.converged
@@ -194,8 +194,9 @@ def test_mirror_image_arms_share_one_calibration_and_stay_mirrored():
     from magflex.robots import swimmer
 
     rob = swimmer(n_elements=24)
-    net = rob.network()
+    net = rob.network()                      # 3D-calibrated arms and joints
     assert net.calibration_keys[0] == net.calibration_keys[1]
+    assert net.joint_compliances[0] == net.joint_compliances[1] > 0
     ca, cb = net.calibration["upper"], net.calibration["lower"]
     assert ca.get("mirrored") is True and "mirrored" not in cb
     assert ca["end_response_3d"]["Fx"][0] == -cb["end_response_3d"]["Fx"][0]

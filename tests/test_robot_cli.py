@@ -95,7 +95,7 @@ def test_floor_balance_by_hand():
 
     obj = RigidObject("sphere", (2.35e-3, 0, 0), radius=0.35e-3, mass=1e-6)
     rob = swimmer(obj=obj, n_elements=16)
-    net = rob.network(local_compliance="none")
+    net = rob.network(local_compliance="none", joints="rigid")
     m, V = body_mass_volume(net)
     # two tails 3 x 0.8 x 0.5 mm and a head 1 x 2.4 x 0.5 mm of silicone, eight iron spheres
     V_ref = 2 * 3e-3 * 0.8e-3 * 0.5e-3 + 1e-3 * 2.4e-3 * 0.5e-3

@@ -12,11 +12,13 @@ touch.
 Penalty.  A node in contact (g < 0) carries the energy k_i e^2 phi(-g/e) with k_i =
 ``stiffness`` x its Voronoi length and phi(x) = x^3/6 (0 <= x <= 1), x^2/2 - x/2 + 1/6
 (x > 1): the stiffness rises linearly from 0 to k_i over the first ``smoothing`` e of
-penetration (default 1 um, 1e-3 of a 1 mm arm), then stays k_i.  A plain quadratic penalty
-jumps in stiffness at g = 0: the equilibrium path then has a corner at contact onset, where
-arclength continuation loses its way (it turned back onto the traced branch).  The normal
-force is N_i = k_i e phi'(-g/e) >= 0 (= k_i (-g - e/2) once deeper than e: the surface is
-in effect e/2 further in, 0.5 um).  ``stiffness`` (N/m^2, default 100 E of the matrix: the
+penetration (default 5 um), then stays k_i.  A plain quadratic penalty jumps in stiffness
+at g = 0: the equilibrium path then has a corner at contact onset, where arclength
+continuation loses its way (it turned back onto the traced branch; so it still did with a
+1 um ramp on the example gripper, whose jaw tips move 25 um per mT).  The normal force is
+N_i = k_i e phi'(-g/e) >= 0 (= k_i (-g - e/2) once deeper than e: the surface is in effect
+e/2 = 2.5 um further in; the example gripper's grip force at 100 mT is 1% lower with 5 um
+than with 1 um).  ``stiffness`` (N/m^2, default 100 E of the matrix: the
 body pressed on an object sinks in by f / (100 E) for a line force f, ~1e-4 of the arms' tip
 compliance for the default strips) is a stiffness per unit length of contact line.  Energy,
 forces and the tangent (exact, with the curvature term of the distance) go into the
@@ -44,7 +46,7 @@ import numpy as np
 from ..validate import fail
 
 DEFAULT_STIFFNESS_E = 100.0   # x the matrix's Young's modulus: the default penalty per length
-DEFAULT_SMOOTHING = 1e-6      # m: the depth over which the penalty stiffness ramps up
+DEFAULT_SMOOTHING = 5e-6      # m: the depth over which the penalty stiffness ramps up
 
 
 def penalty(g, k, eps):

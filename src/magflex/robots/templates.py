@@ -72,11 +72,15 @@ class Robot:
                         fail(f"program.magnets[{k}].position", "outside the robot's body (a source "
                              "inside the matrix)", np.asarray(pt).tolist())
 
-    def network(self, contact=True, contact_stiffness=None, **rod_options) -> RodNetwork:
+    def network(self, contact=True, contact_stiffness=None, joints="calibrated", **rod_options) -> RodNetwork:
         """The rod-network model of the body (with contact of its arms with the objects and
-        with each other, unless ``contact=False``)."""
+        with each other, unless ``contact=False``).  ``joints="calibrated"`` (default): the
+        arms' roots are elastic, calibrated by one linear 3D FEM of the whole body (the
+        gripper's jaws then close within 4.3% of the 3D FEM's, against 26-37% too little
+        with rigid roots: ``benchmarks/bench_robot_vs_fem.py``); ``"rigid"``: clamped roots."""
         cm = ContactModel(self.objects, arms=True, stiffness=contact_stiffness) if contact else None
-        return RodNetwork(self.arms, material=self.material, base=self.base, contact=cm, **rod_options)
+        return RodNetwork(self.arms, material=self.material, base=self.base, contact=cm, joints=joints,
+                          **rod_options)
 
     def describe(self) -> dict:
         """A JSON-able description (run signatures, outputs), SI."""
