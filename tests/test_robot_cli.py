@@ -172,3 +172,16 @@ def test_fabricate_writes_the_mould_1_to_1(tmp_path, capsys):
     assert "from its wall" in capsys.readouterr().err
     assert main(["fabricate", str(examples.path("gripper")), "--out", str(tmp_path), "--min-gap", "0.2 mm"]) == 2
     assert "apart" in capsys.readouterr().err
+
+
+def test_figures_robots_quick(tmp_path, capsys):
+    import csv
+
+    assert main(["figures", "robots", "--quick", "--out", str(tmp_path)]) == 0
+    s = json.loads((tmp_path / "robots_summary.json").read_text())
+    for fig in ("fig13_swimmer", "fig14_transporter", "fig15_gripper"):
+        assert (tmp_path / f"{fig}.png").stat().st_size > 20_000 and s[fig]["converged"]
+        rows = list(csv.DictReader((tmp_path / f"{fig}.csv").open()))
+        op = [float(r["opening_m"]) for r in rows]
+        assert op[2] < op[1] < op[0]                       # every robot closes with the field
+    assert s["fig15_gripper"]["grip_force_N"] > 0           # the gripper's jaws reach its bead

@@ -241,6 +241,16 @@ def cmd_figures(args):
         for k in bad:
             print(f"magflex: not converged: {k}: {summary[k]['message'].split('; ')[0]}", file=sys.stderr)
         return 3 if bad else 0
+    if args.which == "robots":
+        from .figures.robots import make_all
+
+        summary = make_all(args.out, quick=args.quick)
+        print(f"Figs. 13-15: PNG and CSV in {args.out}, runs (VTU, PVD) in its subfolders; summary: "
+              f"{args.out.rstrip('/')}/robots_summary.json")
+        bad = [k for k, v in summary.items() if not v["converged"]]
+        for k in bad:
+            print(f"magflex: not converged: {k}: {summary[k]['message'].split('; ')[0]}", file=sys.stderr)
+        return 3 if bad else 0
     raise MagflexInputError(f"unknown figure set {args.which!r}")
 
 
@@ -301,8 +311,8 @@ def build_parser():
     ft.set_defaults(func=cmd_fit)
 
     g = sub.add_parser("figures", help="reproduce the paper's figures")
-    g.add_argument("which", choices=["magnetics", "deformation"],
-                   help="figure set (magnetics: Figs. 9-12; deformation: Figs. 3b, 6-8)")
+    g.add_argument("which", choices=["magnetics", "deformation", "robots"],
+                   help="figure set (magnetics: Figs. 9-12; deformation: Figs. 3b, 6-8; robots: Figs. 13-15)")
     g.add_argument("--quick", action="store_true", help="deformation: coarse and design-only (smoke run)")
     g.add_argument("--out", default="out", help="output folder (created)")
     g.add_argument("--points", type=int, default=19, help="points per curve")

@@ -10,7 +10,8 @@ arms' 3D calibrations), ``steps.json`` / ``steps.csv`` (per requested field: ``B
 ``opening`` m (distance between the first two arms' tips), ``opening_change`` m,
 ``grip_force`` N (total normal force on the objects), ``contact_force`` N (all contacts,
 arms included), ``contact``, ``tips`` m, ``particle_positions`` m, ``net_magnetic_force``
-N, ``converged``, ``stable``, ``events``), ``hold_force`` N at the largest converged field
+N, ``converged``, ``stable``, ``events``, ``q``: the network's coordinates), ``hold_force`` N
+at the largest converged field
 (with an object), ``transport`` (the floor balance, :func:`floor_balance`), ``robot.png``
 and ``robot_<k>.vtu`` + ``robot.pvd``.
 """
@@ -167,7 +168,7 @@ def _step(net, p):
             "tips": net.tips(p.q).tolist(), "particle_positions": p.positions.tolist(),
             "net_magnetic_force": np.asarray(p.forces).sum(axis=0).tolist(),
             "min_gap": p.min_gap, "converged": p.converged, "stable": p.stable, "events": p.events,
-            "observables": o}
+            "observables": o, "q": np.asarray(p.q, float).tolist()}
 
 
 def _outputs(design, robot, net, path, store, method, opts, n_prev, cal_file, vtu, plot):
