@@ -168,21 +168,25 @@ def _run(design, sweep, store, kind, method, opts, gap_floor, direction, progres
         if path.loading[k].converged:
             mech.internal(path.loading[k].q, tangent=False)
     if vtu:
-        # every converged loading state, and a ParaView collection over the field (its
-        # "time" is the field in T: the slider of a PVD series steps through the sweep)
-        series = []
-        for k, p in enumerate(path.loading):
-            if p.converged:
-                written = Path(mech.export_vtu(p.q, store.path(f"deformed_{k:02d}.vtu")))
-                files.append(written.name)
-                series.append((p.B, written.name))
-        write_pvd(store.path("deformation.pvd"), series)
-        files.append("deformation.pvd")
+        files += write_vtu_series(mech, path, store, "deformed", "deformation")
     if plot:
         plot_path(mech, path, store.path("deformation.png"), title=design.name)
         files.append("deformation.png")
     store.complete(files + ["calibration.json"] * cal_file.exists())
     return path, summary
+
+
+def write_vtu_series(model, path, store, prefix, pvd):
+    """Every converged loading state as ``<prefix>_<k>.vtu`` and a ParaView collection
+    ``<pvd>.pvd`` over the field (its "time" is the field in T: the slider of a PVD series
+    steps through the sweep); returns the file names."""
+    series = []
+    for k, p in enumerate(path.loading):
+        if p.converged:
+            written = Path(model.export_vtu(p.q, store.path(f"{prefix}_{k:02d}.vtu")))
+            series.append((p.B, written.name))
+    write_pvd(store.path(f"{pvd}.pvd"), series)
+    return [name for _, name in series] + [f"{pvd}.pvd"]
 
 
 def _step(p, X0):

@@ -25,7 +25,7 @@ import numpy as np
 from ..coupled import MagneticLoad, trace
 from ..coupled.load import program_field
 from ..errors import MagflexInputError
-from ..io import write_csv, write_json, write_pvd
+from ..io import write_csv, write_json
 from ..io.checkpoint import checkpoint
 from ..io.plot import pyplot, save_figure
 from ..io.runstore import RunStore, signature
@@ -222,14 +222,9 @@ def _outputs(design, robot, net, path, store, method, opts, n_prev, cal_file, vt
     files = ["steps.json", "steps.csv"]
     checkpoint("outputs")
     if vtu:
-        series = []
-        for k, p in enumerate(path.loading):
-            if p.converged:
-                w = Path(net.export_vtu(p.q, store.path(f"robot_{k:02d}.vtu")))
-                files.append(w.name)
-                series.append((p.B, w.name))
-        write_pvd(store.path("robot.pvd"), series)
-        files.append("robot.pvd")
+        from ..deform import write_vtu_series
+
+        files += write_vtu_series(net, path, store, "robot", "robot")
     if plot:
         plot_robot(net, robot, path, store.path("robot.png"), title=design.name)
         files.append("robot.png")
