@@ -106,11 +106,8 @@ def cmd_robot(args):
     from .robots.sweep import run
 
     d = load_robot(args.design)
-    if args.model != "rod":
-        raise MagflexInputError(f"Input --model {args.model!r} is not available for robots yet: "
-                                "robot bodies are solved with the rod network (--model rod)")
     path, summary = run(d, args.field, out=args.out, method=args.method, resume=not args.restart,
-                        progress=None if not args.json else False)
+                        progress=None if not args.json else False, model=args.model)
     folder = Path(args.out) / d.name
     for note in summary.get("notes", []):
         print(f"magflex: note: {note}", file=sys.stderr)
@@ -118,7 +115,8 @@ def cmd_robot(args):
         json.dump(summary, sys.stdout, indent=1, default=float)
         sys.stdout.write("\n")
     else:
-        print(f"robot: {d.path}  template: {summary['template']}  magnetics: {summary['method']}")
+        print(f"robot: {d.path}  template: {summary['template']}  model: {summary['model']}  "
+              f"magnetics: {summary['method']}")
         print(f"{'B (mT)':>8} {'opening (mm)':>13} {'change (um)':>12} {'grip (mN)':>10} "
               f"{'contact':>8} {'conv':>5}  events")
         for st in summary["steps"]:
@@ -285,7 +283,9 @@ def build_parser():
     r.add_argument("--field", help="sweep 'start:stop unit:count', e.g. '0:100 mT:21' "
                                    "(default: the file's robot.field)")
     r.add_argument("--model", choices=["rod", "fem", "fem3d"], default="rod",
-                   help="mechanics model (robots: rod network only, for now)")
+                   help="mechanics model: rod network (default), fem (2D plane stress), fem3d "
+                        "(the body clamped on the base's back face; contact with objects, none "
+                        "between the arms)")
     r.add_argument("--method", choices=["multipole", "dipole", "fem"], help="magnetic solver")
     r.add_argument("--out", default="out", help="output folder (results go to OUT/<design name>/)")
     r.add_argument("--restart", action="store_true", help="ignore a previous partial run")

@@ -95,9 +95,34 @@ def floor_balance(robot, net, X, B, environment, method="multipole", options=Non
                                            if per_T_per_m != 0 else float("inf"))}
 
 
+MODELS = ("rod", "fem", "fem3d")
+MODEL_NAMES = {"rod": "rod-network", "fem": "fem-2d", "fem3d": "fem-3d"}
+
+
+def _check_model(model):
+    if model not in MODELS:
+        raise MagflexInputError(f"Input model must be one of {', '.join(MODELS)}; instead received {model!r}")
+
+
+def build_model(design, model="rod"):
+    """The body's mechanics: ``"rod"`` the rod network (calibrated arms and roots, contact
+    with the objects and between the arms), ``"fem"`` / ``"fem3d"`` the whole body as a 2D
+    plane-stress / 3D FEM solid clamped on the base's back face, with contact on the objects
+    (:mod:`magflex.robots.fembody`)."""
+    robot = design.robot
+    if model == "rod":
+        return robot.network(contact_stiffness=getattr(design, "contact_stiffness", None),
+                             **getattr(design, "rod_options", {}))
+    _check_model(model)
+    from .fembody import MODELS as FEM_DIMS, RobotFEM
+
+    return RobotFEM(robot, dim=FEM_DIMS[model], contact_stiffness=getattr(design, "contact_stiffness", None))
+
+
 def run(design, sweep=None, out="out", method=None, progress=None, resume=True, vtu=True,
-        plot=True):
-    """Sweep a :class:`~magflex.robots.designfile.RobotDesign`; returns (path, summary)."""
+        plot=True, model="rod"):
+    """Sweep a :class:`~magflex.robots.designfile.RobotDesign` with the mechanics ``model``
+    (:func:`build_model`); returns (path, summary)."""
     from ..mechanics.rod import calibration as rodcal
     from ..units import parse_sweep
 
@@ -113,14 +138,15 @@ def run(design, sweep=None, out="out", method=None, progress=None, resume=True, 
     file_method = design.solver.get("method", "multipole")
     method = method or file_method
     opts = {k: v for k, v in design.solver.items() if k != "method"} if method == file_method else {}
-    sig = signature({"robot": robot.describe(), "sweep": sweep.tolist(), "method": method,
+    _check_model(model)
+    sig = signature({"robot": robot.describe(), "sweep": sweep.tolist(), "method": method, "model": model,
                      "rod_options": getattr(design, "rod_options", {}),
                      "contact_stiffness": getattr(design, "contact_stiffness", None),
                      "options": opts, "gap_floor": str(design.gap_floor), "time": design.time,
                      "environment": design.environment})
     store = RunStore(Path(out) / design.name, sig, resume=resume,
                      meta={"design": str(design.path) if design.path else design.name,
-                           "model": "rod-network", "method": method})
+                           "model": MODEL_NAMES[model], "method": method})
     try:
         done = store.finished()
         if done is not None:
@@ -138,8 +164,7 @@ def run(design, sweep=None, out="out", method=None, progress=None, resume=True, 
                     (rodjoints.preload_joints if "joints_key" in rec else rodcal.preload_calibration)(rec)
             except (json.JSONDecodeError, KeyError, TypeError, ValueError):
                 store.notes.append(f"{cal_file} is not a list of calibration records: recomputed")
-        net = robot.network(contact_stiffness=getattr(design, "contact_stiffness", None),
-                            **getattr(design, "rod_options", {}))
+        net = build_model(design, model)
         recs = [rodcal.export_calibration(k) for k in dict.fromkeys(net.calibration_keys) if k]
         if net.joints_key is not None:
             recs.append(rodjoints.export_joints(net.joints_key))
@@ -155,7 +180,8 @@ def run(design, sweep=None, out="out", method=None, progress=None, resume=True, 
         # unstable states locate the fold, and load control settles the snap into contact
         path = trace(net, load, B_max=float(sweep.max()), B_targets=sweep, gap_floor=design.gap_floor,
                      progress=progress, journal=store, resume=resumed, max_unstable=MAX_UNSTABLE)
-        return path, _outputs(design, robot, net, path, store, method, opts, n_prev, cal_file, vtu, plot)
+        return path, _outputs(design, robot, net, path, store, method, opts, n_prev, cal_file, vtu, plot,
+                              MODEL_NAMES[model])
     finally:
         store.close()
 
@@ -171,7 +197,7 @@ def _step(net, p):
             "observables": o, "q": np.asarray(p.q, float).tolist()}
 
 
-def _outputs(design, robot, net, path, store, method, opts, n_prev, cal_file, vtu, plot):
+def _outputs(design, robot, net, path, store, method, opts, n_prev, cal_file, vtu, plot, model_name):
     steps = [_step(net, p) for p in path.loading]
     unl = [_step(net, p) for p in path.unloading]
     # a grip that is lost along the loading (an object that slips out) is an event, not a
@@ -200,7 +226,7 @@ def _outputs(design, robot, net, path, store, method, opts, n_prev, cal_file, vt
     transport = None
     if robot.template == "transporter" or np.any(robot.program.G) or robot.program.sources:
         transport = floor_balance(robot, net, last.positions, last.B, design.environment, method, opts)
-    summary = {"design": str(design.path) if design.path else design.name, "model": "rod-network",
+    summary = {"design": str(design.path) if design.path else design.name, "model": model_name,
                "template": robot.template, "method": method, "converged": path.converged,
                "status": path.status, "message": path.message, "last_converged_B": last.B,
                "events": path.events, "hysteresis_T": path.hysteresis, "steps": steps,

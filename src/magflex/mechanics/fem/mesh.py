@@ -156,6 +156,8 @@ class MeshMixin:
             body.solids.name = "matrix"
             occ = OCCGeometry(body)
         mp = MeshingParameters(maxh=hmax, grading=grading)
+        for pt in self._contact_refinement(Pg, T):   # the faces that close on an obstacle
+            mp.RestrictH(MPnt(*pt), self.h_contact / ell)
         # refinement in the gaps and in thin layers to the outer surface
         for i in range(self.N):
             for j in range(i + 1, self.N):
@@ -249,6 +251,7 @@ class MeshMixin:
         a += ngs.Variation((tn * W).Compile() * ngs.dx)  # Compile: ~2.5x faster assembly
         self.a = a
         self._tn = tn
+        self._add_contact_energy(a, u)
         self._res = self.gf.vec.CreateVector()
         self._tmp = self.gf.vec.CreateVector()
         self._tmp2 = self.gf.vec.CreateVector()

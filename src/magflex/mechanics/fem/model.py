@@ -148,6 +148,7 @@ from ...validate import fail
 from ..base import MechanicsModel
 from .common import PLANE_STRESS, FORMULATIONS, SOLVERS
 from .laws import law_constants, min_max_eig_cf
+from .contact import ContactMixin
 from .mesh import MeshMixin
 from .rigid import rotation_derivatives
 from .solver import SolverMixin
@@ -155,7 +156,7 @@ from .solver import SolverMixin
 BCS = ("free", "clamped", "clamped-both", "sliding", "clamped-all")
 
 
-class FEMMechanics(MeshMixin, SolverMixin, MechanicsModel):
+class FEMMechanics(ContactMixin, MeshMixin, SolverMixin, MechanicsModel):
     """Hyperelastic FEM matrix with rigid particles; see the module docstring.
 
     Parameters
@@ -178,6 +179,10 @@ class FEMMechanics(MeshMixin, SolverMixin, MechanicsModel):
     stretch_floor : "auto", None or a stretch: solutions with a smaller principal stretch
         are refused (see the module docstring).
     cache : number of solved states kept (None: ~200 MB worth).
+    obstacles : rigid objects the outer surface touches (penalty contact,
+        :mod:`magflex.mechanics.fem.contact`); ``contact_stiffness`` (N/m^2 per length of
+        contact line, default 100 E), ``contact_smoothing`` (m, default 5 um) and
+        ``h_contact`` (m, mesh size on the surface near an obstacle; default h_particle).
     max_increment : largest change of a q component per Newton solve (units of R or rad);
         larger steps from the last converged state are split into substeps (default None:
         no limit; on a Newton failure the step is split into 2, 4, 8 substeps anyway).
@@ -187,7 +192,8 @@ class FEMMechanics(MeshMixin, SolverMixin, MechanicsModel):
                  law="auto", maxh=None, h_particle=None, order=2, fixed=None,
                  plane_stress="sigma33", formulation="mixed", solver="auto",
                  newton_rtol=1e-10, max_newton=15, grading=0.3, cache=None, max_increment=None,
-                 symmetric=False, stretch_floor="auto"):
+                 symmetric=False, stretch_floor="auto", obstacles=None, contact_stiffness=None,
+                 contact_smoothing=5e-6, h_contact=None):
         t0 = time.perf_counter()
         try:
             import ngsolve as ngs
@@ -296,6 +302,7 @@ class FEMMechanics(MeshMixin, SolverMixin, MechanicsModel):
                 P[3 * i + c, self.ndof_p * a + c] = 1.0
         self._P = P
         self._warned_asymmetric = False
+        self._init_contact(obstacles, contact_stiffness, contact_smoothing, h_contact)
         # mesh + spaces
         tm = time.perf_counter()
         self._build_mesh(X0 / ell, Rp / ell, grading)
