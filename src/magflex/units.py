@@ -43,6 +43,9 @@ DIMENSIONS = {
     "current": ("[current]", "A"),
     "mass": ("[mass]", "kg"),
     "frequency": ("1 / [time]", "Hz"),
+    "viscosity": ("[mass] / [length] / [time]", "Pa*s"),   # dynamic; also drag per length
+    "velocity": ("[length] / [time]", "m/s"),
+    "bending_stiffness": ("[mass] * [length] ** 3 / [time] ** 2", "N*m^2"),   # E I
     "dimensionless": ("", ""),
 }
 
