@@ -77,7 +77,7 @@ spheres (a sphere embedded in an arm is counted once by the caller, not twice), 
 history forces.
 
 Dimensionless numbers: :func:`reynolds` rho U L / mu, :func:`frequency_reynolds`
-f L^2 / nu, :func:`sperm_number` Sp = L (xi_perp omega / (E I))^(1/4) (Lauga & Powers 2009,
+f L^2 / nu, :func:`sperm_number` Sp = L (xi_perp omega / (E I))^(1/4), omega = 2 pi f (Lauga & Powers 2009,
 Rep. Prog. Phys. 72, 096601).
 """
 from __future__ import annotations
@@ -301,17 +301,18 @@ def frequency_reynolds(frequency, length, density, viscosity):
     return f * L * L * rho / mu
 
 
-def sperm_number(length, xi_perp, angular_frequency, bending_stiffness):
-    """Elastohydrodynamic (sperm) number Sp = L (xi_perp omega / (E I))^(1/4): L over the
-    length over which viscous drag at the angular frequency omega (rad/s) bends the arm.
-    ``xi_perp`` Pa s (drag per length), ``bending_stiffness`` E I in N m^2."""
+def sperm_number(length, xi_perp, frequency, bending_stiffness):
+    """Elastohydrodynamic (sperm) number Sp = L (xi_perp omega / (E I))^(1/4), omega = 2 pi f:
+    L over the length over which viscous drag at the driving frequency bends the arm.
+    ``frequency`` f in Hz (cycles per second: a string "12.57 rad/s" would be read as
+    12.57 Hz, pint treating rad as 1), ``xi_perp`` Pa s (drag per length),
+    ``bending_stiffness`` E I in N m^2."""
     L = _scalar(length, "length", "length", "a positive length")
     xi = _scalar(xi_perp, "viscosity", "xi_perp", "a positive drag per length (Pa s)")
-    w = _scalar(angular_frequency, "frequency", "angular_frequency", "an angular frequency >= 0 "
-                "(rad/s)", allow_zero=True)
+    f = _scalar(frequency, "frequency", "frequency", "a frequency >= 0 (e.g. '2 Hz')", allow_zero=True)
     EI = _scalar(bending_stiffness, "bending_stiffness", "bending_stiffness",
                  "a positive bending stiffness E I (N m^2)")
-    return L * (xi * w / EI) ** 0.25
+    return L * (xi * 2.0 * math.pi * f / EI) ** 0.25
 
 
 # ---------------------------------------------------------------------------------------
@@ -405,8 +406,7 @@ class FluidModel:
 
     def sperm_number(self, arm_length, width, thickness, bending_stiffness, frequency):
         """Sp of an arm driven at ``frequency`` (Hz; omega = 2 pi f) with its RFT xi_perp."""
-        f = _scalar(frequency, "frequency", "frequency", "a frequency >= 0 (e.g. '2 Hz')", allow_zero=True)
         L = _scalar(arm_length, "length", "arm_length", "a positive length")
         xp, _ = self.rft_coefficients(L, _scalar(width, "length", "width", "a positive length"),
                                       _scalar(thickness, "length", "thickness", "a positive length"))
-        return sperm_number(L, float(xp), 2.0 * math.pi * f, bending_stiffness)
+        return sperm_number(L, float(xp), frequency, bending_stiffness)
