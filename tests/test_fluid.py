@@ -270,6 +270,13 @@ def test_constants_take_units_and_design_file_tables():
     assert fm.density == pytest.approx(1050.0, rel=1e-14)
     assert fm.kinematic_viscosity == pytest.approx(1e-3 / 1050, rel=1e-14)
     assert FluidModel.from_dict({"model": "none"}).viscosity == pytest.approx(1e-3, rel=1e-14)
+    # per-node scalars may carry units too
+    t, ds = straight_arm(n=5)
+    v = np.tile([0.0, 0.01], (5, 1))
+    F_si = fm.arm_forces(v, t, ds, W_ARM, H_ARM, L_ARM)[0]
+    F_u = fm.arm_forces(v, t, ds, "0.6 mm", "500 um", "3 mm")[0]
+    np.testing.assert_allclose(F_u, F_si, rtol=1e-14)
+    np.testing.assert_allclose(fm.sphere_added_mass("0.1 mm"), fm.sphere_added_mass(1e-4), rtol=1e-14)
 
 
 @pytest.mark.parametrize("call,name", [
@@ -293,6 +300,13 @@ def test_constants_take_units_and_design_file_tables():
     (lambda: FluidModel().arm_forces(np.zeros((2, 3)), [[0, 0, 1]] * 2, 1e-4, W_ARM, H_ARM, L_ARM),
      "tangents"),
     (lambda: FluidModel().arm_forces(np.zeros((2, 2)), [[1, 0]] * 2, -1e-4, W_ARM, H_ARM, L_ARM), "ds"),
+    (lambda: FluidModel().arm_forces(np.zeros((2, 2)), [[1, 0]] * 2, 1e-4, ["a", "b"], H_ARM, L_ARM),
+     "width"),
+    (lambda: FluidModel().arm_forces(np.zeros((2, 2)), [[1, 0]] * 2, 1e-4, W_ARM, "1 T", L_ARM),
+     "thickness"),
+    (lambda: FluidModel().arm_forces(np.zeros((2, 2)), [[1, 0]] * 3, 1e-4, W_ARM, H_ARM, L_ARM),
+     "tangents"),
+    (lambda: FluidModel().sphere_added_mass(None), "radius"),
     (lambda: FluidModel().sphere_forces(np.zeros((2, 4)), 1e-4), "v"),
     (lambda: FluidModel().sphere_forces(np.zeros((2, 3)), [1e-4, 0]), "radius"),
     (lambda: reynolds("1 mm/s", "-3 mm", 1000, 1e-3), "length"),

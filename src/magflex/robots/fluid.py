@@ -33,13 +33,16 @@ Models (:class:`FluidModel`, chosen by ``model=``)
         xi_perp = 4 pi mu / ln(L/a),   xi_par = 2 pi mu / ln(L/a)   (ratio 2),
         f = -(xi_par t t^T + xi_perp (I - t t^T)) v ds.
 
-    The refinements ln(L/a) +- 1/2 (Gray-Hancock's ln(2 lambda/a) + 1/2, Lighthill's
-    0.09 lambda) change the coefficients by O(1/ln^2) and are not used: the plain log keeps
-    the slender-body ratio 2 and the scaling with mu exact.  Equivalent radius
-    a = (w + h)/4: a slender body of any cross-section acts at leading order like a cylinder
-    of the section's equivalent radius (Batchelor 1970, J. Fluid Mech. 44, 419), which for an
-    ellipse of semi-axes w/2, h/2 is their mean, (w + h)/4, and for a flat strip of width w
-    (h -> 0) is w/4; for a square section the exact value 0.59 w is 18 % above (w + h)/4,
+    The refinements (Gray-Hancock: xi_perp = 4 pi mu / (ln(2 lambda/a) + 1/2), xi_par =
+    2 pi mu / (ln(2 lambda/a) - 1/2) for a wave of length lambda; Lighthill's ln(0.18
+    lambda/a)) change the coefficients by O(1/ln^2) and are not used: the plain log keeps the
+    slender-body ratio 2 and the scaling with mu exact.  Equivalent radius a = (w + h)/4: a
+    slender body of any cross-section acts at leading order in 1/ln like a cylinder of the
+    section's equivalent radius (Batchelor 1970, J. Fluid Mech. 44, 419); for an ellipse of
+    semi-axes w/2, h/2 it is their mean (w + h)/4 (its conformal radius), for a flat strip
+    of width w (h -> 0) w/4, and the orientation of the section relative to the motion
+    enters only at O(1/ln^2).  A rectangle is neither: for a square the conformal radius
+    0.59 w is 18 % above (w + h)/4,
     i.e. 0.17 in the log, below the refinements omitted.  Spheres: Stokes drag 6 pi mu R v.
 
 ``quasi-steady``  Re ~ 1-100 (the tails' frequency Reynolds number, transients up to 1e2):
@@ -64,21 +67,24 @@ Models (:class:`FluidModel`, chosen by ``model=``)
     rho pi w^2 / 4 for a plate of width w moving broadside (along z), rho pi h^2 / 4 for
     in-plane sideways motion; none along t (slender).  Spheres: Schiller & Naumann (1933)
 
-        C_D = 24/Re (1 + 0.15 Re^0.687),  Re = 2 rho |v| R / mu  (good to ~5 % up to Re ~ 800;
-        Clift, Grace & Weber 1978),  F = -1/2 rho C_D pi R^2 |v| v = -6 pi mu R (1 + 0.15 Re^0.687) v,
+        C_D = 24/Re (1 + 0.15 Re^0.687),   Re = 2 rho |v| R / mu,
+        F = -1/2 rho C_D pi R^2 |v| v = -6 pi mu R (1 + 0.15 Re^0.687) v
+
+    (within ~5 % of the standard drag curve up to Re ~ 800; Clift, Grace & Weber 1978),
 
     and added mass 1/2 rho V (V = 4/3 pi R^3; Lamb sec. 92).
 
 ``none``  Zeros (a dry run or a body in vacuum).
 
-Not included: walls (a floor raises the drag of a sphere at a gap delta by ~ R/delta,
-Brenner 1961 / Goldman-Cox-Brenner 1967), hydrodynamic interaction between arms and
-spheres (a sphere embedded in an arm is counted once by the caller, not twice), unsteady
-history forces.
+Not included: walls (near a floor at a gap delta << R a sphere's drag grows like R/delta
+for motion towards it, Brenner 1961, and like (8/15) ln(R/delta) for motion along it,
+Goldman, Cox & Brenner 1967; an arm's RFT coefficients grow similarly), hydrodynamic
+interaction between arms and spheres (a sphere embedded in an arm is the caller's to count
+once), unsteady history (Basset) forces.
 
 Dimensionless numbers: :func:`reynolds` rho U L / mu, :func:`frequency_reynolds`
-f L^2 / nu, :func:`sperm_number` Sp = L (xi_perp omega / (E I))^(1/4), omega = 2 pi f (Lauga & Powers 2009,
-Rep. Prog. Phys. 72, 096601).
+f L^2 / nu, :func:`sperm_number` Sp = L (xi_perp omega / (E I))^(1/4) with omega = 2 pi f
+(Lauga & Powers 2009, Rep. Prog. Phys. 72, 096601).
 """
 from __future__ import annotations
 
@@ -122,13 +128,16 @@ def _vectors(v, name, m=None, d=None):
     return arr
 
 
-def _per_node(x, name, m, positive=True):
-    """(M,) array from a scalar or an (M,) array of lengths (SI), all positive."""
-    arr = np.asarray(x, dtype=float) if not isinstance(x, str) else np.asarray(to_si(x, "length", name))
-    if arr.ndim == 0:
-        arr = np.full(m, float(arr))
-    arr = array(arr, name, (m,))
-    if positive and not np.all(arr > 0):
+def _per_node(x, name, m=None):
+    """(M,) array of positive lengths (m) from a scalar (a number in SI or a string with
+    units; broadcast to M, or one entry when M is None) or an (M,) array of numbers."""
+    if x is None or isinstance(x, bool):
+        fail(name, "positive lengths (m)", x)
+    if isinstance(x, str) or np.ndim(x) == 0:
+        arr = np.full(1 if m is None else m, float(to_si(x, "length", name)))
+    else:
+        arr = array(x, name, (-1 if m is None else m,))
+    if not np.all(arr > 0):
         fail(name, "positive lengths (m)", x)
     return arr
 
@@ -273,10 +282,9 @@ def schiller_naumann_drag(v, radius, viscosity, density):
 
 
 def sphere_added_mass(radius, density, dim=3):
-    """Added mass 1/2 rho V I of spheres (M, dim, dim), kg (Lamb sec. 92)."""
-    R = np.atleast_1d(np.asarray(radius, float))
-    if R.ndim != 1 or not np.all(R > 0):
-        fail("radius", "positive lengths (m)", radius)
+    """Added mass 1/2 rho V I of spheres (M, dim, dim), kg (Lamb sec. 92); ``radius`` (M,)
+    or a scalar (M = 1)."""
+    R = _per_node(radius, "radius")
     m = 0.5 * density * 4.0 / 3.0 * np.pi * R ** 3
     return m[:, None, None] * np.eye(dim)[None]
 
