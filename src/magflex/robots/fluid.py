@@ -42,8 +42,7 @@ Models (:class:`FluidModel`, chosen by ``model=``)
     semi-axes w/2, h/2 it is their mean (w + h)/4 (its conformal radius), for a flat strip
     of width w (h -> 0) w/4, and the orientation of the section relative to the motion
     enters only at O(1/ln^2).  A rectangle is neither: for a square the conformal radius
-    0.59 w is 18 % above (w + h)/4,
-    i.e. 0.17 in the log, below the refinements omitted.  Spheres: Stokes drag 6 pi mu R v.
+    0.59 w is 18 % above (w + h)/4, i.e. 0.17 in the log, below the refinements omitted.  Spheres: Stokes drag 6 pi mu R v.
 
 ``quasi-steady``  Re ~ 1-100 (the tails' frequency Reynolds number, transients up to 1e2):
     drag from the instantaneous velocity, plus added mass; no history (Basset) force, no
@@ -58,8 +57,10 @@ Models (:class:`FluidModel`, chosen by ``model=``)
     (``drag_coefficient``): the 2D form drag of a flat plate broadside and of a square
     section, nearly Re-independent because the sharp edges fix separation (Hoerner 1965,
     *Fluid-Dynamic Drag*, ch. 3); the RFT term supplies the viscous part that dominates at
-    Re ~ 1 (the sum follows a cylinder's C_D ~ 1 + 10 Re^-2/3 in shape; 1.0 would be a round
-    cylinder's asymptote).  Added mass per length, the potential-flow values of an elliptic
+    Re ~ 1.  For the default arm (3 mm x 0.6 mm x 0.5 mm) the sum is C_D,eff = 10.5/Re_h + 2
+    (Re_h = rho U h / mu) against a round cylinder's 1 + 10 Re^-2/3 (White, *Viscous Fluid
+    Flow*): 12.5 vs 11 at Re = 1, 3.1 vs 3.2 at 10, 2.1 vs 1.5 at 100, where a sharp-edged
+    section lies above a round one (1.0 is the round cylinder's asymptote).  Added mass per length, the potential-flow values of an elliptic
     cylinder of semi-axes w/2 (along n) and h/2 (along b) (Lamb, *Hydrodynamics*, sec. 72):
 
         m_a = rho pi / 4 (h^2 n n^T + w^2 b b^T) ds,
