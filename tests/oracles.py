@@ -142,3 +142,30 @@ def mutual_dipole_pair(alpha, H0, d):
     m_par, m_perp = alpha * H0 / (1 - 2 * k), alpha * H0 / (1 + k)
     return ((m_par, -3 * MU0 * m_par ** 2 / (2 * np.pi * d ** 4)),
             (m_perp, 3 * MU0 * m_perp ** 2 / (4 * np.pi * d ** 4)))
+
+
+def eb_first_frequency(L, EI, m, point_masses=(), n=80):
+    """First natural frequency (Hz) of a clamped-free Euler-Bernoulli beam (bending
+    stiffness EI, mass per length m) carrying point masses [(s, M)]: Hermite cubic finite
+    elements with consistent mass (an oracle independent of the rod model)."""
+    from scipy.linalg import eigh
+
+    h = L / n
+    k = EI / h ** 3 * np.array([[12, 6 * h, -12, 6 * h], [6 * h, 4 * h * h, -6 * h, 2 * h * h],
+                                [-12, -6 * h, 12, -6 * h], [6 * h, 2 * h * h, -6 * h, 4 * h * h]])
+    mm = m * h / 420 * np.array([[156, 22 * h, 54, -13 * h], [22 * h, 4 * h * h, 13 * h, -3 * h * h],
+                                 [54, 13 * h, 156, -22 * h], [-13 * h, -3 * h * h, -22 * h, 4 * h * h]])
+    K = np.zeros((2 * n + 2, 2 * n + 2))
+    M = np.zeros_like(K)
+    for e in range(n):
+        i = slice(2 * e, 2 * e + 4)
+        K[i, i] += k
+        M[i, i] += mm
+    for s, Mp in point_masses:
+        e = min(int(s // h), n - 1)
+        x = (s - e * h) / h
+        N = np.array([1 - 3 * x * x + 2 * x ** 3, h * (x - 2 * x * x + x ** 3), 3 * x * x - 2 * x ** 3,
+                      h * (-x * x + x ** 3)])
+        M[2 * e:2 * e + 4, 2 * e:2 * e + 4] += Mp * np.outer(N, N)
+    w2 = eigh(K[2:, 2:], M[2:, 2:], eigvals_only=True)[0]
+    return float(np.sqrt(w2) / (2 * np.pi))

@@ -187,6 +187,26 @@ class FieldProgram:
         G = float(self.gradient_factor(t)) * self.G
         return ProgramField(B0, G, self.origin, [s.at(t) for s in self.sources], scale)
 
+    def breakpoints(self, t0, t1):
+        """Times in (t0, t1] where the program is not smooth (a square wave's edges and the
+        ends of its rises, a ramp's end, a table's rows, the gradient's switch-on): a time
+        integrator ends its steps on them."""
+        t0, t1 = float(t0), float(t1)
+        out = []
+        P = self.period
+        if self.waveform in ("square", "ramp") and P:
+            edges = ([0.0, self.duty * P] if self.waveform == "square" else [0.0, P])
+            if self.waveform == "square" and self.rise_time > 0:
+                edges += [e + self.rise_time for e in edges]
+            k0 = int(np.floor(t0 / P)) if self.waveform == "square" else 0
+            k1 = int(np.ceil(t1 / P)) + 1 if self.waveform == "square" else 1
+            out += [k * P + e for k in range(k0, k1) for e in edges]
+        elif self.waveform == "table":
+            out += self.table[:, 0].tolist()
+        if np.any(self.G):
+            out += [self.gradient_on, self.gradient_on + self.rise_time]
+        return sorted({float(b) for b in out if t0 < b <= t1})
+
     @property
     def amplitude(self) -> float:
         """The largest |B| of the uniform part (T): B, or the table's largest row."""

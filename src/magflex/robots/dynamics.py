@@ -1,0 +1,303 @@
+"""Equations of motion of a robot's rod network in time: mass points, the field program,
+fluid, floor, viscoelasticity (the *system* of :mod:`magflex.robots.integrator`).
+
+Coordinates z = (q, [c_x, c_y, theta]): the network's own coordinates q (the arms' nodes and
+the particles' local offsets in the body frame, :class:`~magflex.mechanics.rod.network.RodNetwork`)
+and, with ``free=True``, the base's planar rigid motion: a point of the body at X (body
+frame) is at x = X_c + c + Rot(theta) (X - X_c) in the world, X_c the base's centroid at
+rest.  With ``free=False`` the base is held (the network as in the quasi-static sweeps).
+
+Mass points (SI): every arm node carries the matrix of its Voronoi cell (rho_m w t l_i);
+every particle its excess mass over the matrix it displaces, (rho_p - rho_m) V_p, at its
+centre (the rod's lumped mass matrix; the spheres' and sections' rotary inertia, ~1e-3 of
+the arms', is left out); the free base is two points of half its mass (rho_m x area x
+thickness) at +-its radius of gyration about the centroid (same mass, centroid and polar
+moment).  Fluid (:class:`~magflex.robots.fluid.FluidModel`): the arms' nodes carry the
+resistive-force drag (and, ``quasi-steady``, form drag and added mass) of their cells; the
+base is a sphere of its volume split over its two points; the particles are inside the
+matrix (no drag of their own).
+
+Forces: the network's elastic and contact forces (exact tangent); the magnetic forces and
+torques of the field program at time t on the particles' world positions, solved **once per
+time step** at the predicted state and linearised about it with the exact magnetic
+stiffness (the corrector moves O(h^3) from the prediction, so the linearisation's error is
+O(h^6); the residual is otherwise exact); Kelvin-Voigt viscoelasticity with a relaxation
+time tau (a damping tau K on the elastic coordinates); the floor (:mod:`magflex.robots.floor`):
+the robot lies in the plane z = 0 on a horizontal floor, gravity along -z presses each point
+with its submerged weight (mass less the fluid it displaces) and regularised Coulomb
+friction (static mu_s, kinetic mu_k) acts in the plane.  Without a floor gravity does not
+act in the plane (a planar model: the robot would sink out of it).
+"""
+from __future__ import annotations
+
+import numpy as np
+
+from ..coupled import MagneticLoad
+from ..validate import fail
+from .floor import FloorFriction
+
+G_EARTH = 9.81
+
+
+def _rot(th):
+    c, s = np.cos(th), np.sin(th)
+    return np.array([[c, -s], [s, c]])
+
+
+def _drot(th):
+    c, s = np.cos(th), np.sin(th)
+    return np.array([[-s, -c], [c, -s]])
+
+
+class RobotDynamics:
+    """The system of a robot network (module docstring).
+
+    Parameters: ``net`` a RodNetwork; ``program`` a FieldProgram; ``fluid`` a FluidModel;
+    ``floor`` a FloorFriction or None; ``free`` whether the base moves; ``relaxation_time``
+    (s) of the matrix; ``method`` / ``options`` of the magnetic solver; ``gravity``."""
+
+    def __init__(self, net, program, fluid, floor=None, free=True, relaxation_time=0.0,
+                 method="multipole", options=None, gravity=True):
+        self.net, self.program, self.fluid, self.floor = net, program, fluid, floor
+        self.free = bool(free)
+        self.tau = float(relaxation_time)
+        if not (np.isfinite(self.tau) and self.tau >= 0):
+            fail("relaxation_time", "a time >= 0 (s)", relaxation_time)
+        self.nq = net.n
+        self.n = self.nq + (3 if self.free else 0)
+        self.dim = 2
+        self._t_field = 0.0
+        self.load = MagneticLoad(net.particles, method=method, options=options or {},
+                                 field=lambda B: program.at(self._t_field))
+        mat = net.mat
+        self.rho_m = float(mat.density)
+        self.rho_f = float(fluid.density) if fluid.model != "none" else 0.0
+        # the arms' nodes: Voronoi lengths, widths, thicknesses
+        self._node_slices, ds, w, h, L = [], [], [], [], []
+        start = 0
+        for a, r in zip(net.arms, net.rods):
+            v = np.full(r.ne + 1, r.h)
+            v[0] = v[-1] = r.h / 2
+            self._node_slices.append(slice(start, start + r.ne + 1))
+            start += r.ne + 1
+            ds.append(v)
+            w.append(np.full(r.ne + 1, a.width))
+            h.append(np.full(r.ne + 1, a.thickness))
+            L.append(np.full(r.ne + 1, a.length))
+        self.n_nodes = start
+        self.ds, self.widths, self.thick, self.arm_len = map(np.concatenate, (ds, w, h, L))
+        self.node_mass = self.rho_m * self.widths * self.thick * self.ds
+        self.node_volume = self.widths * self.thick * self.ds
+        self._Jn = []
+        for k in range(len(net.arms)):
+            Jk = np.zeros((net.rods[k].ne + 1, 2, self.nq))
+            Jk[:, :, net._q_slices[k]] = net.node_jacobian(k).reshape(net.rods[k].ne + 1, 2, -1)
+            self._Jn.append(Jk)
+        self._Jn = np.concatenate(self._Jn, axis=0)
+        p = net.particles
+        V_p = 4.0 / 3.0 * np.pi * p.radii ** 3
+        self.particle_mass = np.array([(m.density - self.rho_m) * v for m, v in zip(p.materials, V_p)])
+        self.N = len(p)
+        # the base: two points at +- its radius of gyration
+        if self.free:
+            if net.base is None:
+                fail("robot.base", "a base for a free-moving robot (the rigid part the arms join)", None)
+            t = max(a.thickness for a in net.arms)
+            A, Xc, Jp = _polygon_props(net.base)
+            self.base_mass = self.rho_m * A * t
+            rg = np.sqrt(Jp / A)
+            self.Xc = Xc
+            self.base_pts = np.array([Xc + [rg, 0.0], Xc - [rg, 0.0]])
+            self.base_volume = A * t
+        else:
+            self.Xc = np.zeros(2)
+            self.base_pts = np.zeros((0, 2))
+            self.base_mass = self.base_volume = 0.0
+        self.P = self.n_nodes + self.N + len(self.base_pts)
+        self.masses = np.concatenate([self.node_mass, self.particle_mass,
+                                      np.full(len(self.base_pts), self.base_mass / 2)])
+        vol = np.concatenate([self.node_volume, np.zeros(self.N), np.full(len(self.base_pts), self.base_volume / 2)])
+        self.weight = (self.masses - self.rho_f * vol) * (G_EARTH if gravity else 0.0)   # N, submerged
+        self._lin = None
+        self.stats = {"magnetic_solves": 0}
+
+    # -- kinematics ---------------------------------------------------------------------------
+    def split(self, z):
+        z = np.asarray(z, float)
+        if z.shape != (self.n,):
+            fail("z", f"{self.n} coordinates", f"shape {z.shape}")
+        return z[:self.nq], (z[self.nq:self.nq + 2] if self.free else np.zeros(2)), (z[-1] if self.free else 0.0)
+
+    def body_points(self, q):
+        """Body-frame points (P, 2) and d/dq (P, 2, nq)."""
+        nodes = np.vstack(self.net.arm_nodes(q))
+        Xp = self.net.particle_positions(q)[:, :2]
+        Pj = self.net.particle_jacobian(q).reshape(self.N, 3, self.nq)[:, :2]
+        X = np.vstack([nodes, Xp, self.base_pts])
+        J = np.concatenate([self._Jn, Pj, np.zeros((len(self.base_pts), 2, self.nq))], axis=0)
+        return X, J
+
+    def kinematics(self, z):
+        q, c, th = self.split(z)
+        Xb, Jb = self.body_points(q)
+        if not self.free:
+            return Xb, Jb
+        Rm, dR = _rot(th), _drot(th)
+        rel = Xb - self.Xc
+        X = self.Xc + c + rel @ Rm.T
+        J = np.zeros((self.P, 2, self.n))
+        J[:, :, :self.nq] = np.einsum("ij,pjn->pin", Rm, Jb)
+        J[:, 0, self.nq] = J[:, 1, self.nq + 1] = 1.0
+        J[:, :, -1] = rel @ dR.T
+        return X, J
+
+    def particle_world(self, z):
+        """Particle centres (N, 3) in the world, m."""
+        X, _ = self.kinematics(z)
+        out = np.zeros((self.N, 3))
+        out[:, :2] = X[self.n_nodes:self.n_nodes + self.N]
+        out[:, 2] = self.net.particles.positions[:, 2]
+        return out
+
+    def tangents(self, X):
+        """Unit tangents (n_nodes, 2) of the arms' centrelines at their nodes (central
+        differences; one-sided at the ends)."""
+        out = np.empty((self.n_nodes, 2))
+        for s in self._node_slices:
+            P = X[s]
+            t = np.gradient(P, axis=0)
+            out[s] = t / np.linalg.norm(t, axis=1, keepdims=True)
+        return out
+
+    def mass_tensors(self, z):
+        X, _ = self.kinematics(z)
+        M = self.masses[:, None, None] * np.eye(2)[None]
+        if self.fluid.model == "quasi-steady":
+            M[:self.n_nodes] += self.fluid.arm_added_mass(self.tangents(X), self.ds, self.widths, self.thick)
+            if len(self.base_pts):
+                r = _sphere_radius(self.base_volume)
+                M[-2:] += 0.5 * self.fluid.sphere_added_mass(np.full(2, r), dim=2)
+        return M
+
+    # -- forces --------------------------------------------------------------------------------
+    def field_at(self, t):
+        return self.program.at(t)
+
+    def begin_step(self, t, z_pred):
+        """One magnetic solve at the predicted state: forces, torques, stiffness (world)."""
+        self._t_field = float(t)
+        Xw = self.particle_world(z_pred)
+        fld = self.program.at(t)
+        if not np.any(fld.B0) and not np.any(fld.G) and not fld.sources:
+            F, T, K = np.zeros((self.N, 3)), np.zeros((self.N, 3)), np.zeros((3 * self.N, 3 * self.N))
+        else:
+            F, T, K = self.load(Xw, 1.0)
+            self.stats["magnetic_solves"] += 1
+        self._lin = (Xw, np.asarray(F, float), np.asarray(T, float), np.asarray(K, float))
+
+    def magnetic(self, z):
+        """Linearised magnetic (F (N, 3), T (N, 3), K (3N, 3N)) at the particles of z."""
+        X0, F0, T0, K0 = self._lin
+        dX = (self.particle_world(z) - X0).ravel()
+        return (F0.ravel() + K0 @ dX).reshape(self.N, 3), T0, K0
+
+    def forces(self, t, z, V, zdot):
+        q, c, th = self.split(z)
+        n, nq = self.n, self.nq
+        f_el, K_el = self.net.internal(q)
+        Q = np.zeros(n)
+        dQ = np.zeros((n, n))
+        Q[:nq] -= f_el
+        dQ[:nq, :nq] -= K_el
+        F, T, Km = self.magnetic(z)
+        Rm = _rot(th)
+        R3 = np.eye(3)
+        R3[:2, :2] = Rm
+        Fb, Tb = F @ R3, T @ R3                         # body-frame forces / torques
+        Q[:nq] += self.net.generalized_load(q, Fb, Tb)
+        _, J = self.kinematics(z)
+        Jp = J[self.n_nodes:self.n_nodes + self.N]      # (N, 2, n)
+        K2 = Km.reshape(self.N, 3, self.N, 3)[:, :2, :, :2]
+        dQ += np.einsum("pdn,pdqe,qem->nm", Jp, K2, Jp)
+        dQ[:nq, :nq] += self.net.load_geometric_stiffness(q, Fb)
+        if self.free:
+            Xw = self.particle_world(z)
+            Q[nq:nq + 2] += F[:, :2].sum(axis=0)
+            rel = Xw[:, :2] - (self.Xc + c)
+            Q[-1] += float(np.sum(rel[:, 0] * F[:, 1] - rel[:, 1] * F[:, 0]) + T[:, 2].sum())
+        # point forces: fluid drag and floor friction
+        X, _ = self.kinematics(z)
+        f = np.zeros((self.P, 2))
+        dfdV = np.zeros((self.P, 2, 2))
+        if self.fluid.model != "none":
+            fa, da = self.fluid.arm_forces(V[:self.n_nodes], self.tangents(X), self.ds, self.widths,
+                                           self.thick, self.arm_len)
+            f[:self.n_nodes] += fa
+            dfdV[:self.n_nodes] += da
+            if len(self.base_pts):
+                r = _sphere_radius(self.base_volume)
+                fs, dfs = self.fluid.sphere_forces(V[-2:], np.full(2, r))
+                f[-2:] += 0.5 * fs
+                dfdV[-2:] += 0.5 * dfs
+        if self.floor is not None:
+            ff, dff = self.floor.forces(V, self.weight)
+            f += ff
+            dfdV += dff
+        out = {"Q": Q, "dQdz": dQ, "f": f, "dfdV": dfdV}
+        if self.tau > 0:
+            Cg = np.zeros((n, n))
+            Cg[:nq, :nq] = self.tau * self.net.elastic(q)[1]
+            out["Cg"] = Cg
+        return out
+
+    def breakpoints(self, t0, t1):
+        return self.program.breakpoints(t0, t1)
+
+    def events(self, t, z, V):
+        q, _, _ = self.split(z)
+        ev = [e for e in self.net.check(q) if e.get("kind") in ("object_contact", "arm_contact")]
+        if self.floor is not None:
+            ev += self.floor.events(V, self.weight)
+        return ev
+
+    # -- observables ---------------------------------------------------------------------------
+    def centroid(self, z):
+        """Mass centroid of the body (2,) m in the world."""
+        X, _ = self.kinematics(z)
+        return (self.masses[:, None] * X).sum(axis=0) / self.masses.sum()
+
+    def tips(self, z):
+        X, _ = self.kinematics(z)
+        return np.array([X[s][-1] for s in self._node_slices])
+
+    def opening(self, z):
+        tips = self.tips(z)
+        return float(np.linalg.norm(tips[1] - tips[0])) if len(tips) >= 2 else float("nan")
+
+    def kinetic_energy(self, V):
+        return 0.5 * float(np.sum(self.masses * np.sum(V * V, axis=1)))
+
+    def elastic_energy(self, z):
+        q, _, _ = self.split(z)
+        return float(self.net.energy(q)) if hasattr(self.net, "energy") else float("nan")
+
+
+def _sphere_radius(volume):
+    return (3.0 * volume / (4.0 * np.pi)) ** (1.0 / 3.0)
+
+
+def _polygon_props(P):
+    """(area, centroid (2,), polar second moment about the centroid per unit density and
+    thickness, m^4) of a simple polygon (M, 2)."""
+    P = np.asarray(P, float)
+    x, y = P[:, 0], P[:, 1]
+    xn, yn = np.roll(x, -1), np.roll(y, -1)
+    cr = x * yn - xn * y
+    A = 0.5 * cr.sum()
+    cx = ((x + xn) * cr).sum() / (6 * A)
+    cy = ((y + yn) * cr).sum() / (6 * A)
+    Ixx = ((y * y + y * yn + yn * yn) * cr).sum() / 12
+    Iyy = ((x * x + x * xn + xn * xn) * cr).sum() / 12
+    Jp = Ixx + Iyy - A * (cx * cx + cy * cy)
+    s = np.sign(A)
+    return abs(A), np.array([cx, cy]), s * Jp
