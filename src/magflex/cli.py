@@ -143,6 +143,40 @@ def cmd_robot(args):
     return 0 if summary["converged"] else 3
 
 
+def cmd_simulate(args):
+    from .robots.designfile import load_robot
+    from .robots.simulate import run
+
+    d = load_robot(args.design)
+    s = run(d, cycles=args.cycles, out=args.out, resume=not args.restart,
+            progress=None if not args.json else False, animate=not args.no_animation)
+    folder = Path(args.out) / d.name
+    for note in s.get("notes", []):
+        print(f"magflex: note: {note}", file=sys.stderr)
+    if args.json:
+        json.dump(s, sys.stdout, indent=1, default=float)
+        sys.stdout.write("\n")
+    else:
+        dx = s["net_displacement"]
+        print(f"simulate: {d.path}  fluid: {s['fluid']['model']}  floor: {bool(s['floor'])}  "
+              f"free: {s['free']}")
+        print(f"{s['cycles'] or '-'} cycles of {s['period'] or float('nan'):g} s ({s['duration']:g} s); body "
+              f"{s['body_length'] * 1e3:.3g} mm; Re_f = {_num(s['reynolds'])}, Sp = {_num(s['sperm_number'])}")
+        print(f"net displacement ({dx[0] * 1e6:.4g}, {dx[1] * 1e6:.4g}) um; speed along the axis "
+              f"{s['speed']['along_axis_m_per_s'] * 1e6:.4g} um/s = "
+              f"{_num(s['speed']['body_lengths_per_cycle'])} body lengths per cycle")
+        print(f"{s['message']} ({s['counters']['steps']} steps, {s['counters'].get('magnetic_solves', 0)} "
+              f"magnetic solves, {s['counters']['time_s']:.1f} s); results in {folder}/")
+    if not s["converged"]:
+        print(f"magflex: not converged: {s['message']}; the last good state is t = {s['last_good']:g} s; "
+              f"see {folder}/summary.json", file=sys.stderr)
+    return 0 if s["converged"] else 3
+
+
+def _num(v):
+    return "n/a" if v is None else f"{v:.4g}"
+
+
 def cmd_fabricate(args):
     from .robots.designfile import load_robot
     from .robots.fabricate import fabricate
@@ -291,6 +325,16 @@ def build_parser():
     r.add_argument("--restart", action="store_true", help="ignore a previous partial run")
     r.add_argument("--json", action="store_true", help="print one JSON object with a `steps` list")
     r.set_defaults(func=cmd_robot)
+
+    sm = sub.add_parser("simulate", help="a robot in time: dynamics in a fluid on a floor")
+    sm.add_argument("design", help="TOML robot design file ([robot], [program], [fluid], "
+                                   "[environment], [simulation])")
+    sm.add_argument("--cycles", type=int, help="periods of the program (default: the file's)")
+    sm.add_argument("--out", default="out", help="output folder (results go to OUT/<design name>/)")
+    sm.add_argument("--restart", action="store_true", help="ignore a previous partial run")
+    sm.add_argument("--no-animation", action="store_true", help="skip the GIF / MP4")
+    sm.add_argument("--json", action="store_true", help="print one JSON object with a `trajectory`")
+    sm.set_defaults(func=cmd_simulate)
 
     fb = sub.add_parser("fabricate", help="mould outline and particle placement (SVG, DXF, CSV)")
     fb.add_argument("design", help="TOML robot design file")

@@ -74,6 +74,11 @@ def to_json(obj, indent=None) -> str:
 
 def atomic_write_text(path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically (temporary file in the same folder + rename)."""
+    return atomic_write_bytes(path, text.encode("utf-8"))
+
+
+def atomic_write_bytes(path, data: bytes) -> Path:
+    """Write ``data`` to ``path`` atomically (temporary file in the same folder + rename)."""
     path = Path(path)
     folder = path.parent if str(path.parent) else Path(".")
     try:
@@ -82,8 +87,8 @@ def atomic_write_text(path, text: str) -> Path:
         raise AtomicWriteError(f"cannot write {str(path)!r}: {exc.strerror}") from None
     replaced = False
     try:
-        with os.fdopen(fd, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
             fh.flush()
             os.fsync(fh.fileno())
         os.replace(tmp, path)

@@ -142,6 +142,15 @@ class RunStore:
         self._n_steps = getattr(self, "_n_steps", self.count("step")) + 1
         checkpoint("step", self._n_steps)
 
+    def record(self, kind, rec):
+        """Append a record of another kind (e.g. a time step of ``magflex simulate``)."""
+        self._append({"type": kind, **rec})
+
+    def truncate(self, keep):
+        """Keep only the records ``keep`` (a resumed run drops those after its checkpoint)."""
+        self.records = list(keep)
+        self._rewrite()
+
     def _iter(self, kind):
         return (r for r in self.records if r.get("type") == kind)
 

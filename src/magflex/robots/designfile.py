@@ -158,9 +158,34 @@ OBJECT = Table({
 })
 
 ENVIRONMENT = Table({
-    "floor_friction": Key(Number(NONNEG), default=0.5, doc="static friction robot-floor"),
-    "fluid_density": Key(Quantity("density", NONNEG), default="1000 kg/m^3", doc="fluid density"),
+    "floor_friction": Key(Number(NONNEG), doc="static friction robot-floor (the same as friction)"),
+    "friction": Key(Number(NONNEG), doc="static friction robot-floor (default 0.5)"),
+    "friction_kinetic": Key(Number(NONNEG), doc="kinetic friction robot-floor (default: the static one)"),
+    "v_stick": Key(Quantity("velocity", POSITIVE), default="1 um/s",
+                   doc="regularisation speed of the floor's Coulomb friction (simulate)"),
+    "floor": Key(Bool(), default=True, doc="a floor under the robot (simulate)"),
+    "fluid_density": Key(Quantity("density", NONNEG), doc="fluid density (default: [fluid] density, "
+                         "else 1000 kg/m^3)"),
     "gravity": Key(Bool(), default=True, doc="gravity on"),
+})
+
+FLUID = Table({
+    "model": Key(Enum(("stokes", "quasi-steady", "none")), default="quasi-steady",
+                 doc="fluid model of magflex simulate (magflex.robots.fluid)"),
+    "viscosity": Key(Quantity("viscosity", POSITIVE), default="1 mPa s", doc="dynamic viscosity"),
+    "density": Key(Quantity("density", POSITIVE), default="1000 kg/m^3", doc="fluid density"),
+    "drag_coefficient": Key(Number(POSITIVE), default=2.0, doc="form drag of the arms (quasi-steady)"),
+})
+
+SIMULATION = Table({
+    "cycles": Key(Integer(POSITIVE), default=2, doc="periods of the program simulated"),
+    "duration": Key(Quantity("time", POSITIVE), doc="simulated time of a program without a period"),
+    "free": Key(Bool(), default=True, doc="the base moves (false: held)"),
+    "relaxation_time": Key(Quantity("time", NONNEG), default="0 s",
+                           doc="Kelvin-Voigt relaxation time of the matrix"),
+    "rtol": Key(Number(Range(0, 0.1, lo_open=True)), default=1e-4, doc="relative error per step"),
+    "atol": Key(Quantity("length", POSITIVE), default="10 nm", doc="absolute error per step"),
+    "frames_per_cycle": Key(Integer(POSITIVE), default=24, doc="animation / VTU frames per cycle"),
 })
 
 SCHEMA = Table({
@@ -170,6 +195,8 @@ SCHEMA = Table({
     "program": Key(PROGRAM, doc="the field program"),
     "object": Key(OBJECT, doc="a rigid object"),
     "environment": Key(ENVIRONMENT, doc="floor and fluid"),
+    "fluid": Key(FLUID, doc="the fluid of magflex simulate"),
+    "simulation": Key(SIMULATION, doc="time integration of magflex simulate"),
     "solver": Key(SOLVER, doc="magnetic solver options"),
 }, noun="a TOML table")
 
@@ -193,9 +220,7 @@ class RobotDesign:
         self.time = float(si["robot"].get("time", 0.0))
         self.gap_floor = r.get("gap_floor", "0.05 R")
         self.solver = dict(raw.get("solver", {}))
-        env = {"floor_friction": 0.5, "fluid_density": 1000.0, "gravity": True}
-        env.update(si.get("environment", {}))
-        self.environment = env
+        self.fluid, self.floor, self.environment, self.simulation = _fluid_and_floor(si)
         obj = None
         if "object" in raw:
             with _wrap("object"):
@@ -238,6 +263,38 @@ class RobotDesign:
         self.rod_options = {"local_compliance": r.get("local_compliance", "fem"),
                             "joints": r.get("joints", "calibrated")}
         self.contact_stiffness = si["robot"].get("contact_stiffness")
+
+
+def _fluid_and_floor(si):
+    """(fluid: FluidModel, floor: FloorFriction or None, environment: SI dict with
+    floor_friction, fluid_density, gravity, floor, simulation: SI dict) of a checked file."""
+    from .floor import FloorFriction
+    from .fluid import FluidModel
+
+    env_in = dict(si.get("environment", {}))
+    if "friction" in env_in and "floor_friction" in env_in:
+        raise DesignFileError("environment.friction", "give friction or floor_friction (the same "
+                              "coefficient), not both")
+    mu_s = env_in.pop("friction", env_in.pop("floor_friction", 0.5))
+    fl = si.get("fluid", {})
+    model = fl.get("model", "quasi-steady")
+    fluid = FluidModel(model, viscosity=fl.get("viscosity", 1e-3), density=fl.get("density", 1000.0),
+                            drag_coefficient=fl.get("drag_coefficient", 2.0))
+    rho_f = env_in.get("fluid_density", fl.get("density", 1000.0) if model != "none" else 1000.0)
+    if "fluid_density" in env_in and "density" in fl and abs(env_in["fluid_density"] - fl["density"]) > 0:
+        raise DesignFileError("environment.fluid_density", f"the [fluid] density ({fl['density']:g} "
+                              f"kg/m^3) when both are given")
+    env = {"floor_friction": mu_s, "fluid_density": rho_f, "gravity": env_in.get("gravity", True),
+           "floor": env_in.get("floor", True)}
+    if "friction_kinetic" in env_in:
+        env["friction_kinetic"] = env_in["friction_kinetic"]
+    with _wrap("environment"):
+        floor = (FloorFriction(mu_s, env_in.get("friction_kinetic"), v_stick=env_in.get("v_stick", 1e-6))
+                 if env["floor"] and env["gravity"] else None)
+    sim = {"cycles": 2, "duration": None, "free": True, "relaxation_time": 0.0, "rtol": 1e-4,
+           "atol": 1e-8, "frames_per_cycle": 24}
+    sim.update(si.get("simulation", {}))
+    return fluid, floor, env, sim
 
 
 def _program(p):

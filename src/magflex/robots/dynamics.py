@@ -54,10 +54,15 @@ class RobotDynamics:
 
     Parameters: ``net`` a RodNetwork; ``program`` a FieldProgram; ``fluid`` a FluidModel;
     ``floor`` a FloorFriction or None; ``free`` whether the base moves; ``relaxation_time``
-    (s) of the matrix; ``method`` / ``options`` of the magnetic solver; ``gravity``."""
+    (s) of the matrix; ``method`` / ``options`` of the magnetic solver; ``gravity``;
+    ``magnetic_reuse`` (in units of the smallest particle radius, default 1e-3): in a uniform
+    field of unchanged magnitude and body-frame direction, the last magnetic solve (in the
+    body frame) is reused while every particle is within this distance of where it was
+    solved (the linearisation's force error is then ~ (1e-3)^2 of the forces); 0 solves
+    every step."""
 
     def __init__(self, net, program, fluid, floor=None, free=True, relaxation_time=0.0,
-                 method="multipole", options=None, gravity=True):
+                 method="multipole", options=None, gravity=True, magnetic_reuse=1e-3):
         self.net, self.program, self.fluid, self.floor = net, program, fluid, floor
         self.free = bool(free)
         self.tau = float(relaxation_time)
@@ -119,7 +124,9 @@ class RobotDynamics:
         vol = np.concatenate([self.node_volume, np.zeros(self.N), np.full(len(self.base_pts), self.base_volume / 2)])
         self.weight = (self.masses - self.rho_f * vol) * (G_EARTH if gravity else 0.0)   # N, submerged
         self._lin = None
-        self.stats = {"magnetic_solves": 0}
+        self._lin_key = None
+        self.reuse_tol = float(magnetic_reuse) * float(np.min(net.particles.radii))
+        self.stats = {"magnetic_solves": 0, "magnetic_reused": 0}
 
     # -- kinematics ---------------------------------------------------------------------------
     def split(self, z):
@@ -184,16 +191,62 @@ class RobotDynamics:
         return self.program.at(t)
 
     def begin_step(self, t, z_pred):
-        """One magnetic solve at the predicted state: forces, torques, stiffness (world)."""
+        """The magnetic linearisation of the step: one solve at the predicted state, or the
+        last solve's when it still holds (see ``magnetic_reuse``)."""
         self._t_field = float(t)
         Xw = self.particle_world(z_pred)
         fld = self.program.at(t)
         if not np.any(fld.B0) and not np.any(fld.G) and not fld.sources:
-            F, T, K = np.zeros((self.N, 3)), np.zeros((self.N, 3)), np.zeros((3 * self.N, 3 * self.N))
-        else:
-            F, T, K = self.load(Xw, 1.0)
-            self.stats["magnetic_solves"] += 1
-        self._lin = (Xw, np.asarray(F, float), np.asarray(T, float), np.asarray(K, float))
+            N3 = 3 * self.N
+            self._lin = (Xw, np.zeros((self.N, 3)), np.zeros((self.N, 3)), np.zeros((N3, N3)))
+            return
+        key = self._reuse_key(z_pred, fld)
+        if key is not None and self._lin_key is not None and self._reusable(key):
+            Xb0, Bb0, Fb, Tb, Kb = self._lin_key[1:]
+            R3 = self._R3(z_pred)
+            # the body-frame solve carried to the predicted state (positions and field
+            # unchanged in the body frame up to the reuse tolerance)
+            Xw0 = self._to_world(z_pred, Xb0)
+            Kw = np.kron(np.eye(self.N), R3) @ Kb @ np.kron(np.eye(self.N), R3.T)
+            self._lin = (Xw0, Fb @ R3.T, Tb @ R3.T, Kw)
+            self.stats["magnetic_reused"] += 1
+            return
+        F, T, K = self.load(Xw, 1.0)
+        self.stats["magnetic_solves"] += 1
+        F, T, K = np.asarray(F, float), np.asarray(T, float), np.asarray(K, float)
+        self._lin = (Xw, F, T, K)
+        if key is not None:
+            R3 = self._R3(z_pred)
+            Kb = np.kron(np.eye(self.N), R3.T) @ K @ np.kron(np.eye(self.N), R3)
+            self._lin_key = (key, key[0], key[1], F @ R3, T @ R3, Kb)
+
+    def _R3(self, z):
+        th = self.split(z)[2]
+        R3 = np.eye(3)
+        R3[:2, :2] = _rot(th)
+        return R3
+
+    def _to_world(self, z, Xb):
+        q, c, th = self.split(z)
+        out = np.array(Xb, float)
+        if self.free:
+            out[:, :2] = self.Xc + c + (Xb[:, :2] - self.Xc) @ _rot(th).T
+        return out
+
+    def _reuse_key(self, z, fld):
+        """(body-frame particle centres, body-frame uniform field) when a solve may be
+        reused (a uniform field: no gradient, no magnets), else None."""
+        if self.reuse_tol <= 0 or not fld.uniform:
+            return None
+        q = self.split(z)[0]
+        Xb = self.net.particle_positions(q)
+        return Xb, self._R3(z).T @ (fld.B0 * fld.scale)
+
+    def _reusable(self, key):
+        Xb, Bb = key
+        Xb0, Bb0 = self._lin_key[1], self._lin_key[2]
+        dB = np.linalg.norm(Bb - Bb0) / max(np.linalg.norm(Bb0), 1e-300)
+        return dB <= 1e-6 and float(np.max(np.abs(Xb - Xb0))) <= self.reuse_tol
 
     def magnetic(self, z):
         """Linearised magnetic (F (N, 3), T (N, 3), K (3N, 3N)) at the particles of z."""

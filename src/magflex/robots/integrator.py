@@ -102,7 +102,7 @@ class History:
 
 class Step:
     """One accepted step's record."""
-    __slots__ = ("t", "z", "zdot", "X", "V", "newton", "h", "err", "events")
+    __slots__ = ("t", "z", "zdot", "X", "V", "newton", "h", "err", "events", "history", "h_next")
 
     def __init__(self, **kw):
         for k, v in kw.items():
@@ -128,27 +128,34 @@ def _weighted(err, z, atol, rtol):
 
 
 def integrate(system, z0, t_span, zdot0=None, rtol=1e-4, atol=1e-8, h0=None, h_max=np.inf,
-              h_min=1e-12, on_step=None, max_steps=1_000_000):
+              h_min=1e-12, on_step=None, max_steps=1_000_000, start=None):
     """Integrate ``system`` (module docstring) from z0 at t_span[0] to t_span[1].
 
     ``atol`` (scalar or (n,)) in the coordinates' units, ``rtol`` relative; ``h0`` the first
     step (default (t1 - t0) * 1e-4, at most h_max); ``on_step(step)`` is called with every
     accepted :class:`Step` (writers, progress bars; return False to stop: status
-    "interrupted").  Returns a :class:`Result`."""
+    "interrupted"; ``step.history`` is the live :class:`History` and ``step.h_next`` the next
+    step size, what a checkpoint needs).  ``start`` = {"history": History, "h": step}
+    continues an interrupted integration from its checkpoint (z0, zdot0 are then ignored).
+    Returns a :class:`Result`."""
     t0, t1 = map(float, t_span)
-    z = np.asarray(z0, float).copy()
+    h = min(h0 if h0 is not None else (t1 - t0) * 1e-4, h_max)
+    if start is None:
+        z = np.asarray(z0, float).copy()
+        zdot = np.zeros(z.size) if zdot0 is None else np.asarray(zdot0, float).copy()
+        X, J = system.kinematics(z)
+        V = np.einsum("pdn,n->pd", J, zdot)
+        hist = History(t0, z, zdot, X, V)
+    else:
+        hist, h = start["history"], float(start["h"])
+        z, zdot, X, V = hist.z[-1], hist.zdot[-1], hist.X[-1], hist.V[-1]
     n = z.size
     atol = np.broadcast_to(np.asarray(atol, float), (n,))
-    zdot = np.zeros(n) if zdot0 is None else np.asarray(zdot0, float).copy()
-    X, J = system.kinematics(z)
-    V = np.einsum("pdn,n->pd", J, zdot)
-    hist = History(t0, z, zdot, X, V)
-    first = Step(t=t0, z=z, zdot=zdot, X=X, V=V, newton=0, h=0.0, err=0.0,
-                 events=_events(system, t0, z, V))
+    first = Step(t=hist.t[-1], z=z, zdot=zdot, X=X, V=V, newton=0, h=0.0, err=0.0,
+                 events=_events(system, hist.t[-1], z, V), history=hist, h_next=h)
     steps = [first]
     if on_step is not None:
         on_step(first)
-    h = min(h0 if h0 is not None else (t1 - t0) * 1e-4, h_max)
     cnt = {"steps": 0, "rejected": 0, "newton_failures": 0, "newton": 0, "factorizations": 0}
     tic = time.perf_counter()
     bps = list(_breakpoints(system, t0, t1))
@@ -180,14 +187,14 @@ def integrate(system, z0, t_span, zdot0=None, rtol=1e-4, atol=1e-8, h0=None, h_m
         cnt["steps"] += 1
         t_new = nxt if hit else t + hh
         hist.push(t_new, z_new, info["zdot"], info["zddot"], info["X"], info["V"])
-        st = Step(t=t_new, z=z_new, zdot=info["zdot"], X=info["X"], V=info["V"], newton=info["newton"],
-                  h=hh, err=err, events=_events(system, t_new, z_new, info["V"]))
-        steps.append(st)
         grow = min(2.0, SAFETY * err ** (-1.0 / 3.0)) if err > 0 else 2.0
         h = min(hh * max(grow, 0.2), h_max)
         if hit and nxt in bps:
             hist.restart()
             h = min(h, max((t1 - t0) * 1e-6, h_min * 10))
+        st = Step(t=t_new, z=z_new, zdot=info["zdot"], X=info["X"], V=info["V"], newton=info["newton"],
+                  h=hh, err=err, events=_events(system, t_new, z_new, info["V"]), history=hist, h_next=h)
+        steps.append(st)
         if on_step is not None and on_step(st) is False:
             status, message = "interrupted", f"stopped by the caller at t = {t_new:.6g} s"
             break

@@ -348,11 +348,9 @@ class RodNetwork(MechanicsModel):
             out.append(np.vstack([self.base, self.base[:1]]))
         return out
 
-    def export_vtu(self, q, path):
-        """ParaView file of the deformed arms (quads between each arm's band edges) with
-        ``displacement_m``; returns the path."""
-        from ...io.vtk import write_vtu
-
+    def band_mesh(self, q):
+        """The arms' bands as quads: (points (M, 2) body frame m, their rest positions (M, 2),
+        quads (K, 4) point indices); each arm's bottom edge then its top edge."""
         pts, ref, quads = [], [], []
         base = 0
         for k, (r, qk) in enumerate(zip(self.rods, self.split(q))):
@@ -360,11 +358,16 @@ class RodNetwork(MechanicsModel):
             bot0, top0 = r.band(r.q0)
             n = bot.shape[0]
             sh = self._shift[k][:2]
-            P = self.arms[k].to_body(np.vstack([bot, top]) + sh)
-            P0 = self.arms[k].to_body(np.vstack([bot0, top0]) + sh)
-            pts.append(P)
-            ref.append(P0)
+            pts.append(self.arms[k].to_body(np.vstack([bot, top]) + sh))
+            ref.append(self.arms[k].to_body(np.vstack([bot0, top0]) + sh))
             quads += [(base + i, base + i + 1, base + n + i + 1, base + n + i) for i in range(n - 1)]
             base += 2 * n
-        pts, ref = np.vstack(pts), np.vstack(ref)
+        return np.vstack(pts), np.vstack(ref), np.array(quads, dtype=np.int64)
+
+    def export_vtu(self, q, path):
+        """ParaView file of the deformed arms (quads between each arm's band edges) with
+        ``displacement_m``; returns the path."""
+        from ...io.vtk import write_vtu
+
+        pts, ref, quads = self.band_mesh(q)
         return write_vtu(path, pts, quads, {"displacement_m": pts - ref})
