@@ -13,7 +13,8 @@ centre (the rod's lumped mass matrix; the spheres' and sections' rotary inertia,
 the arms', is left out); the free base is two points of half its mass (rho_m x area x
 thickness) at +-its radius of gyration about the centroid (same mass, centroid and polar
 moment).  Fluid (:class:`~magflex.robots.fluid.FluidModel`): the arms' nodes carry the
-resistive-force drag (and, ``quasi-steady``, form drag and added mass) of their cells; the
+resistive-force drag (and, ``quasi-steady``, form drag and added mass) of their cells
+(``stokes`` is overdamped: the masses are dropped with the inertia); the
 base is a sphere of its volume split over its two points; the particles are inside the
 matrix (no drag of their own).
 
@@ -37,6 +38,7 @@ from ..validate import fail
 from .floor import FloorFriction
 
 G_EARTH = 9.81
+STALE_STIFFNESS = 20.0   # x the reuse tolerance: how far the particles may move before a fresh stiffness
 
 
 def _rot(th):
@@ -59,7 +61,8 @@ class RobotDynamics:
     field of unchanged magnitude and body-frame direction, the last magnetic solve (in the
     body frame) is reused while every particle is within this distance of where it was
     solved (the linearisation's force error is then ~ (1e-3)^2 of the forces); 0 solves
-    every step."""
+    every step.  Between reuses the forces are solved afresh and the stiffness is taken
+    from the last stiffness solve nearby (``_stale_stiffness``)."""
 
     def __init__(self, net, program, fluid, floor=None, free=True, relaxation_time=0.0,
                  method="multipole", options=None, gravity=True, magnetic_reuse=1e-3):
@@ -125,8 +128,9 @@ class RobotDynamics:
         self.weight = (self.masses - self.rho_f * vol) * (G_EARTH if gravity else 0.0)   # N, submerged
         self._lin = None
         self._lin_key = None
+        self._K_key = None
         self.reuse_tol = float(magnetic_reuse) * float(np.min(net.particles.radii))
-        self.stats = {"magnetic_solves": 0, "magnetic_reused": 0}
+        self.stats = {"magnetic_solves": 0, "magnetic_stiffness_solves": 0, "magnetic_reused": 0}
 
     # -- kinematics ---------------------------------------------------------------------------
     def split(self, z):
@@ -177,6 +181,11 @@ class RobotDynamics:
         return out
 
     def mass_tensors(self, z):
+        """(P, 2, 2) kg: the points' masses (and added masses, ``quasi-steady``); zero in
+        ``stokes``, which is overdamped (inertia and added mass are dropped: only viscosity
+        times rate matters, Re -> 0)."""
+        if self.fluid.model == "stokes":
+            return np.zeros((self.P, 2, 2))
         X, _ = self.kinematics(z)
         M = self.masses[:, None, None] * np.eye(2)[None]
         if self.fluid.model == "quasi-steady":
@@ -211,14 +220,55 @@ class RobotDynamics:
             self._lin = (Xw0, Fb @ R3.T, Tb @ R3.T, Kw)
             self.stats["magnetic_reused"] += 1
             return
-        F, T, K = self.load(Xw, 1.0)
+        R3 = self._R3(z_pred)
+        big = np.kron(np.eye(self.N), R3)
+        Kb = self._stale_stiffness(key)
+        if Kb is not None:       # fresh forces, the stiffness of a nearby state
+            F, T, _ = self.load(Xw, 1.0, need_stiffness=False)
+            K = big @ Kb @ big.T
+        else:
+            F, T, K = self.load(Xw, 1.0)
+            self.stats["magnetic_stiffness_solves"] += 1
+            if key is not None:
+                self._K_key = (key[0], key[1], big.T @ np.asarray(K, float) @ big)
         self.stats["magnetic_solves"] += 1
         F, T, K = np.asarray(F, float), np.asarray(T, float), np.asarray(K, float)
         self._lin = (Xw, F, T, K)
         if key is not None:
-            R3 = self._R3(z_pred)
-            Kb = np.kron(np.eye(self.N), R3.T) @ K @ np.kron(np.eye(self.N), R3)
-            self._lin_key = (key, key[0], key[1], F @ R3, T @ R3, Kb)
+            self._lin_key = (key, key[0], key[1], F @ R3, T @ R3, big.T @ K @ big)
+
+    def _stale_stiffness(self, key):
+        """The body-frame stiffness of the last stiffness solve, scaled by (B / B_then)^2,
+        while the particles are within ``STALE_STIFFNESS`` x the reuse tolerance of it and
+        the body-frame field turned by less than 1e-3 rad.  The stiffness only enters the
+        Newton matrix and the linearisation about the predicted state, whose correction is
+        O(h^3): a stiffness a few per cent off changes the step by that much of O(h^3)."""
+        if key is None or self._K_key is None:
+            return None
+        Xb, Bb = key
+        X0, B0, K0 = self._K_key
+        b, b0 = np.linalg.norm(Bb), np.linalg.norm(B0)
+        if b0 == 0 or b == 0:
+            return None
+        turn = np.linalg.norm(Bb / b - B0 / b0)
+        if turn > 1e-3 or float(np.max(np.abs(Xb - X0))) > STALE_STIFFNESS * self.reuse_tol:
+            return None
+        return K0 * (b / b0) ** 2
+
+    def reuse_state(self):
+        """The reused magnetic solve and stiffness as arrays (a checkpoint: a resumed run
+        reuses alike)."""
+        out = {}
+        if self._lin_key is not None:
+            _, Xb0, Bb0, Fb, Tb, Kb = self._lin_key
+            out.update({"X": Xb0, "B": Bb0, "F": Fb, "T": Tb, "K": Kb})
+        if self._K_key is not None:
+            out.update({"KX": self._K_key[0], "KB": self._K_key[1], "KK": self._K_key[2]})
+        return out
+
+    def set_reuse_state(self, d):
+        self._lin_key = (None, d["X"], d["B"], d["F"], d["T"], d["K"]) if "X" in d else None
+        self._K_key = (d["KX"], d["KB"], d["KK"]) if "KX" in d else None
 
     def _R3(self, z):
         th = self.split(z)[2]

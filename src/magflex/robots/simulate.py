@@ -214,6 +214,8 @@ class _Writer:
             arrays[key] = np.array(getattr(hist, key))
         arrays["load_state"] = np.frombuffer(json.dumps(self.sysm.load.state(), default=float).encode(),
                                              dtype=np.uint8)
+        for k, v in self.sysm.reuse_state().items():
+            arrays[f"reuse_{k}"] = v
         import io
 
         buf = io.BytesIO()
@@ -243,6 +245,7 @@ def _resume_state(store, sysm):
         arr = {k: list(d[k]) for k in ("z", "zdot", "zddot", "X", "V")}
         h = float(d["h"][0])
         load_state = json.loads(bytes(d["load_state"]).decode())
+        reuse = {k[6:]: d[k] for k in d.files if k.startswith("reuse_")}
     keep = [r for r in store.records if r.get("t", 0.0) <= t[-1] + 1e-15]
     store.truncate(keep)
     store.notes.append(f"resumed at t = {t[-1]:.6g} s from {ck.name} ({len(keep)} journal records kept)")
@@ -251,6 +254,7 @@ def _resume_state(store, sysm):
     if len(t) == 2:
         hist.push(t[1], arr["z"][1], arr["zdot"][1], arr["zddot"][1], arr["X"][1], arr["V"][1])
     sysm.load.set_state(load_state)
+    sysm.set_reuse_state(reuse)
     return {"history": hist, "h": h}, keep
 
 

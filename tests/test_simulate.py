@@ -1,0 +1,137 @@
+"""`magflex simulate` against invariants: outputs and reuse, resume after a kill equals the
+uninterrupted run, in Stokes flow doubling the viscosity and the period gives the same
+motion, a reversed field gives the same motion (soft iron), a slow reciprocal stroke in
+Stokes flow gives no net displacement; bad input."""
+import json
+import os
+import subprocess
+import sys
+import tomllib
+
+import numpy as np
+import pytest
+
+from magflex.cli import main
+from magflex.robots.designfile import RobotDesign
+from magflex.robots.simulate import run
+
+SWIMMER = """
+name = "{name}"
+[robot]
+material = "silicone-stable"
+template = "swimmer"
+local_compliance = "stokes"
+joints = "rigid"
+[robot.parameters]
+n_elements = 8
+[program]
+waveform = "square"
+B = "100 mT"
+direction = [{dx}, 0, 0]
+period = "{period} s"
+rise_time = "{rise} s"
+[fluid]
+model = "{fluid}"
+viscosity = "{mu} mPa s"
+[environment]
+floor = {floor}
+[solver]
+method = "dipole"
+[simulation]
+cycles = 1
+frames_per_cycle = 6
+"""
+
+
+def design(name="s", dx=1, period=0.2, rise=0.02, fluid="stokes", mu=1.0, floor="false"):
+    return SWIMMER.format(name=name, dx=dx, period=period, rise=rise, fluid=fluid, mu=mu, floor=floor)
+
+
+def simulate(text, tmp_path):
+    d = RobotDesign(tomllib.loads(text))
+    return run(d, out=str(tmp_path), progress=False, animate=False, vtu=False, plot=False)
+
+
+def opening_at(s, phases):
+    t = np.array([r["t"] for r in s["trajectory"]]) / s["period"]
+    return np.interp(phases, t, [r["opening"] for r in s["trajectory"]])
+
+
+def test_simulate_json_outputs_and_reuse(tmp_path, capsys):
+    f = tmp_path / "s.toml"
+    f.write_text(design(fluid="quasi-steady", floor="true"))
+    out = tmp_path / "out"
+    assert main(["simulate", str(f), "--out", str(out), "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["converged"] and s["cycles"] == 1 and s["period"] == pytest.approx(0.2)
+    assert s["body_length"] == pytest.approx(4e-3, rel=1e-9)        # head 1 mm + tails 3 mm
+    assert s["reynolds"] == pytest.approx(4e-3 ** 2 / (0.2 * 1e-6), rel=1e-9)
+    assert len(s["net_displacement"]) == 3 and s["units"]["net_displacement"] == "m"
+    tr = s["trajectory"]
+    assert tr[0]["t"] == 0 and tr[-1]["t"] == pytest.approx(0.2)
+    assert {"t", "centroid", "opening", "B"} <= set(tr[0])
+    # the tails close while the field is on and swing back after it; on the floor (iron
+    # particles pressing 1.6 uN each, mu = 0.5) friction holds them where their inertia took
+    # them (measured 7 um past rest: the tip's elastic force, 0.15 N/m x 7 um, is below the
+    # friction it would have to overcome)
+    op = opening_at(s, [0.0, 0.45, 0.98])
+    assert op[1] < op[0] - 10e-6 and op[2] > op[1] + 10e-6
+    kinds = {e["kind"] for e in s["events"]}
+    assert {"floor_stick", "floor_slip"} <= kinds
+    for name in ("trajectory.csv", "summary.json", "motion.png", "robot.gif", "robot.mp4", "robot.pvd",
+                 "robot_006.vtu", "checkpoint.npz"):
+        assert (out / "s" / name).exists(), name
+    assert main(["simulate", str(f), "--out", str(out), "--json"]) == 0
+    s2 = json.loads(capsys.readouterr().out)
+    assert s2["resumed"].startswith("complete run reused") and s2["net_displacement"] == s["net_displacement"]
+
+
+def test_resume_after_a_kill_repeats_the_run(tmp_path):
+    f = tmp_path / "s.toml"
+    f.write_text(design())
+    cmd = [sys.executable, "-m", "magflex.cli", "simulate", str(f), "--no-animation", "--json"]
+    ref = subprocess.run(cmd + ["--out", str(tmp_path / "a")], capture_output=True, text=True)
+    assert ref.returncode == 0, ref.stderr
+    env = dict(os.environ, MAGFLEX_KILL_AT="time:70")
+    killed = subprocess.run(cmd + ["--out", str(tmp_path / "b")], capture_output=True, text=True, env=env)
+    assert killed.returncode == -9
+    again = subprocess.run(cmd + ["--out", str(tmp_path / "b")], capture_output=True, text=True)
+    assert again.returncode == 0, again.stderr
+    assert "resumed at t" in again.stderr
+    a, b = json.loads(ref.stdout), json.loads(again.stdout)
+    np.testing.assert_allclose(b["net_displacement"], a["net_displacement"], rtol=1e-9, atol=1e-15)
+    assert [r["t"] for r in b["trajectory"]] == pytest.approx([r["t"] for r in a["trajectory"]], rel=1e-12)
+
+
+def test_stokes_doubling_viscosity_and_period_gives_the_same_motion(tmp_path):
+    a = simulate(design("a"), tmp_path)
+    b = simulate(design("b", period=0.4, rise=0.04, mu=2.0), tmp_path)
+    ph = np.linspace(0, 1, 41)
+    stroke = np.ptp(opening_at(a, ph))
+    assert stroke > 10e-6 and abs(opening_at(a, [1.0])[0] - 1.6e-3) < 1e-3 * stroke   # back at rest
+    np.testing.assert_allclose(opening_at(b, ph), opening_at(a, ph), atol=1e-3 * stroke)
+    np.testing.assert_allclose(b["net_displacement"], a["net_displacement"], atol=1e-3 * stroke)
+    # the scallop theorem: this reciprocal stroke (closing 1000x slower than the tails relax)
+    # moves the body by nothing (measured 1.3e-10 m against a 20 um stroke)
+    assert np.linalg.norm(a["net_displacement"]) < 1e-4 * stroke
+
+
+def test_a_reversed_field_gives_the_same_motion(tmp_path):
+    a = simulate(design("a", floor="true"), tmp_path)
+    b = simulate(design("b", dx=-1, floor="true"), tmp_path)
+    np.testing.assert_allclose(b["net_displacement"], a["net_displacement"], rtol=1e-6, atol=1e-12)
+    ph = np.linspace(0, 1, 21)
+    np.testing.assert_allclose(opening_at(b, ph), opening_at(a, ph), rtol=1e-9)
+
+
+def test_bad_simulation_input_names_the_key(tmp_path, capsys):
+    f = tmp_path / "s.toml"
+    f.write_text(design().replace('model = "stokes"', 'model = "honey"'))
+    assert main(["simulate", str(f), "--out", str(tmp_path)]) == 2
+    assert "fluid.model" in capsys.readouterr().err
+    f.write_text(design().replace("cycles = 1", "cycles = 0"))
+    assert main(["simulate", str(f), "--out", str(tmp_path)]) == 2
+    assert "simulation.cycles" in capsys.readouterr().err
+    f.write_text(design() + '[object]\nshape = "sphere"\nradius = "0.3 mm"\ncenter = ["6 mm", 0, 0]\n')
+    assert main(["simulate", str(f), "--out", str(tmp_path)]) == 2
+    assert "object" in capsys.readouterr().err
