@@ -5,6 +5,7 @@ band of a deformed strip.  Pure functions over arrays, SI units (m) or any consi
 * :func:`min_gap` -- the smallest surface gap (k-d tree for large sets), ``inf`` for one.
 * :func:`nearest_gaps` -- each sphere's smallest gap and the close pairs (mesh refinement).
 * :func:`collinear_axis` -- the unit axis through all centres, or ``None``.
+* :func:`coplanar_normal` -- the unit normal of the plane through all centres, or ``None``.
 * :func:`point_polygon` / :func:`check_simple_polygon` -- point inside a polygon, distance
   to its boundary; no self-intersection.
 * :func:`strip_band` -- the two edges of a strip of width ``w`` around a centreline.
@@ -100,6 +101,24 @@ def collinear_axis(X, rtol=1e-12):
     if s[0] == 0 or (len(s) > 1 and s[1] > rtol * s[0]):
         return None
     return Vt[0] / np.linalg.norm(Vt[0])
+
+
+def coplanar_normal(X, rtol=1e-12):
+    """Unit normal of the plane through all centres X (N, 3), or ``None`` when they are not
+    in one plane (the third singular value of the centred points above ``rtol`` of the
+    first) or span less than a plane (fewer than three points, or all on one line: see
+    :func:`collinear_axis`).  The normal of a plane with normal +-z is returned as exactly
+    (0, 0, 1)."""
+    X = np.asarray(X, float)
+    if X.shape[0] < 3:
+        return None
+    Y = X - X.mean(axis=0)
+    _, s, Vt = np.linalg.svd(Y, full_matrices=False)
+    if s[0] == 0 or s[1] <= rtol * s[0] or (len(s) > 2 and s[2] > rtol * s[0]):
+        return None
+    if np.all(np.abs(Y[:, 2]) <= rtol * s[0]):
+        return np.array([0.0, 0.0, 1.0])
+    return Vt[2] / np.linalg.norm(Vt[2])
 
 
 # -- planar polygons -----------------------------------------------------------------------

@@ -221,6 +221,53 @@ def translate_axial(c, d, Rs, Rt, flip=None):
     return out * s_in[:, :, None]
 
 
+@lru_cache(maxsize=16)
+def packed_degrees(L: int):
+    """(n, m) of the packed coefficient vector of degrees 1..L: index n^2 - 1 + n + m.
+
+    Degree-major, so the packing of degree L is a prefix of that of degree L + 1."""
+    n = np.concatenate([np.full(2 * k + 1, k) for k in range(1, L + 1)]).astype(int)
+    m = np.concatenate([np.arange(-k, k + 1) for k in range(1, L + 1)]).astype(int)
+    return n, m
+
+
+@lru_cache(maxsize=16)
+def planar_translation_kernel(L: int):
+    """Pair re-expansion of a source and a target in the frame's xy plane, without its
+    pair-dependent factors: C (Q1, Q0) on packed degrees 1..L+1 (rows, target) x 1..L
+    (columns, source), see :func:`packed_degrees`.
+
+    For a pair axis u = d (cos alpha, sin alpha, 0) (beta = pi/2 for every pair) the
+    rotate-translate-rotate re-expansion is D(R)^H Tax(d) D(R) with D = d(pi/2) exp(i alpha m):
+    its entries are ``s_in[k] exp(-i alpha m) C[(k,m),(n,m')] exp(i alpha m') s_out[n]``
+    with the axial scalings s_in[k] = (Rt/d)^k, s_out[n] = (Rs/d)^(n+1) Rs/Rt (as in
+    :func:`translate_axial`).  Only C = d_k(pi/2)^H F_|m|[k, n] d_n(pi/2) is a matrix
+    product; it is real and the same for every pair, so an operator of N spheres in a plane
+    is assembled by scaling one precomputed matrix.  C keeps the parity (n + m) mod 2 (the
+    reflection through the plane); cross-parity entries are round-off and set to 0.
+    """
+    F = _axial_dense(L + 1)                      # (2(L+1)+1, L+2, L+2), orders -L-1..L+1
+    nr, mr = packed_degrees(L + 1)
+    nc, mc = packed_degrees(L)
+    C = np.zeros((nr.size, nc.size))
+    dmat = {}
+    for n in range(1, L + 2):
+        # d(-pi/2) = exp(i pi/2 J_y) is real (Condon-Shortley): drop the round-off imaginary part
+        lam, V = jy_eigen(n)
+        dmat[n] = ((V * np.exp(1j * (np.pi / 2) * lam)[None, :]) @ V.conj().T).real
+    for k in range(1, L + 2):
+        rk = slice(k * k - 1, (k + 1) ** 2 - 1)
+        for n in range(1, L + 1):
+            cn = slice(n * n - 1, (n + 1) ** 2 - 1)
+            mm = np.arange(-min(k, n), min(k, n) + 1)
+            Tkn = np.zeros((2 * k + 1, 2 * n + 1))
+            Tkn[mm + k, mm + n] = F[mm + L + 1, k, n]
+            C[rk, cn] = dmat[k].conj().T @ Tkn @ dmat[n]
+    C[((nr + mr) % 2)[:, None] != ((nc + mc) % 2)[None, :]] = 0.0
+    C.setflags(write=False)
+    return C
+
+
 # ---------------------------------------------------------------------------------------
 # forces and torques from (a, A) pairs
 # ---------------------------------------------------------------------------------------

@@ -10,6 +10,10 @@ B_n = -n (mu - 1)/(n mu + n + 1) (all orders m), so the unknowns solve
 
 * Collinear arrangements (every case of the paper's Figs. 9-12) are solved in a frame
   with the line along z, where orders m decouple: a small dense real system per m.
+* Coplanar arrangements (the planar robots) are solved in a frame with the plane's normal
+  along z: every pair operator is one precomputed matrix scaled by the pair's distance and
+  azimuth, it keeps the parity (n + m) mod 2 under the reflection through the plane, and
+  each parity block is solved by a dense LU (shared by the stiffness's right-hand sides).
 * General 3D arrangements use GMRES on the full pair operator.
 * The degree L is raised until the forces change by less than ``rtol`` (relative to
   the largest force) between two degrees; the last change is reported as the error
@@ -26,15 +30,31 @@ force on the sphere's (frozen) magnetization in the field of everything else.
 from __future__ import annotations
 
 import time
+from functools import lru_cache
 
 import numpy as np
 from scipy.sparse.linalg import LinearOperator, gmres
 
 from ..errors import MagflexInputError
-from ..geometry import collinear_axis
+from ..geometry import collinear_axis, coplanar_normal
 from ..units import MU0
 from . import harmonics as hm
 from .result import MagneticResult, assembly_torque
+
+
+#: coplanar solves: a parity block whose right-hand side is below this fraction of the
+#: largest coefficient is round-off of an exact zero and is not solved
+PARITY_ROUNDOFF = 1e-13
+#: an LU of responses B0 with |B - B0| <= REFINE_NEAR |B0| serves B by iterative refinement
+#: (REFINE_PASSES at most, until the correction is below REFINE_TOL of the solution)
+REFINE_NEAR, REFINE_PASSES, REFINE_TOL = 1e-4, 4, 1e-15
+
+
+def _lu_factor(M):
+    """LU factors of a dense matrix (no finiteness check: the matrices are built here)."""
+    from scipy.linalg import lu_factor
+
+    return lu_factor(M, check_finite=False)
 
 
 # ---------------------------------------------------------------------------------------
@@ -82,12 +102,13 @@ class _Interactions:
     axially (orders m decouple); otherwise rotate-translate-rotate per pair.
     """
 
-    def __init__(self, pos, R, collinear):
+    def __init__(self, pos, R, collinear, planar=False):
         N = pos.shape[0]
-        ii, jj = np.nonzero(~np.eye(N, dtype=bool))
+        ii, jj = np.nonzero(~np.eye(N, dtype=bool))   # row-major: ii sorted, N - 1 per sphere
         self.ii, self.jj, self.N, self.R = ii, jj, N, R
         self.Rt, self.Rs = R[ii], R[jj]
         self.collinear = collinear
+        self.planar = bool(planar) and not collinear
         u = pos[ii] - pos[jj]
         self.d = np.linalg.norm(u, axis=1)
         if collinear:
@@ -96,6 +117,7 @@ class _Interactions:
             self.alpha, self.beta = hm.rotation_to(u)
         self._lu = {}
         self._D = {}
+        self._dense = {}
 
     def _rotations(self, n):
         """Per-pair Wigner matrices of degree n, built once per geometry: forward
@@ -129,10 +151,136 @@ class _Interactions:
         return self._rotate_pairs(c, back=True)
 
     def total(self, a, Lout):
-        """sum_j T_ij a_j for every i, to degree Lout."""
+        """sum_j T_ij a_j for every i, to degree Lout; ``a`` (N, La+1, 2La+1) or, for
+        coplanar centres with Lout <= La + 1, a batch (K, N, La+1, 2La+1)."""
+        if self.planar and Lout <= a.shape[-2]:
+            return self._total_planar(a, Lout)
         out = np.zeros((self.N, Lout + 1, 2 * Lout + 1), dtype=complex)
         if self.N > 1:
-            np.add.at(out, self.ii, self.pairs(a, Lout))
+            # the pairs come grouped by target (ii sorted): a reshape-sum, not np.add.at
+            P = self.pairs(a, Lout)
+            out += P.reshape((self.N, self.N - 1) + P.shape[1:]).sum(axis=1)
+        return out
+
+    # -- coplanar centres: the dense operator, split by parity, in real form ----------------
+    def _planar_operator(self, L, parity):
+        """The pair operator on the coefficients of parity ``parity`` ((n + m) mod 2: even
+        or odd under the reflection through the plane, which every pair operator keeps),
+        source degrees 1..L, target degrees 1..L+1, in the real form of
+        :func:`_real_layout` (the potentials are real, so the orders m < 0 follow from
+        m >= 0 and the operator is real: a real LU costs a quarter of a complex one).
+
+        Returns a dict: ``rows`` / ``cols`` (real layouts of the targets / sources, see
+        :func:`_real_layout`; the first ``cols`` rows are those of degree <= L) and ``T``
+        (N, rows, N, cols), zero on the diagonal blocks.  Built once per geometry, degree
+        and parity by scaling :func:`harmonics.planar_translation_kernel`."""
+        key = (L, parity)
+        if key not in self._dense:
+            rows, cols, rl, cl = _parity_layout(L, parity)
+            Q = _planar_real_kernel(L, parity)                      # (4, rows, cols)
+            # the pair's distance and azimuth alpha: T_p = sum_k diag(a_k) Q_k diag(b_k) with
+            # a = t_row (cos, sin, cos, sin)(alpha |m_row|), b = t_col (cos, sin, sin, cos)(alpha |m_col|)
+            d = self.d[:, None]
+            tr = (self.Rt[:, None] / d) ** rl["n"]
+            tc = (self.Rs[:, None] / d) ** (cl["n"] + 1) * (self.Rs / self.Rt)[:, None]
+            ar, ac = np.outer(self.alpha, rl["m"]), np.outer(self.alpha, cl["m"])
+            cr, sr, cc, sc = tr * np.cos(ar), tr * np.sin(ar), tc * np.cos(ac), tc * np.sin(ac)
+            Tr = cr[:, :, None] * Q[0] * cc[:, None, :]
+            Tr += sr[:, :, None] * Q[1] * sc[:, None, :]
+            Tr += cr[:, :, None] * Q[2] * sc[:, None, :]
+            Tr += sr[:, :, None] * Q[3] * cc[:, None, :]
+            T4 = np.zeros((self.N, Tr.shape[1], self.N, Tr.shape[2]))
+            T4[self.ii, :, self.jj, :] = Tr
+            self._dense[key] = {"rows": rl, "cols": cl, "packed_rows": rows, "packed_cols": cols,
+                                "T": T4}
+        return self._dense[key]
+
+    def _planar_matrix(self, B, L, parity):
+        """The real parity block M = I - B T at degree L."""
+        op = self._planar_operator(L, parity)
+        nc = op["cols"]["n"].size
+        Bc = B[:, op["cols"]["n"]]                     # (N, nc): rows of degree <= L
+        return np.eye(self.N * nc) - (Bc[:, :, None, None] * op["T"][:, :nc]).reshape(
+            self.N * nc, self.N * nc)
+
+    def _planar_lu(self, B, L, parity):
+        """(M, LU, exact) for the parity block of I - B T at degree L: the LU of M itself
+        (``exact``), or, when this geometry has one for responses B0 within
+        ``REFINE_NEAR`` of B (the saturation fixed point's last update, e.g.), that LU,
+        used by :meth:`_solve_planar` as the preconditioner of iterative refinement."""
+        key = ("planar", L, parity, B.tobytes())
+        if key in self._lu:
+            return self._lu[key][:2] + (True,)
+        M = self._planar_matrix(B, L, parity)
+        for k, v in self._lu.items():
+            if k[:3] == key[:3] and np.all(np.abs(B - v[2]) <= REFINE_NEAR * np.abs(v[2])):
+                return M, v[1], False
+        self._lu[key] = (M, _lu_factor(M), B.copy())
+        return self._lu[key][:2] + (True,)
+
+    def _solve_planar(self, B, rhs, residual=True):
+        """Direct solve of (I - B T) a = rhs for coplanar centres, rhs (..., N, L+1, 2L+1)
+        the coefficients of real potentials (a_n,-m = (-1)^m conj(a_nm)): one real LU per
+        parity block, any number of right-hand sides.  A parity block whose right-hand
+        side is round-off (below ``PARITY_ROUNDOFF`` of the largest coefficient: e.g. the
+        odd block of in-plane moves, which the rotations leave at ~1e-17) is not solved.
+        Returns (a, relative residual of the real system (0 unless ``residual``))."""
+        from scipy.linalg import lu_solve
+
+        N, L = self.N, rhs.shape[-2] - 1
+        n_c, m_c = hm.packed_degrees(L)
+        a = np.zeros_like(rhs)
+        res_max = 0.0
+        scale = float(np.max(np.abs(rhs)))
+        for parity in (0, 1):
+            _, pc, _, cl = _parity_layout(L, parity)
+            x = _to_real(rhs[..., :, n_c[pc], L + m_c[pc]], cl)   # (..., N, nc)
+            if not np.max(np.abs(x), initial=0.0) > PARITY_ROUNDOFF * scale:
+                continue      # (an in-plane field never excites the odd parity)
+            M, lu, exact = self._planar_lu(B, L, parity)
+            b = x.reshape(-1, M.shape[0]).T
+            sol = lu_solve(lu, b, check_finite=False)
+            if not exact:
+                # iterative refinement with the LU of nearby responses: the error contracts
+                # by ~ max|B - B0|/|B0| per pass; stop at round-off, else factorise after all
+                for _ in range(REFINE_PASSES):
+                    dx = lu_solve(lu, b - M @ sol, check_finite=False)
+                    sol += dx
+                    if np.max(np.abs(dx)) <= REFINE_TOL * np.max(np.abs(sol)):
+                        break
+                else:
+                    lu = _lu_factor(M)
+                    self._lu[("planar", L, parity, B.tobytes())] = (M, lu, B.copy())
+                    sol = lu_solve(lu, b, check_finite=False)
+            if residual:
+                res = np.linalg.norm(M @ sol - b) / max(np.linalg.norm(b), 1e-300)
+                res_max = max(res_max, float(res))
+            a[..., :, n_c[pc], L + m_c[pc]] = _from_real(sol.T.reshape(x.shape), cl)
+        return a, res_max
+
+    def _total_planar(self, a, Lout):
+        """:meth:`total` with the dense parity blocks (``a`` of degree La >= Lout - 1, the
+        coefficients of real potentials)."""
+        La = a.shape[-2] - 1
+        N = self.N
+        n_c, m_c = hm.packed_degrees(La)
+        n_r, m_r = hm.packed_degrees(La + 1)
+        out = np.zeros(a.shape[:-3] + (N, Lout + 1, 2 * Lout + 1), dtype=complex)
+        for parity in (0, 1):
+            pr, pc, _, cl = _parity_layout(La, parity)
+            x = _to_real(a[..., :, n_c[pc], La + m_c[pc]], cl)
+            if not np.any(x):
+                continue
+            op = self._planar_operator(La, parity)
+            key = ("rows", La, parity, Lout)
+            if key not in self._dense:           # the rows up to degree Lout, as one matrix
+                keep_r = op["rows"]["n"] <= Lout
+                keep_c = n_r[pr] <= Lout
+                self._dense[key] = (op["T"][:, keep_r].reshape(N * int(keep_r.sum()), -1),
+                                    _restrict_layout(op["rows"], keep_r, keep_c), pr[keep_c])
+            Tm, rl, r = self._dense[key]
+            y = (x.reshape(-1, x.shape[-2] * x.shape[-1]) @ Tm.T).reshape(x.shape[:-1] + (-1,))
+            out[..., :, n_r[r], Lout + m_r[r]] = _from_real(y, rl)
         return out
 
     # -- solving (I - B T) a = rhs --------------------------------------------------------
@@ -143,7 +291,20 @@ class _Interactions:
             return rhs.copy(), 0.0, 0, True
         if self.collinear:
             return self._solve_collinear(B, rhs)
+        if self.planar:
+            a, res = self._solve_planar(B, rhs)
+            return a, res, 1, True
         return self._solve_gmres(B, rhs, tol, x0)
+
+    def solve_many(self, B, rhs, tol):
+        """Solutions of (I - B T) a = rhs[k] for a batch rhs (K, N, L+1, 2L+1): one
+        factorisation for all of them where the solve is direct (collinear: per order;
+        coplanar: per parity), else one GMRES each."""
+        if self.N == 1:
+            return rhs.copy()
+        if self.planar:
+            return self._solve_planar(B, rhs, residual=False)[0]
+        return np.stack([self.solve(B, r, tol)[0] for r in rhs])
 
     def _collinear_lu(self, B, L, mm):
         key = (L, mm, B.tobytes())
@@ -215,6 +376,92 @@ class _Interactions:
         return unpack(x), res, it[0], info == 0
 
 
+def _real_layout(n, m):
+    """Real coordinates of the coefficients (n, m) (a list closed under m -> -m) of a real
+    potential, for which a_n,-m = (-1)^m conj(a_nm): Re a_nm for m >= 0 and Im a_nm for
+    m > 0, in the list's order (Re before Im), so that a prefix of degrees stays a prefix.
+
+    Returns a dict of arrays over the real coordinates: ``pos`` (index of (n, |m|) in the
+    list), ``neg`` (of (n, -|m|)), ``sign`` ((-1)^m, 0 for m = 0: the order -m is not a
+    second term), ``imag`` (Im rather than Re), ``n``, ``m`` (>= 0); and ``full`` (the
+    list's length)."""
+    n, m = np.asarray(n), np.asarray(m)
+    idx = {(int(a), int(b)): i for i, (a, b) in enumerate(zip(n, m))}
+    pos, neg, sgn, imag = [], [], [], []
+    for i in np.nonzero(m >= 0)[0]:
+        for part in ((False,) if m[i] == 0 else (False, True)):
+            pos.append(i)
+            neg.append(idx[(int(n[i]), -int(m[i]))])
+            sgn.append(0.0 if m[i] == 0 else (-1.0) ** int(m[i]))
+            imag.append(part)
+    pos = np.array(pos, int)
+    return {"pos": pos, "neg": np.array(neg, int), "sign": np.array(sgn), "imag": np.array(imag, bool),
+            "n": n[pos], "m": m[pos], "full": n.size}
+
+
+@lru_cache(maxsize=64)
+def _parity_layout(L, parity):
+    """(packed rows, packed cols, real row layout, real col layout) of the coefficients of
+    parity ``parity``: targets of degrees 1..L+1, sources 1..L (see :func:`_real_layout`)."""
+    n_r, m_r = hm.packed_degrees(L + 1)
+    n_c, m_c = hm.packed_degrees(L)
+    rows = np.nonzero((n_r + m_r) % 2 == parity)[0]
+    cols = np.nonzero((n_c + m_c) % 2 == parity)[0]
+    return rows, cols, _real_layout(n_r[rows], m_r[rows]), _real_layout(n_c[cols], m_c[cols])
+
+
+@lru_cache(maxsize=64)
+def _planar_real_kernel(L, parity):
+    """The pair-independent part of the real-form coplanar operator, Q (4, rows, cols).
+
+    A complex entry t e^(-i alpha m_r) C e^(i alpha m_c) (:func:`harmonics.planar_translation_kernel`,
+    C real) acting on a real potential, written in the real coordinates (Re/Im of orders
+    m >= 0, :func:`_real_layout`), is for a target row (k, m_r >= 0) and a source column
+    (n, mu >= 0), with D = C[(k, m_r), (n, mu)] and G = (-1)^mu C[(k, m_r), (n, -mu)]
+    (the order -mu, absent for mu = 0) and Delta = alpha (mu - m_r), Sigma = alpha (mu + m_r):
+    Re row, Re col: cos Delta D + cos Sigma G;  Im row, Re col: sin Delta D - sin Sigma G;
+    Re row, Im col: -sin Delta D - sin Sigma G;  Im row, Im col: cos Delta D - cos Sigma G.
+    Expanding the angles in cos/sin of alpha m_r and alpha mu gives four products
+    cos_r cos_c Q0 + sin_r sin_c Q1 + cos_r sin_c Q2 + sin_r cos_c Q3."""
+    rows, cols, rl, cl = _parity_layout(L, parity)
+    C = hm.planar_translation_kernel(L)[np.ix_(rows, cols)]
+    D = C[np.ix_(rl["pos"], cl["pos"])]
+    G = cl["sign"][None, :] * C[np.ix_(rl["pos"], cl["neg"])]
+    ri, ci = rl["imag"][:, None], cl["imag"][None, :]
+    # (Xc, Xs, Yc, Ys): the factors of cos Delta, sin Delta, cos Sigma, sin Sigma
+    Xc = np.where(ri == ci, D, 0.0)
+    Xs = np.where(ri & ~ci, D, np.where(~ri & ci, -D, 0.0))
+    Yc = np.where(~ri & ~ci, G, np.where(ri & ci, -G, 0.0))
+    Ys = np.where(ri != ci, -G, 0.0)
+    Q = np.stack([Xc + Yc, Xc - Yc, Xs + Ys, Ys - Xs])
+    Q.setflags(write=False)
+    return Q
+
+
+def _restrict_layout(layout, keep, keep_full):
+    """The part ``keep`` of a real layout whose list is cut to ``keep_full`` (a prefix)."""
+    out = {k: v[keep] for k, v in layout.items() if k != "full"}
+    out["full"] = int(np.count_nonzero(keep_full))
+    return out
+
+
+def _to_real(x, layout):
+    """Complex coefficients (..., list) of real potentials -> real coordinates (..., R)."""
+    v = x[..., layout["pos"]]
+    return np.where(layout["imag"], v.imag, v.real)
+
+
+def _from_real(y, layout):
+    """Inverse of :func:`_to_real`: (..., R) -> complex (..., list), orders m < 0 by symmetry."""
+    out = np.zeros(y.shape[:-1] + (layout["full"],), dtype=complex)
+    re, im = ~layout["imag"], layout["imag"]
+    out[..., layout["pos"][re]] = y[..., re]
+    out[..., layout["pos"][im]] += 1j * y[..., im]
+    pm = re & (layout["sign"] != 0)                       # m > 0: fill (n, -m)
+    out[..., layout["neg"][pm]] = layout["sign"][pm] * np.conj(out[..., layout["pos"][pm]])
+    return out
+
+
 def _mask(L):
     n = np.arange(L + 1)[:, None]
     m = np.arange(-L, L + 1)[None, :]
@@ -245,38 +492,51 @@ def _stiffness(inter, a, A0, B, R, Hs, tol, columns=None):
     Moving sphere k by dx changes the local expansions explicitly (gradient ladders of
     the applied field about k, of the fields others make at k, and minus those of k's
     field at the others) and, through the solve, the response: da = (I - BT)^-1 B dA.
-    The force is bilinear in (a, A), so dF = f(da, A) + f(a, dA).
+    The force is bilinear in (a, A), so dF = f(da, A) + f(a, dA).  All requested columns
+    are one batch: one factorisation of I - BT serves every right-hand side (collinear:
+    per order; coplanar: per parity; general 3D: one GMRES per column).
     """
     N = a.shape[0]
     L = a.shape[1] - 1
     L2 = L + 2
+    cols = np.arange(3 * N) if columns is None else np.asarray(columns, int).ravel()
+    K = np.zeros((3 * N, 3 * N))
+    if cols.size == 0:
+        return K
     C = inter.pairs(a, L2) if N > 1 else np.zeros((0, L2 + 1, 2 * L2 + 1), complex)
     A0p = _pad(A0, L2)
     A_full = A0p.copy()
     if N > 1:
-        np.add.at(A_full, inter.ii, C)
+        A_full += C.reshape((N, N - 1) + C.shape[1:]).sum(axis=1)   # pairs grouped by ii
     A1 = _pad(A_full, L + 1)
-    gC = gradient_ladders(C) if N > 1 else None
     gA0 = gradient_ladders(A0p)
-    K = np.zeros((3 * N, 3 * N))
-    scale = MU0 * Hs ** 2 * R[:, None] ** 2
-    cols = range(3 * N) if columns is None else columns
-    for col in cols:
-        k, c = divmod(int(col), 3)
-        E = np.zeros((N, L + 2, 2 * L + 3), dtype=complex)
-        E[k] += gA0[c][k]
-        if N > 1:
-            t = inter.ii == k
-            E[k] += gC[c][t].sum(axis=0)
-            s_ = inter.jj == k
-            np.add.at(E, inter.ii[s_], -gC[c][s_])
-        E /= R[:, None, None]          # ladders are per unit scaled length of the target
-        da, _, _, _ = inter.solve(B, B[:, :, None] * _pad(E, L), tol)
+    # E[k, c, i]: change of sphere i's local expansion per unit move of sphere k along c
+    E = np.zeros((N, 3, N, L + 2, 2 * L + 3), dtype=complex)
+    for c in range(3):
+        E[np.arange(N), c, np.arange(N)] = gA0[c]
+    if N > 1:
+        gC = gradient_ladders(C)
+        for c in range(3):
+            E[np.arange(N), c, np.arange(N)] += gC[c].reshape((N, N - 1) + gC[c].shape[1:]).sum(axis=1)
+            E[inter.jj, c, inter.ii] = -gC[c]
+    E = E.reshape(3 * N, N, L + 2, 2 * L + 3)[cols]
+    E /= R[None, :, None, None]        # ladders are per unit scaled length of the target
+    da = inter.solve_many(B, B[None, :, :, None] * _pad_batch(E, L), tol)
+    if inter.planar:
         dA = E + inter.total(da, L + 1)
-        f1, _ = hm.forces_and_torques(da, A1, torques=False)
-        f2, _ = hm.forces_and_torques(a, dA, torques=False)
-        K[:, 3 * k + c] = ((f1 + f2) * scale).ravel()
+    else:
+        dA = E + np.stack([inter.total(x, L + 1) for x in da])
+    f1, _ = hm.forces_and_torques(da, np.broadcast_to(A1, da.shape[:1] + A1.shape), torques=False)
+    f2, _ = hm.forces_and_torques(np.broadcast_to(a, da.shape), dA, torques=False)
+    scale = MU0 * Hs ** 2 * R[:, None] ** 2
+    K[:, cols] = ((f1 + f2) * scale[None]).reshape(cols.size, 3 * N).T
     return K
+
+
+def _pad_batch(c, L):
+    """:func:`_pad` over a leading batch axis: (K, N, L1, M) -> (K, N, L+1, 2L+1)."""
+    Kb, N = c.shape[:2]
+    return _pad(c.reshape((Kb * N,) + c.shape[2:]), L).reshape(Kb, N, L + 1, 2 * L + 1)
 
 
 def initial_degree(pos, R, mu_max, rtol):
@@ -344,15 +604,18 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
 
     # (one sphere: any axis; the collinear path is exact for it)
     axis = np.array([0.0, 0.0, 1.0]) if N == 1 else collinear_axis(pos)
-    if axis is not None:
-        al, be = hm.rotation_to(axis[None, :])
-        Rm = _rotmat(float(al[0]), float(be[0]))  # frame z -> axis
+    # centres in one plane (every planar robot): the frame's z is its normal, where the pair
+    # operator is one scaled matrix per parity and a direct solve is cheap
+    normal = coplanar_normal(pos) if axis is None else None
+    if axis is not None or (normal is not None and normal[2] != 1.0):
+        al, be = hm.rotation_to((axis if axis is not None else normal)[None, :])
+        Rm = _rotmat(float(al[0]), float(be[0]))  # frame z -> axis (or normal)
     else:
         Rm = np.eye(3)
     pos_f = (pos - pos.mean(axis=0)) @ Rm           # frame coordinates (x' = Rm^T x)
     Hf = H @ Rm
     Gf = np.einsum("ai,nab,bj->nij", Rm, G, Rm)
-    inter = _Interactions(pos_f, R, collinear=axis is not None)
+    inter = _Interactions(pos_f, R, collinear=axis is not None, planar=normal is not None)
     lin_tol = min(1e-10, rtol * 1e-3)
 
     def solve_at(L, mu, a_prev=None):
@@ -500,7 +763,8 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
             K[:, ~want] = 0.0
     A0 = applied_coefficients(Hf, Gf, R, Hs, L)
     W = -0.5 * MU0 * Hs ** 2 * float(np.sum(R ** 3 * hm.interaction_sum(a, A0)))
-    info = {"collinear": axis is not None, "degree_history": history,
+    info = {"collinear": axis is not None, "coplanar": normal is not None,
+            "degree_history": history,
             "mu_effective": mu.tolist(), "saturation_iterations": its_sat,
             "time_s": time.perf_counter() - t0,
             # expansions in the solver frame (x_frame = x @ frame), for checks; not exported
