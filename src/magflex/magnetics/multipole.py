@@ -45,9 +45,6 @@ from .result import MagneticResult, assembly_torque
 #: coplanar solves: a parity block whose right-hand side is below this fraction of the
 #: largest coefficient is round-off of an exact zero and is not solved
 PARITY_ROUNDOFF = 1e-13
-#: an LU of responses B0 with |B - B0| <= REFINE_NEAR |B0| serves B by iterative refinement
-#: (REFINE_PASSES at most, until the correction is below REFINE_TOL of the solution)
-REFINE_NEAR, REFINE_PASSES, REFINE_TOL = 1e-4, 4, 1e-15
 
 
 def _lu_factor(M):
@@ -180,15 +177,22 @@ class _Interactions:
             Q = _planar_real_kernel(L, parity)                      # (4, rows, cols)
             # the pair's distance and azimuth alpha: T_p = sum_k diag(a_k) Q_k diag(b_k) with
             # a = t_row (cos, sin, cos, sin)(alpha |m_row|), b = t_col (cos, sin, sin, cos)(alpha |m_col|)
+            # (see _planar_real_kernel)
             d = self.d[:, None]
             tr = (self.Rt[:, None] / d) ** rl["n"]
             tc = (self.Rs[:, None] / d) ** (cl["n"] + 1) * (self.Rs / self.Rt)[:, None]
             ar, ac = np.outer(self.alpha, rl["m"]), np.outer(self.alpha, cl["m"])
             cr, sr, cc, sc = tr * np.cos(ar), tr * np.sin(ar), tc * np.cos(ac), tc * np.sin(ac)
-            Tr = cr[:, :, None] * Q[0] * cc[:, None, :]
-            Tr += sr[:, :, None] * Q[1] * sc[:, None, :]
-            Tr += cr[:, :, None] * Q[2] * sc[:, None, :]
-            Tr += sr[:, :, None] * Q[3] * cc[:, None, :]
+            # each (Re/Im row, Re/Im column) block has two of the four terms
+            Tr = np.empty((self.d.size, tr.shape[1], tc.shape[1]))
+            for r0, r1, ri in rl["runs"]:
+                R = slice(r0, r1)
+                for c0, c1, ci in cl["runs"]:
+                    Cs = slice(c0, c1)
+                    k, (bc, bs) = (0, (cc, sc)) if ri == ci else (2, (sc, cc))
+                    blk = Tr[:, R, Cs]
+                    np.multiply(cr[:, R, None] * Q[k][R, Cs], bc[:, None, Cs], out=blk)
+                    blk += sr[:, R, None] * Q[k + 1][R, Cs] * bs[:, None, Cs]
             T4 = np.zeros((self.N, Tr.shape[1], self.N, Tr.shape[2]))
             T4[self.ii, :, self.jj, :] = Tr
             self._dense[key] = {"rows": rl, "cols": cl, "packed_rows": rows, "packed_cols": cols,
@@ -200,63 +204,67 @@ class _Interactions:
         op = self._planar_operator(L, parity)
         nc = op["cols"]["n"].size
         Bc = B[:, op["cols"]["n"]]                     # (N, nc): rows of degree <= L
-        return np.eye(self.N * nc) - (Bc[:, :, None, None] * op["T"][:, :nc]).reshape(
-            self.N * nc, self.N * nc)
+        M = (-Bc[:, :, None, None] * op["T"][:, :nc]).reshape(self.N * nc, self.N * nc)
+        M[np.diag_indices_from(M)] += 1.0
+        return M
 
     def _planar_lu(self, B, L, parity):
-        """(M, LU, exact) for the parity block of I - B T at degree L: the LU of M itself
-        (``exact``), or, when this geometry has one for responses B0 within
-        ``REFINE_NEAR`` of B (the saturation fixed point's last update, e.g.), that LU,
-        used by :meth:`_solve_planar` as the preconditioner of iterative refinement."""
+        """(M, LU) of the parity block M = I - B T at degree L (cached per response B)."""
         key = ("planar", L, parity, B.tobytes())
-        if key in self._lu:
-            return self._lu[key][:2] + (True,)
-        M = self._planar_matrix(B, L, parity)
-        for k, v in self._lu.items():
-            if k[:3] == key[:3] and np.all(np.abs(B - v[2]) <= REFINE_NEAR * np.abs(v[2])):
-                return M, v[1], False
-        self._lu[key] = (M, _lu_factor(M), B.copy())
-        return self._lu[key][:2] + (True,)
+        if key not in self._lu:
+            M = self._planar_matrix(B, L, parity)
+            self._lu[key] = (M, _lu_factor(M))
+        return self._lu[key]
 
-    def _solve_planar(self, B, rhs, residual=True):
-        """Direct solve of (I - B T) a = rhs for coplanar centres, rhs (..., N, L+1, 2L+1)
-        the coefficients of real potentials (a_n,-m = (-1)^m conj(a_nm)): one real LU per
-        parity block, any number of right-hand sides.  A parity block whose right-hand
-        side is round-off (below ``PARITY_ROUNDOFF`` of the largest coefficient: e.g. the
-        odd block of in-plane moves, which the rotations leave at ~1e-17) is not solved.
-        Returns (a, relative residual of the real system (0 unless ``residual``))."""
+    def _solve_planar(self, B, rhs, tol=None, x0=None, residual=True):
+        """Solve (I - B T) a = rhs for coplanar centres, rhs (..., N, L+1, 2L+1) the
+        coefficients of real potentials (a_n,-m = (-1)^m conj(a_nm)), per parity block in
+        real form.  With ``tol`` (one right-hand side: the forces) GMRES on the dense block
+        from ``x0`` (a BLAS matrix-vector product per iteration: cheaper than a
+        factorisation for one solve), unless the block is already factorised; without, a
+        real LU shared by every right-hand side (the stiffness's columns).  A parity block
+        whose right-hand side is round-off (below ``PARITY_ROUNDOFF`` of the largest
+        coefficient: e.g. the odd block of in-plane moves, which the rotations leave at
+        ~1e-17) is not solved.  Returns (a, relative residual of the real system (0 unless
+        ``residual``), GMRES iterations, ok)."""
         from scipy.linalg import lu_solve
 
         N, L = self.N, rhs.shape[-2] - 1
         n_c, m_c = hm.packed_degrees(L)
         a = np.zeros_like(rhs)
-        res_max = 0.0
+        res_max, its, ok = 0.0, 0, True
         scale = float(np.max(np.abs(rhs)))
         for parity in (0, 1):
             _, pc, _, cl = _parity_layout(L, parity)
             x = _to_real(rhs[..., :, n_c[pc], L + m_c[pc]], cl)   # (..., N, nc)
             if not np.max(np.abs(x), initial=0.0) > PARITY_ROUNDOFF * scale:
                 continue      # (an in-plane field never excites the odd parity)
-            M, lu, exact = self._planar_lu(B, L, parity)
-            b = x.reshape(-1, M.shape[0]).T
-            sol = lu_solve(lu, b, check_finite=False)
-            if not exact:
-                # iterative refinement with the LU of nearby responses: the error contracts
-                # by ~ max|B - B0|/|B0| per pass; stop at round-off, else factorise after all
-                for _ in range(REFINE_PASSES):
-                    dx = lu_solve(lu, b - M @ sol, check_finite=False)
-                    sol += dx
-                    if np.max(np.abs(dx)) <= REFINE_TOL * np.max(np.abs(sol)):
-                        break
-                else:
-                    lu = _lu_factor(M)
-                    self._lu[("planar", L, parity, B.tobytes())] = (M, lu, B.copy())
-                    sol = lu_solve(lu, b, check_finite=False)
+            b = x.reshape(-1, N * cl["n"].size).T
+            key = ("planar", L, parity, B.tobytes())
+            if tol is not None and key not in self._lu and b.shape[1] == 1:
+                M = self._planar_matrix(B, L, parity)
+                g0 = None
+                if x0 is not None:
+                    g0 = _to_real(_pad(x0, L)[:, n_c[pc], L + m_c[pc]], cl).ravel()
+                count = [0]
+
+                def cb(_):
+                    count[0] += 1
+
+                sol, info = gmres(M, b[:, 0], x0=g0, rtol=tol, atol=0.0,
+                                  restart=min(200, M.shape[0]), maxiter=50, callback=cb,
+                                  callback_type="pr_norm")
+                sol = sol[:, None]
+                its += count[0]
+                ok = ok and info == 0
+            else:
+                M, lu = self._planar_lu(B, L, parity)
+                sol = lu_solve(lu, b, check_finite=False)
             if residual:
                 res = np.linalg.norm(M @ sol - b) / max(np.linalg.norm(b), 1e-300)
                 res_max = max(res_max, float(res))
             a[..., :, n_c[pc], L + m_c[pc]] = _from_real(sol.T.reshape(x.shape), cl)
-        return a, res_max
+        return a, res_max, its, ok
 
     def _total_planar(self, a, Lout):
         """:meth:`total` with the dense parity blocks (``a`` of degree La >= Lout - 1, the
@@ -276,7 +284,8 @@ class _Interactions:
             if key not in self._dense:           # the rows up to degree Lout, as one matrix
                 keep_r = op["rows"]["n"] <= Lout
                 keep_c = n_r[pr] <= Lout
-                self._dense[key] = (op["T"][:, keep_r].reshape(N * int(keep_r.sum()), -1),
+                Tk = op["T"] if keep_r.all() else op["T"][:, keep_r]   # (no copy for all rows)
+                self._dense[key] = (Tk.reshape(N * int(keep_r.sum()), -1),
                                     _restrict_layout(op["rows"], keep_r, keep_c), pr[keep_c])
             Tm, rl, r = self._dense[key]
             y = (x.reshape(-1, x.shape[-2] * x.shape[-1]) @ Tm.T).reshape(x.shape[:-1] + (-1,))
@@ -292,8 +301,7 @@ class _Interactions:
         if self.collinear:
             return self._solve_collinear(B, rhs)
         if self.planar:
-            a, res = self._solve_planar(B, rhs)
-            return a, res, 1, True
+            return self._solve_planar(B, rhs, tol=tol, x0=x0)
         return self._solve_gmres(B, rhs, tol, x0)
 
     def solve_many(self, B, rhs, tol):
@@ -303,7 +311,7 @@ class _Interactions:
         if self.N == 1:
             return rhs.copy()
         if self.planar:
-            return self._solve_planar(B, rhs, residual=False)[0]
+            return self._solve_planar(B, rhs, residual=False)[0]     # one LU per parity
         return np.stack([self.solve(B, r, tol)[0] for r in rhs])
 
     def _collinear_lu(self, B, L, mm):
@@ -376,38 +384,50 @@ class _Interactions:
         return unpack(x), res, it[0], info == 0
 
 
-def _real_layout(n, m):
+def _real_layout(n, m, offset=0):
     """Real coordinates of the coefficients (n, m) (a list closed under m -> -m) of a real
-    potential, for which a_n,-m = (-1)^m conj(a_nm): Re a_nm for m >= 0 and Im a_nm for
-    m > 0, in the list's order (Re before Im), so that a prefix of degrees stays a prefix.
+    potential, for which a_n,-m = (-1)^m conj(a_nm): first Re a_nm for m >= 0, then
+    Im a_nm for m > 0, each in the list's order.
 
     Returns a dict of arrays over the real coordinates: ``pos`` (index of (n, |m|) in the
-    list), ``neg`` (of (n, -|m|)), ``sign`` ((-1)^m, 0 for m = 0: the order -m is not a
-    second term), ``imag`` (Im rather than Re), ``n``, ``m`` (>= 0); and ``full`` (the
-    list's length)."""
+    list, plus ``offset``), ``neg`` (of (n, -|m|)), ``sign`` ((-1)^m, 0 for m = 0: the
+    order -m is not a second term), ``imag`` (Im rather than Re), ``n``, ``m`` (>= 0);
+    ``full`` (the list's length) and ``runs`` ((start, stop, imag): the two blocks)."""
     n, m = np.asarray(n), np.asarray(m)
     idx = {(int(a), int(b)): i for i, (a, b) in enumerate(zip(n, m))}
-    pos, neg, sgn, imag = [], [], [], []
-    for i in np.nonzero(m >= 0)[0]:
-        for part in ((False,) if m[i] == 0 else (False, True)):
-            pos.append(i)
-            neg.append(idx[(int(n[i]), -int(m[i]))])
-            sgn.append(0.0 if m[i] == 0 else (-1.0) ** int(m[i]))
-            imag.append(part)
-    pos = np.array(pos, int)
-    return {"pos": pos, "neg": np.array(neg, int), "sign": np.array(sgn), "imag": np.array(imag, bool),
-            "n": n[pos], "m": m[pos], "full": n.size}
+    re, im = np.nonzero(m >= 0)[0], np.nonzero(m > 0)[0]
+    pos = np.concatenate([re, im])
+    neg = np.array([idx[(int(n[i]), -int(m[i]))] for i in pos], int).reshape(pos.shape)
+    sgn = np.where(m[pos] == 0, 0.0, (-1.0) ** np.abs(m[pos]))
+    imag = np.arange(pos.size) >= re.size
+    return {"pos": pos + offset, "neg": neg + offset, "sign": sgn, "imag": imag, "n": n[pos],
+            "m": m[pos], "full": n.size + offset,
+            "runs": [(0, re.size, False), (re.size, pos.size, True)]}
+
+
+def _concat_layouts(a, b):
+    """Layout ``a`` followed by ``b`` (whose ``pos`` already carry the offset of a's list)."""
+    out = {k: np.concatenate([a[k], b[k]]) for k in ("pos", "neg", "sign", "imag", "n", "m")}
+    na = a["pos"].size
+    out["full"] = b["full"]
+    out["runs"] = a["runs"] + [(i + na, j + na, im) for i, j, im in b["runs"]]
+    return out
 
 
 @lru_cache(maxsize=64)
 def _parity_layout(L, parity):
     """(packed rows, packed cols, real row layout, real col layout) of the coefficients of
-    parity ``parity``: targets of degrees 1..L+1, sources 1..L (see :func:`_real_layout`)."""
+    parity ``parity``: targets of degrees 1..L+1, sources 1..L (see :func:`_real_layout`).
+    The row layout is the column layout (degrees <= L) followed by that of degree L + 1,
+    so the first rows of the operator are the rows of I - B T."""
     n_r, m_r = hm.packed_degrees(L + 1)
     n_c, m_c = hm.packed_degrees(L)
     rows = np.nonzero((n_r + m_r) % 2 == parity)[0]
     cols = np.nonzero((n_c + m_c) % 2 == parity)[0]
-    return rows, cols, _real_layout(n_r[rows], m_r[rows]), _real_layout(n_c[cols], m_c[cols])
+    cl = _real_layout(n_c[cols], m_c[cols])
+    top = n_r[rows] == L + 1
+    rl = _concat_layouts(cl, _real_layout(n_r[rows][top], m_r[rows][top], offset=cols.size))
+    return rows, cols, rl, cl
 
 
 @lru_cache(maxsize=64)
@@ -440,7 +460,7 @@ def _planar_real_kernel(L, parity):
 
 def _restrict_layout(layout, keep, keep_full):
     """The part ``keep`` of a real layout whose list is cut to ``keep_full`` (a prefix)."""
-    out = {k: v[keep] for k, v in layout.items() if k != "full"}
+    out = {k: v[keep] for k, v in layout.items() if k not in ("full", "runs")}
     out["full"] = int(np.count_nonzero(keep_full))
     return out
 
