@@ -117,6 +117,25 @@ def test_collinear_axis():
     assert g.collinear_axis(np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0]], float)) is None
 
 
+def test_coplanar_normal():
+    e1, e2 = np.array([1.0, 2.0, -2.0]) / 3.0, np.array([2.0, 1.0, 2.0]) / 3.0
+    X = rng.normal(size=(6, 2)) @ np.array([e1, e2]) + [0.3, -1.0, 2.0]
+    nrm = g.coplanar_normal(X)
+    assert nrm is not None and abs(np.linalg.norm(nrm) - 1) < 1e-15
+    assert abs(abs(nrm @ np.cross(e1, e2)) - 1) < 1e-14
+    # a plane normal to z: exactly z-hat (the solver then keeps the global frame)
+    Z = np.column_stack([rng.normal(size=(5, 2)), np.full(5, 0.7)])
+    assert g.coplanar_normal(Z).tolist() == [0.0, 0.0, 1.0]
+    # an offset of 1e-10 of the extent leaves the plane (above rtol 1e-12)
+    Y = X.copy()
+    Y[2] += 1e-10 * np.cross(e1, e2)
+    assert g.coplanar_normal(Y) is None
+    assert g.coplanar_normal(Y, rtol=1e-8) is not None
+    assert g.coplanar_normal(X[:2]) is None                     # two points: a line
+    assert g.coplanar_normal(np.array([[0, 0, 0], [1, 1, 1], [3, 3, 3]], float)) is None  # a line
+    assert g.coplanar_normal(np.ones((4, 3))) is None           # coincident points
+
+
 def _brute_inside(P, pt):
     """Winding number of P around pt by summing the turning angles of the edges."""
     a = P - pt

@@ -315,3 +315,89 @@ def test_analytic_stiffness_matches_finite_differences(config):
     # conservative forces: the stiffness is the (negative) Hessian of -W', hence symmetric
     # (measured 3e-13)
     np.testing.assert_allclose(r.stiffness, r.stiffness.T, rtol=0, atol=1e-12 * np.abs(K).max())
+
+
+# -- coplanar centres: the dense parity-block path -------------------------------------------
+def test_planar_operator_equals_pair_rotations():
+    # the scaled kernel (one matrix for every in-plane pair, real form, parity blocks)
+    # against the rotate-translate-rotate re-expansion, unequal radii, degree 7 -> 8
+    from magflex.magnetics.multipole import _Interactions
+
+    rng = np.random.default_rng(3)
+    pos = np.column_stack([rng.uniform(-4, 4, (5, 2)), np.zeros(5)])
+    Rs = np.array([1.0, 0.7, 1.3, 0.9, 1.1])
+    L = 7
+    # coefficients of real potentials: a_n,-m = (-1)^m conj(a_nm)
+    a = np.zeros((5, L + 1, 2 * L + 1), complex)
+    for n in range(1, L + 1):
+        for m in range(0, n + 1):
+            c = rng.normal() + (1j * rng.normal() if m else 0)
+            a[:, n, L + m] = c * rng.normal(size=5)
+            a[:, n, L - m] = (-1) ** m * np.conj(a[:, n, L + m])
+    dense = _Interactions(pos, Rs, collinear=False, planar=True).total(a, L + 1)
+    rot = _Interactions(pos, Rs, collinear=False).total(a, L + 1)
+    # the same operator evaluated two ways: round-off; degree 0 (a constant potential, which
+    # no force, moment or energy uses) is left out of the dense blocks (measured 3.7e-15)
+    assert not np.any(dense[:, 0])
+    np.testing.assert_allclose(dense[:, 1:], rot[:, 1:], rtol=0, atol=1e-13 * np.abs(rot).max())
+
+
+def test_real_layout_round_trip():
+    from magflex.magnetics.multipole import _from_real, _parity_layout, _to_real
+    from magflex.magnetics.harmonics import packed_degrees
+
+    L = 6
+    n, m = packed_degrees(L)
+    rng = np.random.default_rng(5)
+    for parity in (0, 1):
+        _, cols, _, cl = _parity_layout(L, parity)
+        # as many real coordinates as complex coefficients (Re for m >= 0, Im for m > 0)
+        assert cl["pos"].size == cols.size
+        x = np.zeros(cols.size, complex)
+        for i in np.nonzero(m[cols] >= 0)[0]:
+            x[i] = rng.normal() + (1j * rng.normal() if m[cols][i] else 0)
+            j = np.nonzero((n[cols] == n[cols][i]) & (m[cols] == -m[cols][i]))[0][0]
+            x[j] = (-1) ** m[cols][i] * np.conj(x[i])
+        np.testing.assert_array_equal(_from_real(_to_real(x, cl), cl), x)
+
+
+@pytest.mark.parametrize("field", ["in-plane", "oblique"])
+def test_coplanar_path_agrees_with_general_path(monkeypatch, field):
+    # five spheres of unequal radii in a tilted plane, saturating and linear materials; an
+    # oblique field excites both parities.  The coplanar path (dense parity blocks: GMRES
+    # for the forces, one LU for all stiffness columns) against the general path (pair
+    # rotations, GMRES per column), forced by declaring the centres non-coplanar
+    from scipy.spatial.transform import Rotation
+
+    from magflex.magnetics import multipole
+
+    Q = Rotation.from_rotvec([0.4, -0.9, 0.2]).as_matrix()
+    pos = np.array([[0, 0], [2.6, 0.1], [5.2, -0.2], [1.2, 2.7], [3.9, 2.6]]) * R
+    pos = np.column_stack([pos, np.zeros(5)]) @ Q.T
+    radii = R * np.array([1.0, 1.1, 0.9, 1.0, 1.05])
+    mats = ["iron", {"mu_r": 800}, "iron", "iron", {"mu_r": 300}]
+    p = mf.Particles(pos, radius=radii, material=mats)
+    d = Q @ (np.array([1.0, 0.3, 0.0]) if field == "in-plane" else np.array([0.5, 0.2, 0.8]))
+    f = mf.UniformField("80 mT", direction=d)
+    r1 = solve(p, f, rtol=1e-8, stiffness=True)
+    assert r1.info["coplanar"] and not r1.info["collinear"]
+    monkeypatch.setattr(multipole, "coplanar_normal", lambda X: None)
+    r2 = solve(p, f, rtol=1e-8, stiffness=True)
+    assert not r2.info["coplanar"]
+    assert r1.degree == r2.degree
+    # two linear solvers on the same system at the inner tolerance 1e-11 (measured 4e-12
+    # forces, 5e-12 stiffness)
+    np.testing.assert_allclose(r1.forces, r2.forces, rtol=0, atol=1e-9 * np.abs(r2.forces).max())
+    np.testing.assert_allclose(r1.moments, r2.moments, rtol=0, atol=1e-9 * np.abs(r2.moments).max())
+    np.testing.assert_allclose(r1.stiffness, r2.stiffness, rtol=0,
+                               atol=1e-9 * np.abs(r2.stiffness).max())
+    # requested columns only (coplanar path): the same numbers in those columns
+    monkeypatch.undo()
+    cols = [0, 1, 4, 8, 13]
+    r3 = solve(p, f, degree=r1.degree, stiffness=cols,
+               mu_guess=r1.info["mu_effective"], error_check=False)
+    r4 = solve(p, f, degree=r1.degree, stiffness=True,
+               mu_guess=r1.info["mu_effective"], error_check=False)
+    np.testing.assert_allclose(r3.stiffness[:, cols], r4.stiffness[:, cols], rtol=0,
+                               atol=1e-12 * np.abs(r4.stiffness).max())
+    assert r3.info["coplanar"] and not np.any(np.delete(r3.stiffness, cols, axis=1))

@@ -12,8 +12,11 @@ B_n = -n (mu - 1)/(n mu + n + 1) (all orders m), so the unknowns solve
   with the line along z, where orders m decouple: a small dense real system per m.
 * Coplanar arrangements (the planar robots) are solved in a frame with the plane's normal
   along z: every pair operator is one precomputed matrix scaled by the pair's distance and
-  azimuth, it keeps the parity (n + m) mod 2 under the reflection through the plane, and
-  each parity block is solved by a dense LU (shared by the stiffness's right-hand sides).
+  azimuth, it keeps the parity (n + m) mod 2 under the reflection through the plane and
+  maps real potentials to real potentials: each parity block is a real dense matrix, solved
+  by GMRES with BLAS products for the forces and by one LU for all stiffness columns.  Large
+  blocks (high degree) go back to the general path (``PLANAR_MAX_UNKNOWNS``,
+  ``PLANAR_GMRES_DEGREE``).
 * General 3D arrangements use GMRES on the full pair operator.
 * The degree L is raised until the forces change by less than ``rtol`` (relative to
   the largest force) between two degrees; the last change is reported as the error
@@ -45,6 +48,14 @@ from .result import MagneticResult, assembly_torque
 #: coplanar solves: a parity block whose right-hand side is below this fraction of the
 #: largest coefficient is round-off of an exact zero and is not solved
 PARITY_ROUNDOFF = 1e-13
+#: coplanar centres use the dense parity blocks up to this many real unknowns per block
+#: (8 spheres: degree 30; a block is then ~130 MB), the pair rotations above
+PLANAR_MAX_UNKNOWNS = 4000
+#: ... and for a single right-hand side (the forces) only up to this degree, unless the
+#: blocks are built anyway (the stiffness): the dense build grows like L^4 per pair, the
+#: rotations like L^3 (measured on 8 spheres: dense 9 ms vs 13 ms at degree 11, 34 vs 25 ms
+#: at 16)
+PLANAR_GMRES_DEGREE = 13
 
 
 def _lu_factor(M):
@@ -149,9 +160,13 @@ class _Interactions:
 
     def total(self, a, Lout):
         """sum_j T_ij a_j for every i, to degree Lout; ``a`` (N, La+1, 2La+1) or, for
-        coplanar centres with Lout <= La + 1, a batch (K, N, La+1, 2La+1)."""
-        if self.planar and Lout <= a.shape[-2]:
+        coplanar centres with Lout <= La + 1, a batch (K, N, La+1, 2La+1).  The coplanar
+        path leaves degree 0 (a constant potential: no force, moment or energy uses it)
+        at zero."""
+        if Lout <= a.shape[-2] and self._use_dense(a.shape[-2] - 1, batch=a.ndim == 4):
             return self._total_planar(a, Lout)
+        if a.ndim == 4:
+            return np.stack([self.total(x, Lout) for x in a])
         out = np.zeros((self.N, Lout + 1, 2 * Lout + 1), dtype=complex)
         if self.N > 1:
             # the pairs come grouped by target (ii sorted): a reshape-sum, not np.add.at
@@ -160,6 +175,14 @@ class _Interactions:
         return out
 
     # -- coplanar centres: the dense operator, split by parity, in real form ----------------
+    def _use_dense(self, L, batch):
+        """Whether the dense parity blocks serve degree L: coplanar centres, blocks of at
+        most ``PLANAR_MAX_UNKNOWNS``, and for one right-hand side (not ``batch``) a degree
+        up to ``PLANAR_GMRES_DEGREE`` or blocks already built (see the constants)."""
+        if not self.planar or self.N * _parity_layout(L, 0)[3]["n"].size > PLANAR_MAX_UNKNOWNS:
+            return False
+        return batch or L <= PLANAR_GMRES_DEGREE or (L, 0) in self._dense or (L, 1) in self._dense
+
     def _planar_operator(self, L, parity):
         """The pair operator on the coefficients of parity ``parity`` ((n + m) mod 2: even
         or odd under the reflection through the plane, which every pair operator keeps),
@@ -300,7 +323,7 @@ class _Interactions:
             return rhs.copy(), 0.0, 0, True
         if self.collinear:
             return self._solve_collinear(B, rhs)
-        if self.planar:
+        if self._use_dense(L, batch=False):
             return self._solve_planar(B, rhs, tol=tol, x0=x0)
         return self._solve_gmres(B, rhs, tol, x0)
 
@@ -310,7 +333,7 @@ class _Interactions:
         coplanar: per parity), else one GMRES each."""
         if self.N == 1:
             return rhs.copy()
-        if self.planar:
+        if self._use_dense(rhs.shape[-2] - 1, batch=True):
             return self._solve_planar(B, rhs, residual=False)[0]     # one LU per parity
         return np.stack([self.solve(B, r, tol)[0] for r in rhs])
 
@@ -542,10 +565,7 @@ def _stiffness(inter, a, A0, B, R, Hs, tol, columns=None):
     E = E.reshape(3 * N, N, L + 2, 2 * L + 3)[cols]
     E /= R[None, :, None, None]        # ladders are per unit scaled length of the target
     da = inter.solve_many(B, B[None, :, :, None] * _pad_batch(E, L), tol)
-    if inter.planar:
-        dA = E + inter.total(da, L + 1)
-    else:
-        dA = E + np.stack([inter.total(x, L + 1) for x in da])
+    dA = E + inter.total(da, L + 1)
     f1, _ = hm.forces_and_torques(da, np.broadcast_to(A1, da.shape[:1] + A1.shape), torques=False)
     f2, _ = hm.forces_and_torques(np.broadcast_to(a, da.shape), dA, torques=False)
     scale = MU0 * Hs ** 2 * R[:, None] ** 2
