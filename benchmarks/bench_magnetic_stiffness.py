@@ -1,16 +1,17 @@
 """Magnetic solve with stiffness dF/dX of the planar robots' eight particles (issue: the
 time integration needs thousands of these calls).
 
-Methods: "coplanar LU" (the default for centres in one plane: one pair kernel scaled per
-pair, parity blocks in real form, a dense LU shared by the forces and every stiffness
-column) against "GMRES" (the general 3D path the solver took before: pair rotations, one
-GMRES per stiffness column), forced here by declaring the centres non-coplanar.  Calls:
+Methods: "coplanar dense" (the default for centres in one plane: one pair kernel scaled
+per pair, parity blocks in real form; GMRES with BLAS products for the forces, one LU
+shared by every stiffness column) against "rotations + GMRES" (the general 3D path the
+solver took before: pair rotations, one GMRES per stiffness column), forced here by
+declaring the centres non-coplanar.  Calls:
 adaptive degree (a first call), and the kept degree with the last permeabilities that
 MagneticLoad passes along a path, all 24 columns or the 16 in-plane ones (what a planar
 rod network asks for).  Times: CPU seconds (process_time, BLAS on one thread as in the
 coupled solve), the minimum of ``REPEAT`` calls, so that a busy machine does not inflate
 them.  Errors: largest difference of the forces / stiffness from the GMRES result,
-relative to its largest entry.  Memory: peak traced MB of one call.
+relative to its largest entry (the previous path's result).  Memory: peak traced MB of one call.
 
 Run: PYTHONPATH=src .venv/bin/python benchmarks/bench_magnetic_stiffness.py
 """
@@ -50,7 +51,7 @@ def cpu_min(fn, repeat=REPEAT):
 
 def run(method, fn):
     """Call fn with the coplanar path on, or forced off (the previous GMRES path)."""
-    if method == "coplanar LU":
+    if method == "coplanar dense":
         return fn()
     saved = multipole.coplanar_normal
     multipole.coplanar_normal = lambda X: None
@@ -76,7 +77,7 @@ with threadpool_limits(1, user_api="blas"):
                  ("kept degree, forces + in-plane stiffness", dict(stiffness=inplane, **kept))]
         for label, kw in calls:
             ref = None
-            for method in ("GMRES", "coplanar LU"):
+            for method in ("rotations + GMRES", "coplanar dense"):
                 t, r, mem = run(method, lambda: cpu_min(lambda: solve(p, f, **kw)))
                 if ref is None:
                     ref, err, t_ref = r, "reference", t

@@ -615,7 +615,28 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     ``mu_guess`` (N,) starts the saturation fixed point from these effective relative
     permeabilities (e.g. those of a nearby state, ``result.info["mu_effective"]``)
     instead of the isolated-sphere estimate; it changes the work, not the answer.
+
+    BLAS runs on one thread: the dense blocks are small (<= PLANAR_MAX_UNKNOWNS), where
+    threads only add overhead, and on a shared machine they oversubscribe the cores
+    (measured: the swimmer's call with stiffness 0.12-0.42 s with two threads beside
+    another job, 0.06 s with one).
     """
+    with _blas_controller().limit(limits=1, user_api="blas"):
+        return _solve(particles, field, rtol, degree, max_degree, saturation_rtol,
+                      max_saturation_iter, stiffness, mu_guess, error_check)
+
+
+@lru_cache(maxsize=1)
+def _blas_controller():
+    """One threadpoolctl controller (building one inspects the loaded libraries: ~0.5 ms)."""
+    from threadpoolctl import ThreadpoolController
+
+    return ThreadpoolController()
+
+
+def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_saturation_iter,
+           stiffness, mu_guess, error_check):
+    """:func:`solve` (its arguments, positional)."""
     t0 = time.perf_counter()
     pos, R = particles.positions, particles.radii
     N = pos.shape[0]
