@@ -10,8 +10,8 @@ adaptive degree (a first call), and the kept degree with the last permeabilities
 MagneticLoad passes along a path, all 24 columns or the 16 in-plane ones (what a planar
 rod network asks for).  Times: CPU seconds (process_time, BLAS on one thread as in the
 coupled solve), the minimum of ``REPEAT`` calls, so that a busy machine does not inflate
-them.  Errors: largest difference of the forces / stiffness from the GMRES result,
-relative to its largest entry (the previous path's result).  Memory: peak traced MB of one call.
+them.  Errors: largest difference of the forces / stiffness from the previous path's,
+relative to its largest entry.  Memory: peak traced MB of one call.
 
 Run: PYTHONPATH=src .venv/bin/python benchmarks/bench_magnetic_stiffness.py
 """
