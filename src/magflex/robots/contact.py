@@ -152,6 +152,29 @@ class ContactModel:
                         K[s, s2] += sg * sg2 * (Ji.T @ Hb @ Jj)
         return f, K
 
+    def object_terms(self, q):
+        """The contact energy's derivatives in the objects' centres (body frame), for objects
+        that move (``magflex simulate``): per object ``g`` = dE/dc (2,), ``Hcc`` = d2E/dc2
+        (2, 2), ``Hqc`` = d2E/dq dc (n, 2), and the active contacts as (arm, node, N, n, k_i)
+        for their friction.  g = d(x_i - c) - w/2 gives dg/dc = -n, d2g/dc2 = H, d2g/dx dc = -H."""
+        net = self.net
+        out = [{"g": np.zeros(2), "Hcc": np.zeros((2, 2)), "Hqc": np.zeros((net.n, 2)), "contacts": []}
+               for _ in self.objects]
+        for c in self._contacts(q):
+            if "object" not in c:
+                continue
+            n, H = c["n"], c["H"]
+            _, dE, d2E = penalty(c["gap"], c["k"], self.eps)
+            Hb = d2E * np.outer(n, n) + dE * H
+            o = out[c["object"]]
+            o["g"] -= dE * n
+            o["Hcc"] += Hb
+            s = net._q_slices[c["arm"]]
+            Ji = self.J[c["arm"]][2 * c["node"]:2 * c["node"] + 2]
+            o["Hqc"][s] -= Ji.T @ Hb
+            o["contacts"].append((c["arm"], c["node"], -float(dE), n))
+        return out
+
     def report(self, q):
         """Contacts at q: ``contacts`` (arm, node, with, normal_force N, gap m, point m, normal),
         ``total_normal_force`` N (all contacts), ``object_normal_force`` N (on objects: the grip

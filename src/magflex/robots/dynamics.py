@@ -33,6 +33,8 @@ from __future__ import annotations
 
 import numpy as np
 
+import copy
+
 from ..coupled import MagneticLoad
 from ..validate import fail
 from .floor import FloorFriction
@@ -72,7 +74,14 @@ class RobotDynamics:
         if not (np.isfinite(self.tau) and self.tau >= 0):
             fail("relaxation_time", "a time >= 0 (s)", relaxation_time)
         self.nq = net.n
-        self.n = self.nq + (3 if self.free else 0)
+        # the objects move: copies (their centres change), two translation coordinates each
+        self.objects = []
+        if net.contact is not None and net.contact.objects:
+            self.objects = [copy.copy(o) for o in net.contact.objects]
+            net.contact.objects = self.objects
+        self.o_start = self.nq + (3 if self.free else 0)
+        self.n = self.o_start + 2 * len(self.objects)
+        self.o_rest = np.array([o.center for o in self.objects]).reshape(-1, 2)
         self.dim = 2
         self._t_field = 0.0
         self.load = MagneticLoad(net.particles, method=method, options=options or {},
@@ -121,10 +130,17 @@ class RobotDynamics:
             self.Xc = np.zeros(2)
             self.base_pts = np.zeros((0, 2))
             self.base_mass = self.base_volume = 0.0
-        self.P = self.n_nodes + self.N + len(self.base_pts)
-        self.masses = np.concatenate([self.node_mass, self.particle_mass,
-                                      np.full(len(self.base_pts), self.base_mass / 2)])
-        vol = np.concatenate([self.node_volume, np.zeros(self.N), np.full(len(self.base_pts), self.base_volume / 2)])
+        nb, no = len(self.base_pts), len(self.objects)
+        self.base_slice = slice(self.n_nodes + self.N, self.n_nodes + self.N + nb)
+        self.obj_slice = slice(self.base_slice.stop, self.base_slice.stop + no)
+        self.P = self.obj_slice.stop
+        self.n_body = self.base_slice.stop          # points of the robot (objects after them)
+        self.obj_radius = np.array([o.radius if o.radius is not None else _sphere_radius(o.volume)
+                                    for o in self.objects])
+        self.masses = np.concatenate([self.node_mass, self.particle_mass, np.full(nb, self.base_mass / 2),
+                                      [o.mass for o in self.objects]])
+        vol = np.concatenate([self.node_volume, np.zeros(self.N), np.full(nb, self.base_volume / 2),
+                              [o.volume for o in self.objects]])
         self.weight = (self.masses - self.rho_f * vol) * (G_EARTH if gravity else 0.0)   # N, submerged
         self._lin = None
         self._lin_key = None
@@ -137,7 +153,12 @@ class RobotDynamics:
         z = np.asarray(z, float)
         if z.shape != (self.n,):
             fail("z", f"{self.n} coordinates", f"shape {z.shape}")
-        return z[:self.nq], (z[self.nq:self.nq + 2] if self.free else np.zeros(2)), (z[-1] if self.free else 0.0)
+        return (z[:self.nq], (z[self.nq:self.nq + 2] if self.free else np.zeros(2)),
+                (z[self.nq + 2] if self.free else 0.0))
+
+    def objects_world(self, z):
+        """The objects' centres (objects, 2) m in the world."""
+        return self.o_rest + np.asarray(z[self.o_start:], float).reshape(-1, 2)
 
     def body_points(self, q):
         """Body-frame points (P, 2) and d/dq (P, 2, nq)."""
@@ -151,15 +172,21 @@ class RobotDynamics:
     def kinematics(self, z):
         q, c, th = self.split(z)
         Xb, Jb = self.body_points(q)
-        if not self.free:
-            return Xb, Jb
-        Rm, dR = _rot(th), _drot(th)
-        rel = Xb - self.Xc
-        X = self.Xc + c + rel @ Rm.T
+        nb = self.n_body
+        X = np.zeros((self.P, 2))
         J = np.zeros((self.P, 2, self.n))
-        J[:, :, :self.nq] = np.einsum("ij,pjn->pin", Rm, Jb)
-        J[:, 0, self.nq] = J[:, 1, self.nq + 1] = 1.0
-        J[:, :, -1] = rel @ dR.T
+        if not self.free:
+            X[:nb], J[:nb, :, :self.nq] = Xb, Jb
+        else:
+            Rm, dR = _rot(th), _drot(th)
+            rel = Xb - self.Xc
+            X[:nb] = self.Xc + c + rel @ Rm.T
+            J[:nb, :, :self.nq] = np.einsum("ij,pjn->pin", Rm, Jb)
+            J[:nb, 0, self.nq] = J[:nb, 1, self.nq + 1] = 1.0
+            J[:nb, :, self.nq + 2] = rel @ dR.T
+        for j in range(len(self.objects)):
+            X[nb + j] = self.o_rest[j] + z[self.o_start + 2 * j:self.o_start + 2 * j + 2]
+            J[nb + j, :, self.o_start + 2 * j:self.o_start + 2 * j + 2] = np.eye(2)
         return X, J
 
     def particle_world(self, z):
@@ -192,7 +219,9 @@ class RobotDynamics:
             M[:self.n_nodes] += self.fluid.arm_added_mass(self.tangents(X), self.ds, self.widths, self.thick)
             if len(self.base_pts):
                 r = _sphere_radius(self.base_volume)
-                M[-2:] += 0.5 * self.fluid.sphere_added_mass(np.full(2, r), dim=2)
+                M[self.base_slice] += 0.5 * self.fluid.sphere_added_mass(np.full(2, r), dim=2)
+            if self.objects:
+                M[self.obj_slice] += self.fluid.sphere_added_mass(self.obj_radius, dim=2)
         return M
 
     # -- forces --------------------------------------------------------------------------------
@@ -304,14 +333,28 @@ class RobotDynamics:
         dX = (self.particle_world(z) - X0).ravel()
         return (F0.ravel() + K0 @ dX).reshape(self.N, 3), T0, K0
 
+    def _place_objects(self, z):
+        """Put the contact model's objects at their body-frame centres (the network's
+        contact works in the body frame); returns (R, u = o - X_c - c per object)."""
+        q, c, th = self.split(z)
+        Rm = _rot(th)
+        O = self.objects_world(z)
+        u = O - self.Xc - c
+        for o, uj in zip(self.objects, u):
+            o.center = self.Xc + Rm.T @ uj
+        return Rm, u
+
     def forces(self, t, z, V, zdot):
         q, c, th = self.split(z)
         n, nq = self.n, self.nq
+        if self.objects:
+            Rm_o, u_o = self._place_objects(z)
         f_el, K_el = self.net.internal(q)
         Q = np.zeros(n)
         dQ = np.zeros((n, n))
         Q[:nq] -= f_el
         dQ[:nq, :nq] -= K_el
+        extra = self._object_contact(z, Rm_o, u_o, Q, dQ, V) if self.objects else None
         F, T, Km = self.magnetic(z)
         Rm = _rot(th)
         R3 = np.eye(3)
@@ -339,19 +382,77 @@ class RobotDynamics:
             dfdV[:self.n_nodes] += da
             if len(self.base_pts):
                 r = _sphere_radius(self.base_volume)
-                fs, dfs = self.fluid.sphere_forces(V[-2:], np.full(2, r))
-                f[-2:] += 0.5 * fs
-                dfdV[-2:] += 0.5 * dfs
+                fs, dfs = self.fluid.sphere_forces(V[self.base_slice], np.full(2, r))
+                f[self.base_slice] += 0.5 * fs
+                dfdV[self.base_slice] += 0.5 * dfs
+            if self.objects:
+                fs, dfs = self.fluid.sphere_forces(V[self.obj_slice], self.obj_radius)
+                f[self.obj_slice] += fs
+                dfdV[self.obj_slice] += dfs
         if self.floor is not None:
             ff, dff = self.floor.forces(V, self.weight)
             f += ff
             dfdV += dff
         out = {"Q": Q, "dQdz": dQ, "f": f, "dfdV": dfdV}
+        if extra is not None:
+            out["Qv"], out["dQdzdot"] = extra
         if self.tau > 0:
             Cg = np.zeros((n, n))
             Cg[:nq, :nq] = self.tau * self.net.elastic(q)[1]
             out["Cg"] = Cg
         return out
+
+    def _object_contact(self, z, Rm, u, Q, dQ, V):
+        """The contact's generalized forces on the objects' (and the base's) coordinates, in
+        place, and the Coulomb friction at the arm-object contacts: regularised like the
+        floor's, on the node's slip along the object's surface, mu (the object's) x the
+        normal force.  Returns (Qv (n,), dQv/dzdot (n, n)) of the friction."""
+        nq, o0 = self.nq, self.o_start
+        q, _, th = self.split(z)
+        terms = self.net.contact.object_terms(q)
+        _, J = self.kinematics(z)
+        Qv = np.zeros(self.n)
+        D = np.zeros((self.n, self.n))
+        dR = _drot(th)
+        for j, tj in enumerate(terms):
+            so = slice(o0 + 2 * j, o0 + 2 * j + 2)
+            g, Hcc, Hqc = tj["g"], tj["Hcc"], tj["Hqc"]
+            Hw = Rm @ Hcc @ Rm.T
+            Q[so] -= Rm @ g
+            dQ[so, so] -= Hw
+            dQ[so, :nq] -= Rm @ Hqc.T
+            dQ[:nq, so] -= Hqc @ Rm.T
+            if self.free:
+                sc = slice(nq, nq + 2)
+                Q[sc] += Rm @ g
+                Q[nq + 2] -= float(g @ (dR.T @ u[j]))
+                dQ[so, sc] += Hw
+                dQ[sc, so] += Hw
+                dQ[sc, sc] -= Hw
+                dQ[sc, :nq] += Rm @ Hqc.T
+                dQ[:nq, sc] += Hqc @ Rm.T
+            mu = self.objects[j].friction
+            if mu <= 0:
+                continue
+            po = self.n_body + j
+            for arm, node, N, nrm in tj["contacts"]:
+                pn = self._node_slices[arm].start + node
+                nw = Rm @ nrm
+                tw = np.array([-nw[1], nw[0]])
+                slip = float(tw @ (V[pn] - V[po]))
+                phi, dphi = self.friction_law(slip, N * mu)
+                fn = -phi * tw                                  # on the node; -fn on the object
+                Jrel = J[pn] - J[po]                            # (2, n)
+                Qv += Jrel.T @ fn
+                D -= dphi * np.outer(Jrel.T @ tw, tw @ Jrel)
+        return Qv, D
+
+    def friction_law(self, slip, cap):
+        """(f, df/dslip) of the regularised Coulomb friction at a contact with capacity
+        cap = mu N: f = cap tanh(slip / v_stick) (odd in the slip)."""
+        v = self.floor.v_eps if self.floor is not None else 1e-6
+        th = np.tanh(slip / v)
+        return cap * th, cap * (1.0 - th * th) / v
 
     def breakpoints(self, t0, t1):
         return self.program.breakpoints(t0, t1)
@@ -367,7 +468,8 @@ class RobotDynamics:
     def centroid(self, z):
         """Mass centroid of the body (2,) m in the world."""
         X, _ = self.kinematics(z)
-        return (self.masses[:, None] * X).sum(axis=0) / self.masses.sum()
+        m = self.masses[:self.n_body]
+        return (m[:, None] * X[:self.n_body]).sum(axis=0) / m.sum()
 
     def tips(self, z):
         X, _ = self.kinematics(z)

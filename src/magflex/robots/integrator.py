@@ -42,7 +42,8 @@ The system interface (duck typed):
 * ``begin_step(t, z_pred)`` (optional): a hook to linearise expensive forces about the
   predicted state (the robots' magnetics: one solve per step);
 * ``forces(t, z, V, zdot) -> dict`` with ``Q`` (n,), ``dQdz`` (n, n), ``f`` (P, d),
-  ``dfdV`` (P, d, d) and optionally ``Cg`` (n, n);
+  ``dfdV`` (P, d, d) and optionally ``Cg`` (n, n) and a generalized velocity-dependent
+  force ``Qv`` (n,) with ``dQdzdot`` (n, n) (forces between two points: contact friction);
 * ``breakpoints(t0, t1)`` (optional): times in (t0, t1] where the forcing is not smooth
   (a square wave's edges): steps end on them and the method restarts at order 1;
 * ``events(t, z, V)`` (optional): a list of event dicts for the accepted state.
@@ -241,12 +242,14 @@ def _attempt(system, hist, h, atol, rtol, cnt):
         fr = system.forces(t, z, V, zdot)
         Cg = fr.get("Cg")
         inert = np.einsum("pdn,pde,pe->n", J, Mt, Acc) - np.einsum("pdn,pd->n", J, fr["f"])
-        r = inert - fr["Q"] + (Cg @ zdot if Cg is not None else 0.0)
+        r = inert - fr["Q"] - fr.get("Qv", 0.0) + (Cg @ zdot if Cg is not None else 0.0)
         if lu is None:
             A = (g * g * np.einsum("pdn,pde,pem->nm", J, Mt, J) - fr["dQdz"]
                  - g * np.einsum("pdn,pde,pem->nm", J, fr["dfdV"], J))
             if Cg is not None:
                 A = A + g * Cg
+            if "dQdzdot" in fr:
+                A = A - g * fr["dQdzdot"]
             lu = _factor(A)
             cnt["factorizations"] += 1
         dz = -_solve(lu, r)

@@ -53,10 +53,6 @@ CHECKPOINT_EVERY = 25
 def build_system(design):
     """(RobotDynamics, its network) of a :class:`~magflex.robots.designfile.RobotDesign`."""
     robot = design.robot
-    if robot.objects:
-        raise MagflexInputError("Input [object] is not supported by magflex simulate yet: objects "
-                                "in motion need their own rigid-body dynamics (magflex robot "
-                                "computes the quasi-static grip)")
     sim = design.simulation
     net = robot.network(contact=True, contact_stiffness=design.contact_stiffness, **design.rod_options)
     method = design.solver.get("method", "multipole")
@@ -133,7 +129,7 @@ def _bar(progress, total, name):
 def _atol(sysm, sim):
     a = np.full(sysm.n, sim["atol"])
     if sysm.free:
-        a[-1] = sim["atol"] / max(_extent(sysm), 1e-12)    # the base's angle: atol over the body size
+        a[sysm.nq + 2] = sim["atol"] / max(_extent(sysm), 1e-12)   # the base's angle: atol / body size
     return a
 
 
@@ -180,9 +176,9 @@ class _Writer:
         c = s.centroid(st.z)
         B = s.program.uniform(st.t)
         rec = {"t": st.t, "centroid": [float(c[0]), float(c[1]), 0.0], "opening": s.opening(st.z),
-               "B": np.asarray(B, float).tolist(), "theta": float(st.z[-1]) if s.free else 0.0,
+               "B": np.asarray(B, float).tolist(), "theta": float(s.split(st.z)[2]),
                "speed_max": float(np.max(np.linalg.norm(st.V, axis=1))), "h": st.h, "newton": st.newton,
-               "events": st.events}
+               "objects": s.objects_world(st.z).tolist(), "events": st.events}
         self.store.record("tstep", rec)
         self.rows.append({"type": "tstep", **rec})
         if self.prev is not None:
@@ -285,8 +281,9 @@ def _outputs(design, sysm, net, res, writer, store, n_cycles, period, t_end, ani
                   "body_lengths_per_cycle": (along / L / (last["t"] / period)) if period and last["t"] > 0 else None},
         "fluid": fl.to_dict(), "floor": design.floor.to_dict() if design.floor else None,
         "free": sysm.free, "counters": {**res.counters, **sysm.stats},
-        "trajectory": [{"t": r["t"], "centroid": r["centroid"], "opening": r["opening"], "B": r["B"]}
-                       for r in rows],
+        "trajectory": [{"t": r["t"], "centroid": r["centroid"], "opening": r["opening"], "B": r["B"],
+                        "objects": r.get("objects", [])} for r in rows],
+        "object_displacement": (np.array(last.get("objects", [])) - np.array(rows[0].get("objects", []))).tolist(),
         "events": _event_changes(rows), "notes": store.notes,
         "units": {"t": "s", "centroid": "m", "opening": "m", "B": "T", "period": "s", "duration": "s",
                   "body_length": "m", "net_displacement": "m"}}
@@ -397,6 +394,10 @@ def draw_frame(ax, sysm, net, z, t, robot, vmax):
             Rm = np.array([[np.cos(th), -np.sin(th)], [np.sin(th), np.cos(th)]])
             B = sysm.Xc + c + (B - sysm.Xc) @ Rm.T
         ax.fill(B[:, 0] * 1e3, B[:, 1] * 1e3, color="0.75")
+    for o, c in zip(sysm.objects, sysm.objects_world(z)):
+        shape = o.outline() - o.center + c if o.radius is not None else None
+        if shape is not None:
+            ax.fill(shape[:, 0] * 1e3, shape[:, 1] * 1e3, color="0.6", alpha=0.7)
     Xp = sysm.particle_world(z)
     for x, r in zip(Xp, net.particles.radii):
         ax.add_patch(__import__("matplotlib.patches", fromlist=["Circle"]).Circle(
