@@ -114,3 +114,49 @@ def test_clamped_strip_rings_at_the_euler_bernoulli_frequency():
     f_ref = eb_first_frequency(arm.length, E * th * w ** 3 / 12, net.mat.density * w * th, pm)
     # measured +0.1% (82.87 against 82.77 Hz; 84.74 Hz without the particles' masses)
     assert f_sim == pytest.approx(f_ref, rel=5e-3)
+
+
+def test_clamped_strip_rings_down_in_water_as_a_damped_euler_bernoulli_beam():
+    # a uniform strip (one 1 um speck of iron), quasi-steady water: drag xi per length
+    # (resistive-force theory) and added mass m_a = rho pi h^2 / 4 per length on the normal
+    # motion; uniform drag on a uniform beam damps every mode with zeta = xi / (2 (m + m_a)
+    # omega_n), omega_n = 1.8751^2 sqrt(EI / ((m + m_a) L^4)).  The quadratic drag is ~1e-3
+    # of the linear one at this 20 nm amplitude.
+    import magflex as mf
+
+    L, w, th = 3e-3, 0.6e-3, 0.5e-3
+    speck = mf.Particles([[L / 2, 0, 0]], radius=1e-6, material="iron")
+    net = RodNetwork([Arm(L, w, th, speck, n_elements=30)], local_compliance="none", rigid_particles=False)
+    fluid = FluidModel("quasi-steady")
+    sysm = RobotDynamics(net, FieldProgram(0.0, (1, 0, 0)), fluid, free=False)
+    E = 2 * net.mat.G * (1 + net.mat.nu)
+    EI = E * th * w ** 3 / 12
+    m = net.mat.density * w * th + 1000.0 * np.pi * th ** 2 / 4
+    xi = fluid.rft_coefficients(L, w, th)[0]
+    wn = 1.875104 ** 2 * np.sqrt(EI / (m * L ** 4))
+    zeta = xi / (2 * m * wn)
+    # released from the static shape under a tip force (20 nm of tip deflection)
+    P = 2e-8 * 3 * EI / L ** 3
+    tip = RodNetwork([Arm(L, w, th, mf.Particles([[L - 1e-6, 0, 0]], radius=1e-6, material="iron"),
+                          n_elements=30)], local_compliance="none", rigid_particles=False)
+    q0 = newton(tip, np.array([[0.0, P, 0.0]]))
+    # BDF2 damps a lightly damped mode numerically: +10% on this decrement at rtol 1e-5
+    res = integrate(sysm, q0, (0, 5 * 2 * np.pi / wn), rtol=1e-6, atol=1e-14)
+    assert res.converged
+    t = np.array([s.t for s in res.steps])
+    y = np.array([sysm.tips(s.z)[0, 1] for s in res.steps])
+    zc = crossings(t, y)
+    wd = 2 * np.pi / np.mean(np.diff(zc[::2]))
+    assert wd == pytest.approx(wn * np.sqrt(1 - zeta ** 2), rel=5e-3)
+    # logarithmic decrement over the positive peaks after the release (the released shape
+    # carries a little of the faster-decaying second mode)
+    peaks = []
+    for a, b in zip(zc[1::2], zc[2::2]):
+        sel = (t > a) & (t < b)
+        if sel.sum() > 3 and y[sel].mean() > 0:
+            peaks.append(y[sel].max())
+    dec = np.log(peaks[0] / peaks[-1]) / (len(peaks) - 1)
+    print(f"zeta {zeta:.4g}: frequency {wd / (wn * np.sqrt(1 - zeta ** 2)) - 1:+.2e}, decrement "
+          f"{dec / (2 * np.pi * zeta / np.sqrt(1 - zeta ** 2)) - 1:+.2e}")
+    # measured: zeta 0.0125, frequency -0.1%, decrement -2.7%
+    assert dec == pytest.approx(2 * np.pi * zeta / np.sqrt(1 - zeta ** 2), rel=0.05)
