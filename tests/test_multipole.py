@@ -343,14 +343,14 @@ def test_planar_operator_equals_pair_rotations():
 
 
 def test_real_layout_round_trip():
-    from magflex.magnetics.multipole import _from_real, _parity_layout, _to_real
+    from magflex.magnetics.planar import from_real, parity_layout, to_real
     from magflex.magnetics.harmonics import packed_degrees
 
     L = 6
     n, m = packed_degrees(L)
     rng = np.random.default_rng(5)
     for parity in (0, 1):
-        _, cols, _, cl = _parity_layout(L, parity)
+        _, cols, _, cl = parity_layout(L, parity)
         # as many real coordinates as complex coefficients (Re for m >= 0, Im for m > 0)
         assert cl["pos"].size == cols.size
         x = np.zeros(cols.size, complex)
@@ -358,7 +358,7 @@ def test_real_layout_round_trip():
             x[i] = rng.normal() + (1j * rng.normal() if m[cols][i] else 0)
             j = np.nonzero((n[cols] == n[cols][i]) & (m[cols] == -m[cols][i]))[0][0]
             x[j] = (-1) ** m[cols][i] * np.conj(x[i])
-        np.testing.assert_array_equal(_from_real(_to_real(x, cl), cl), x)
+        np.testing.assert_array_equal(from_real(to_real(x, cl), cl), x)
 
 
 @pytest.mark.parametrize("field", ["in-plane", "oblique"])

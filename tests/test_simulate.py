@@ -132,6 +132,6 @@ def test_bad_simulation_input_names_the_key(tmp_path, capsys):
     f.write_text(design().replace("cycles = 1", "cycles = 0"))
     assert main(["simulate", str(f), "--out", str(tmp_path)]) == 2
     assert "simulation.cycles" in capsys.readouterr().err
-    f.write_text(design() + '[object]\nshape = "sphere"\nradius = "0.3 mm"\ncenter = ["6 mm", 0, 0]\n')
+    f.write_text(design().replace('period = "0.2 s"', 'period = "-1 s"'))
     assert main(["simulate", str(f), "--out", str(tmp_path)]) == 2
-    assert "object" in capsys.readouterr().err
+    assert "program.period" in capsys.readouterr().err

@@ -42,6 +42,7 @@ from ..errors import MagflexInputError
 from ..geometry import collinear_axis, coplanar_normal
 from ..units import MU0
 from . import harmonics as hm
+from . import planar as pl
 from .result import MagneticResult, assembly_torque
 
 
@@ -179,7 +180,7 @@ class _Interactions:
         """Whether the dense parity blocks serve degree L: coplanar centres, blocks of at
         most ``PLANAR_MAX_UNKNOWNS``, and for one right-hand side (not ``batch``) a degree
         up to ``PLANAR_GMRES_DEGREE`` or blocks already built (see the constants)."""
-        if not self.planar or self.N * _parity_layout(L, 0)[3]["n"].size > PLANAR_MAX_UNKNOWNS:
+        if not self.planar or self.N * pl.parity_layout(L, 0)[3]["n"].size > PLANAR_MAX_UNKNOWNS:
             return False
         return batch or L <= PLANAR_GMRES_DEGREE or (L, 0) in self._dense or (L, 1) in self._dense
 
@@ -187,20 +188,20 @@ class _Interactions:
         """The pair operator on the coefficients of parity ``parity`` ((n + m) mod 2: even
         or odd under the reflection through the plane, which every pair operator keeps),
         source degrees 1..L, target degrees 1..L+1, in the real form of
-        :func:`_real_layout` (the potentials are real, so the orders m < 0 follow from
+        :func:`magflex.magnetics.planar.real_layout` (the potentials are real, so the orders m < 0 follow from
         m >= 0 and the operator is real: a real LU costs a quarter of a complex one).
 
         Returns a dict: ``rows`` / ``cols`` (real layouts of the targets / sources, see
-        :func:`_real_layout`; the first ``cols`` rows are those of degree <= L) and ``T``
+        :func:`magflex.magnetics.planar.real_layout`; the first ``cols`` rows are those of degree <= L) and ``T``
         (N, rows, N, cols), zero on the diagonal blocks.  Built once per geometry, degree
         and parity by scaling :func:`harmonics.planar_translation_kernel`."""
         key = (L, parity)
         if key not in self._dense:
-            rows, cols, rl, cl = _parity_layout(L, parity)
-            Q = _planar_real_kernel(L, parity)                      # (4, rows, cols)
+            rows, cols, rl, cl = pl.parity_layout(L, parity)
+            Q = pl.planar_real_kernel(L, parity)                      # (4, rows, cols)
             # the pair's distance and azimuth alpha: T_p = sum_k diag(a_k) Q_k diag(b_k) with
             # a = t_row (cos, sin, cos, sin)(alpha |m_row|), b = t_col (cos, sin, sin, cos)(alpha |m_col|)
-            # (see _planar_real_kernel)
+            # (see planar.planar_real_kernel)
             d = self.d[:, None]
             tr = (self.Rt[:, None] / d) ** rl["n"]
             tc = (self.Rs[:, None] / d) ** (cl["n"] + 1) * (self.Rs / self.Rt)[:, None]
@@ -258,8 +259,8 @@ class _Interactions:
         res_max, its, ok = 0.0, 0, True
         scale = float(np.max(np.abs(rhs)))
         for parity in (0, 1):
-            _, pc, _, cl = _parity_layout(L, parity)
-            x = _to_real(rhs[..., :, n_c[pc], L + m_c[pc]], cl)   # (..., N, nc)
+            _, pc, _, cl = pl.parity_layout(L, parity)
+            x = pl.to_real(rhs[..., :, n_c[pc], L + m_c[pc]], cl)   # (..., N, nc)
             if not np.max(np.abs(x), initial=0.0) > PARITY_ROUNDOFF * scale:
                 continue      # (an in-plane field never excites the odd parity)
             b = x.reshape(-1, N * cl["n"].size).T
@@ -268,7 +269,7 @@ class _Interactions:
                 M = self._planar_matrix(B, L, parity)
                 g0 = None
                 if x0 is not None:
-                    g0 = _to_real(_pad(x0, L)[:, n_c[pc], L + m_c[pc]], cl).ravel()
+                    g0 = pl.to_real(_pad(x0, L)[:, n_c[pc], L + m_c[pc]], cl).ravel()
                 count = [0]
 
                 def cb(_):
@@ -286,7 +287,7 @@ class _Interactions:
             if residual:
                 res = np.linalg.norm(M @ sol - b) / max(np.linalg.norm(b), 1e-300)
                 res_max = max(res_max, float(res))
-            a[..., :, n_c[pc], L + m_c[pc]] = _from_real(sol.T.reshape(x.shape), cl)
+            a[..., :, n_c[pc], L + m_c[pc]] = pl.from_real(sol.T.reshape(x.shape), cl)
         return a, res_max, its, ok
 
     def _total_planar(self, a, Lout):
@@ -298,8 +299,8 @@ class _Interactions:
         n_r, m_r = hm.packed_degrees(La + 1)
         out = np.zeros(a.shape[:-3] + (N, Lout + 1, 2 * Lout + 1), dtype=complex)
         for parity in (0, 1):
-            pr, pc, _, cl = _parity_layout(La, parity)
-            x = _to_real(a[..., :, n_c[pc], La + m_c[pc]], cl)
+            pr, pc, _, cl = pl.parity_layout(La, parity)
+            x = pl.to_real(a[..., :, n_c[pc], La + m_c[pc]], cl)
             if not np.any(x):
                 continue
             op = self._planar_operator(La, parity)
@@ -309,10 +310,10 @@ class _Interactions:
                 keep_c = n_r[pr] <= Lout
                 Tk = op["T"] if keep_r.all() else op["T"][:, keep_r]   # (no copy for all rows)
                 self._dense[key] = (Tk.reshape(N * int(keep_r.sum()), -1),
-                                    _restrict_layout(op["rows"], keep_r, keep_c), pr[keep_c])
+                                    pl.restrict_layout(op["rows"], keep_r, keep_c), pr[keep_c])
             Tm, rl, r = self._dense[key]
             y = (x.reshape(-1, x.shape[-2] * x.shape[-1]) @ Tm.T).reshape(x.shape[:-1] + (-1,))
-            out[..., :, n_r[r], Lout + m_r[r]] = _from_real(y, rl)
+            out[..., :, n_r[r], Lout + m_r[r]] = pl.from_real(y, rl)
         return out
 
     # -- solving (I - B T) a = rhs --------------------------------------------------------
@@ -405,104 +406,6 @@ class _Interactions:
                         callback=cb, callback_type="pr_norm")
         res = np.linalg.norm(matvec(x) - b) / max(np.linalg.norm(b), 1e-300)
         return unpack(x), res, it[0], info == 0
-
-
-def _real_layout(n, m, offset=0):
-    """Real coordinates of the coefficients (n, m) (a list closed under m -> -m) of a real
-    potential, for which a_n,-m = (-1)^m conj(a_nm): first Re a_nm for m >= 0, then
-    Im a_nm for m > 0, each in the list's order.
-
-    Returns a dict of arrays over the real coordinates: ``pos`` (index of (n, |m|) in the
-    list, plus ``offset``), ``neg`` (of (n, -|m|)), ``sign`` ((-1)^m, 0 for m = 0: the
-    order -m is not a second term), ``imag`` (Im rather than Re), ``n``, ``m`` (>= 0);
-    ``full`` (the list's length) and ``runs`` ((start, stop, imag): the two blocks)."""
-    n, m = np.asarray(n), np.asarray(m)
-    idx = {(int(a), int(b)): i for i, (a, b) in enumerate(zip(n, m))}
-    re, im = np.nonzero(m >= 0)[0], np.nonzero(m > 0)[0]
-    pos = np.concatenate([re, im])
-    neg = np.array([idx[(int(n[i]), -int(m[i]))] for i in pos], int).reshape(pos.shape)
-    sgn = np.where(m[pos] == 0, 0.0, (-1.0) ** np.abs(m[pos]))
-    imag = np.arange(pos.size) >= re.size
-    return {"pos": pos + offset, "neg": neg + offset, "sign": sgn, "imag": imag, "n": n[pos],
-            "m": m[pos], "full": n.size + offset,
-            "runs": [(0, re.size, False), (re.size, pos.size, True)]}
-
-
-def _concat_layouts(a, b):
-    """Layout ``a`` followed by ``b`` (whose ``pos`` already carry the offset of a's list)."""
-    out = {k: np.concatenate([a[k], b[k]]) for k in ("pos", "neg", "sign", "imag", "n", "m")}
-    na = a["pos"].size
-    out["full"] = b["full"]
-    out["runs"] = a["runs"] + [(i + na, j + na, im) for i, j, im in b["runs"]]
-    return out
-
-
-@lru_cache(maxsize=64)
-def _parity_layout(L, parity):
-    """(packed rows, packed cols, real row layout, real col layout) of the coefficients of
-    parity ``parity``: targets of degrees 1..L+1, sources 1..L (see :func:`_real_layout`).
-    The row layout is the column layout (degrees <= L) followed by that of degree L + 1,
-    so the first rows of the operator are the rows of I - B T."""
-    n_r, m_r = hm.packed_degrees(L + 1)
-    n_c, m_c = hm.packed_degrees(L)
-    rows = np.nonzero((n_r + m_r) % 2 == parity)[0]
-    cols = np.nonzero((n_c + m_c) % 2 == parity)[0]
-    cl = _real_layout(n_c[cols], m_c[cols])
-    top = n_r[rows] == L + 1
-    rl = _concat_layouts(cl, _real_layout(n_r[rows][top], m_r[rows][top], offset=cols.size))
-    return rows, cols, rl, cl
-
-
-@lru_cache(maxsize=64)
-def _planar_real_kernel(L, parity):
-    """The pair-independent part of the real-form coplanar operator, Q (4, rows, cols).
-
-    A complex entry t e^(-i alpha m_r) C e^(i alpha m_c) (:func:`harmonics.planar_translation_kernel`,
-    C real) acting on a real potential, written in the real coordinates (Re/Im of orders
-    m >= 0, :func:`_real_layout`), is for a target row (k, m_r >= 0) and a source column
-    (n, mu >= 0), with D = C[(k, m_r), (n, mu)] and G = (-1)^mu C[(k, m_r), (n, -mu)]
-    (the order -mu, absent for mu = 0) and Delta = alpha (mu - m_r), Sigma = alpha (mu + m_r):
-    Re row, Re col: cos Delta D + cos Sigma G;  Im row, Re col: sin Delta D - sin Sigma G;
-    Re row, Im col: -sin Delta D - sin Sigma G;  Im row, Im col: cos Delta D - cos Sigma G.
-    Expanding the angles in cos/sin of alpha m_r and alpha mu gives four products
-    cos_r cos_c Q0 + sin_r sin_c Q1 + cos_r sin_c Q2 + sin_r cos_c Q3."""
-    rows, cols, rl, cl = _parity_layout(L, parity)
-    C = hm.planar_translation_kernel(L)[np.ix_(rows, cols)]
-    D = C[np.ix_(rl["pos"], cl["pos"])]
-    G = cl["sign"][None, :] * C[np.ix_(rl["pos"], cl["neg"])]
-    ri, ci = rl["imag"][:, None], cl["imag"][None, :]
-    # (Xc, Xs, Yc, Ys): the factors of cos Delta, sin Delta, cos Sigma, sin Sigma
-    Xc = np.where(ri == ci, D, 0.0)
-    Xs = np.where(ri & ~ci, D, np.where(~ri & ci, -D, 0.0))
-    Yc = np.where(~ri & ~ci, G, np.where(ri & ci, -G, 0.0))
-    Ys = np.where(ri != ci, -G, 0.0)
-    Q = np.stack([Xc + Yc, Xc - Yc, Xs + Ys, Ys - Xs])
-    Q.setflags(write=False)
-    return Q
-
-
-def _restrict_layout(layout, keep, keep_full):
-    """The part ``keep`` of a real layout whose list is cut to ``keep_full`` (a prefix)."""
-    out = {k: v[keep] for k, v in layout.items() if k not in ("full", "runs")}
-    out["full"] = int(np.count_nonzero(keep_full))
-    return out
-
-
-def _to_real(x, layout):
-    """Complex coefficients (..., list) of real potentials -> real coordinates (..., R)."""
-    v = x[..., layout["pos"]]
-    return np.where(layout["imag"], v.imag, v.real)
-
-
-def _from_real(y, layout):
-    """Inverse of :func:`_to_real`: (..., R) -> complex (..., list), orders m < 0 by symmetry."""
-    out = np.zeros(y.shape[:-1] + (layout["full"],), dtype=complex)
-    re, im = ~layout["imag"], layout["imag"]
-    out[..., layout["pos"][re]] = y[..., re]
-    out[..., layout["pos"][im]] += 1j * y[..., im]
-    pm = re & (layout["sign"] != 0)                       # m > 0: fill (n, -m)
-    out[..., layout["neg"][pm]] = layout["sign"][pm] * np.conj(out[..., layout["pos"][pm]])
-    return out
 
 
 def _mask(L):

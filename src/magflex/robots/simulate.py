@@ -5,8 +5,8 @@ The robot's rod network (as ``magflex robot`` builds it: calibrated arms and roo
 free base (``[simulation] free = true``, default) moves under the field program from t = 0
 over ``cycles`` periods of the program (or ``[simulation] duration`` for a program without
 a period), integrated by :mod:`magflex.robots.integrator` with the equations of motion of
-:mod:`magflex.robots.dynamics`.  Objects are not part of the motion yet (a design with an
-``[object]`` is refused: the object would have to be a rigid body of its own).
+:mod:`magflex.robots.dynamics`.  An ``[object]`` moves as a rigid body of its own
+(translation; experimental: impacts of the arms on it cost many small steps).
 
 Outputs in ``out/<name>/`` (SI units, named in the headers): ``trajectory.csv`` (every
 accepted step: ``t_s``, centroid ``x_m y_m z_m``, ``opening_m``, ``Bx_T By_T Bz_T``, ``theta_rad``
@@ -48,6 +48,7 @@ from .dynamics import RobotDynamics
 from .integrator import History, Step, integrate
 
 CHECKPOINT_EVERY = 25
+MIN_PERIOD = 1e-6   # s: a program period the integrator still resolves (h_min 1e-12 s, 20 steps/period)
 
 
 def build_system(design):
@@ -67,6 +68,10 @@ def duration_of(design, cycles):
     prog = design.robot.program
     sim = design.simulation
     if prog.period:
+        if prog.period < MIN_PERIOD:
+            raise MagflexInputError(f"Input program.period must be at least {MIN_PERIOD:g} s for magflex "
+                                    f"simulate (20 steps per period above the integrator's smallest "
+                                    f"step); instead received {prog.period:g} s")
         n = int(cycles if cycles is not None else sim["cycles"])
         if n < 1:
             raise MagflexInputError(f"Input cycles must be a positive integer; instead received {cycles!r}")
