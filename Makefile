@@ -20,6 +20,7 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/pip install --quiet magpylib-material-response || true  # optional peer for one benchmark
+	$(BIN)/pip install --quiet "pyelastica>=0.3" || true  # the peer of bench_pyelastica.py
 	for f in benchmarks/bench_*.py; do $(BIN)/python $$f || exit 1; done
 
 clean:

@@ -132,6 +132,18 @@ def test_bad_simulation_input_names_the_key(tmp_path, capsys):
     f.write_text(design().replace("cycles = 1", "cycles = 0"))
     assert main(["simulate", str(f), "--out", str(tmp_path)]) == 2
     assert "simulation.cycles" in capsys.readouterr().err
-    f.write_text(design().replace('period = "0.2 s"', 'period = "-1 s"'))
-    assert main(["simulate", str(f), "--out", str(tmp_path)]) == 2
-    assert "program.period" in capsys.readouterr().err
+    for period in ("-1 s", "0.1 us"):          # negative; shorter than the integrator resolves
+        f.write_text(design(rise=0.0).replace('period = "0.2 s"', f'period = "{period}"'))
+        assert main(["simulate", str(f), "--out", str(tmp_path)]) == 2
+        assert "program.period" in capsys.readouterr().err
+
+
+def test_the_motion_example_loads_with_its_fluid_floor_and_program():
+    from magflex.examples import path
+    from magflex.robots.designfile import load_robot
+
+    d = load_robot(path("swimmer_motion"))
+    assert d.fluid.model == "quasi-steady" and d.fluid.viscosity == pytest.approx(1e-3)
+    assert d.floor.mu_s == 0.5 and d.floor.mu_k == 0.4
+    assert d.simulation["cycles"] == 2 and d.simulation["free"] is True
+    assert d.robot.program.breakpoints(0, 1.0) == pytest.approx([0.05, 0.25, 0.3, 0.5, 0.55, 0.75, 0.8, 1.0])
