@@ -126,7 +126,7 @@ def test_clamped_strip_rings_down_in_water_as_a_damped_euler_bernoulli_beam():
 
     L, w, th = 3e-3, 0.6e-3, 0.5e-3
     speck = mf.Particles([[L / 2, 0, 0]], radius=1e-6, material="iron")
-    net = RodNetwork([Arm(L, w, th, speck, n_elements=30)], local_compliance="none", rigid_particles=False)
+    net = RodNetwork([Arm(L, w, th, speck, n_elements=20)], local_compliance="none", rigid_particles=False)
     fluid = FluidModel("quasi-steady")
     sysm = RobotDynamics(net, FieldProgram(0.0, (1, 0, 0)), fluid, free=False)
     E = 2 * net.mat.G * (1 + net.mat.nu)
@@ -138,25 +138,28 @@ def test_clamped_strip_rings_down_in_water_as_a_damped_euler_bernoulli_beam():
     # released from the static shape under a tip force (20 nm of tip deflection)
     P = 2e-8 * 3 * EI / L ** 3
     tip = RodNetwork([Arm(L, w, th, mf.Particles([[L - 1e-6, 0, 0]], radius=1e-6, material="iron"),
-                          n_elements=30)], local_compliance="none", rigid_particles=False)
+                          n_elements=20)], local_compliance="none", rigid_particles=False)
     q0 = newton(tip, np.array([[0.0, P, 0.0]]))
-    # BDF2 damps a lightly damped mode numerically: +10% on this decrement at rtol 1e-5
-    res = integrate(sysm, q0, (0, 5 * 2 * np.pi / wn), rtol=1e-6, atol=1e-14)
+    res = integrate(sysm, q0, (0, 4 * 2 * np.pi / wn), rtol=1e-5, atol=1e-13)
     assert res.converged
     t = np.array([s.t for s in res.steps])
     y = np.array([sysm.tips(s.z)[0, 1] for s in res.steps])
     zc = crossings(t, y)
     wd = 2 * np.pi / np.mean(np.diff(zc[::2]))
     assert wd == pytest.approx(wn * np.sqrt(1 - zeta ** 2), rel=5e-3)
-    # logarithmic decrement over the positive peaks after the release (the released shape
-    # carries a little of the faster-decaying second mode)
-    peaks = []
-    for a, b in zip(zc[1::2], zc[2::2]):
-        sel = (t > a) & (t < b)
-        if sel.sum() > 3 and y[sel].mean() > 0:
-            peaks.append(y[sel].max())
-    dec = np.log(peaks[0] / peaks[-1]) / (len(peaks) - 1)
-    print(f"zeta {zeta:.4g}: frequency {wd / (wn * np.sqrt(1 - zeta ** 2)) - 1:+.2e}, decrement "
-          f"{dec / (2 * np.pi * zeta / np.sqrt(1 - zeta ** 2)) - 1:+.2e}")
-    # measured: zeta 0.0125, frequency -0.1%, decrement -2.7%
-    assert dec == pytest.approx(2 * np.pi * zeta / np.sqrt(1 - zeta ** 2), rel=0.05)
+    # the decay rate: uniform drag on a uniform beam is mass-proportional damping, so every
+    # mode decays at sigma = xi / (2 (m + m_a)) (the released shape carries a little of the
+    # second mode, which a peak count would mistake); from the envelope of the analytic
+    # signal, fitted over the middle of the run
+    from scipy.signal import hilbert
+
+    tu = np.linspace(0, t[-1], 4000)
+    env = np.abs(hilbert(np.interp(tu, t, y)))
+    T1 = 2 * np.pi / wn
+    mid = (tu > T1) & (tu < tu[-1] - T1)
+    sigma = -np.polyfit(tu[mid], np.log(env[mid]), 1)[0]
+    print(f"zeta {zeta:.4g}: frequency {wd / (wn * np.sqrt(1 - zeta ** 2)) - 1:+.2e}, decay rate "
+          f"{sigma / (zeta * wn) - 1:+.2e}")
+    # measured: zeta 0.0125, frequency -0.41%, decay rate -2.1% (-2.0% at rtol 1e-6: BDF2's
+    # own damping is not what is left; 20 elements)
+    assert sigma == pytest.approx(zeta * wn, rel=0.05)

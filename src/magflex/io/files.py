@@ -74,6 +74,8 @@ def to_json(obj, indent=None) -> str:
 
 def atomic_write_text(path, text: str) -> Path:
     """Write ``text`` to ``path`` atomically (temporary file in the same folder + rename)."""
+    if not isinstance(text, str):
+        raise TypeError(f"atomic_write_text writes str, not {type(text).__name__}")
     return atomic_write_bytes(path, text.encode("utf-8"))
 
 
