@@ -37,7 +37,6 @@ import copy
 
 from ..coupled import MagneticLoad
 from ..validate import fail
-from .floor import FloorFriction
 
 G_EARTH = 9.81
 STALE_STIFFNESS = 20.0   # x the reuse tolerance: how far the particles may move before a fresh stiffness

@@ -33,7 +33,6 @@ cycle minus at the start), ``speed`` (m/s and body lengths per cycle along the a
 from __future__ import annotations
 
 import json
-import time
 from pathlib import Path
 
 import numpy as np
@@ -45,7 +44,7 @@ from ..io.files import atomic_write_bytes
 from ..io.plot import pyplot, save_figure
 from ..io.runstore import RunStore, signature
 from .dynamics import RobotDynamics
-from .integrator import History, Step, integrate
+from .integrator import History, integrate
 
 CHECKPOINT_EVERY = 25
 MIN_PERIOD = 1e-6   # s: a program period the integrator still resolves (h_min 1e-12 s, 20 steps/period)
@@ -177,7 +176,6 @@ class _Writer:
         if self.rows and st.t <= self.rows[-1]["t"] + 1e-15 and self.prev is None:
             self.prev = st                   # the resumed state: already in the journal
             return True
-        X = st.X
         c = s.centroid(st.z)
         B = s.program.uniform(st.t)
         rec = {"t": st.t, "centroid": [float(c[0]), float(c[1]), 0.0], "opening": s.opening(st.z),
