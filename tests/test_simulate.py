@@ -147,3 +147,30 @@ def test_the_motion_example_loads_with_its_fluid_floor_and_program():
     assert d.floor.mu_s == 0.5 and d.floor.mu_k == 0.4
     assert d.simulation["cycles"] == 2 and d.simulation["free"] is True
     assert d.robot.program.breakpoints(0, 1.0) == pytest.approx([0.05, 0.25, 0.3, 0.5, 0.55, 0.75, 0.8, 1.0])
+
+
+def test_energy_balance_over_a_cycle():
+    # the field's work on the body = kinetic + strain energy + what drag, friction and
+    # damping dissipate, at every accepted step (no fluid: floor friction dissipates); the
+    # imbalance is the integrator's error and falls with its tolerance
+    from magflex.robots.integrator import integrate
+    from magflex.robots.simulate import build_system
+
+    worst = []
+    for rtol in (1e-4, 1e-5):
+        sysm, _ = build_system(RobotDesign(tomllib.loads(design(fluid="none", floor="true"))))
+        steps = []
+        res = integrate(sysm, np.zeros(sysm.n), (0, 0.2), rtol=rtol, atol=rtol * 1e-4, h_max=0.01,
+                        on_step=steps.append)
+        assert res.converged
+        t = np.array([s.t for s in steps])
+        P = [sysm.powers(s.t, s.z, s.V, s.zdot) for s in steps]
+        Pm, Pd = np.array([p["magnetic"] for p in P]), np.array([p["dissipated"] for p in P])
+        assert Pd.min() >= 0
+        E = np.array([sum(sysm.energies(s.z, s.V)) for s in steps])
+        cum = lambda p: np.concatenate([[0.0], np.cumsum(0.5 * (p[1:] + p[:-1]) * np.diff(t))])
+        imbalance = cum(Pm) - (E - E[0]) - cum(Pd)
+        U_max = max(sysm.energies(s.z, s.V)[1] for s in steps)
+        worst.append(np.abs(imbalance).max() / U_max)
+    # measured 7.2e-3 and 1.4e-3 of the largest strain energy
+    assert worst[1] < 3e-3 and worst[1] < worst[0] / 3

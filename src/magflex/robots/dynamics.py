@@ -227,15 +227,20 @@ class RobotDynamics:
     def field_at(self, t):
         return self.program.at(t)
 
-    def begin_step(self, t, z_pred):
+    def begin_step(self, t, z_pred, stiffness=True):
         """The magnetic linearisation of the step: one solve at the predicted state, or the
-        last solve's when it still holds (see ``magnetic_reuse``)."""
+        last solve's when it still holds (see ``magnetic_reuse``).  ``stiffness=False``:
+        forces only, the reuse caches untouched (diagnostics at accepted states)."""
         self._t_field = float(t)
         Xw = self.particle_world(z_pred)
         fld = self.program.at(t)
+        N3 = 3 * self.N
         if not np.any(fld.B0) and not np.any(fld.G) and not fld.sources:
-            N3 = 3 * self.N
             self._lin = (Xw, np.zeros((self.N, 3)), np.zeros((self.N, 3)), np.zeros((N3, N3)))
+            return
+        if not stiffness:
+            F, T, _ = self.load(Xw, 1.0, need_stiffness=False)
+            self._lin = (Xw, np.asarray(F, float), np.asarray(T, float), np.zeros((N3, N3)))
             return
         key = self._reuse_key(z_pred, fld)
         if key is not None and self._lin_key is not None and self._reusable(key):
@@ -332,6 +337,51 @@ class RobotDynamics:
         dX = (self.particle_world(z) - X0).ravel()
         return (F0.ravel() + K0 @ dX).reshape(self.N, 3), T0, K0
 
+    def magnetic_generalized(self, z):
+        """(Q (n,), dQ/dz (n, n)): the generalized magnetic force of the step's linearised
+        magnetics (:meth:`begin_step`) at z, and its Newton matrix (exact stiffness mapped by
+        the Jacobian, the rod's geometric term; the base's rotation's geometric term left out)."""
+        q, c, th = self.split(z)
+        n, nq = self.n, self.nq
+        Q = np.zeros(n)
+        dQ = np.zeros((n, n))
+        F, T, Km = self.magnetic(z)
+        R3 = np.eye(3)
+        R3[:2, :2] = _rot(th)
+        Fb, Tb = F @ R3, T @ R3                         # body-frame forces / torques
+        Q[:nq] += self.net.generalized_load(q, Fb, Tb)
+        _, J = self.kinematics(z)
+        Jp = J[self.n_nodes:self.n_nodes + self.N]      # (N, 2, n)
+        K2 = Km.reshape(self.N, 3, self.N, 3)[:, :2, :, :2]
+        dQ += np.einsum("pdn,pdqe,qem->nm", Jp, K2, Jp)
+        dQ[:nq, :nq] += self.net.load_geometric_stiffness(q, Fb)
+        if self.free:
+            Xw = self.particle_world(z)
+            Q[nq:nq + 2] += F[:, :2].sum(axis=0)
+            rel = Xw[:, :2] - (self.Xc + c)
+            Q[nq + 2] += float(np.sum(rel[:, 0] * F[:, 1] - rel[:, 1] * F[:, 0]) + T[:, 2].sum())
+        return Q, dQ
+
+    def powers(self, t, z, V, zdot):
+        """Power balance terms at an accepted state (W): ``magnetic`` (the field's work rate
+        on the body, Q_mag . zdot) and ``dissipated`` (drag, floor and contact friction,
+        viscoelasticity: -f . V - Qv . zdot + zdot . C_g zdot, >= 0)."""
+        self.begin_step(t, z, stiffness=False)
+        Qm, _ = self.magnetic_generalized(z)
+        fr = self.forces(t, z, V, zdot)
+        diss = -float(np.sum(fr["f"] * V)) - float(fr.get("Qv", np.zeros(self.n)) @ zdot)
+        if "Cg" in fr:
+            diss += float(zdot @ fr["Cg"] @ zdot)
+        return {"magnetic": float(Qm @ zdot), "dissipated": diss}
+
+    def energies(self, z, V):
+        """(kinetic J, elastic J): the points' kinetic energy (masses only: no added mass)
+        and the arms' strain energy (rods with their local compliance and roots; contact
+        energy not included)."""
+        q = self.split(z)[0]
+        U = sum(float(r.energy(qk)) for r, qk in zip(self.net.rods, self.net.split(q)))
+        return 0.5 * float(np.sum(self.masses * np.sum(V * V, axis=1))), U
+
     def _place_objects(self, z):
         """Put the contact model's objects at their body-frame centres (the network's
         contact works in the body frame); returns (R, u = o - X_c - c per object)."""
@@ -354,22 +404,9 @@ class RobotDynamics:
         Q[:nq] -= f_el
         dQ[:nq, :nq] -= K_el
         extra = self._object_contact(z, Rm_o, u_o, Q, dQ, V) if self.objects else None
-        F, T, Km = self.magnetic(z)
-        Rm = _rot(th)
-        R3 = np.eye(3)
-        R3[:2, :2] = Rm
-        Fb, Tb = F @ R3, T @ R3                         # body-frame forces / torques
-        Q[:nq] += self.net.generalized_load(q, Fb, Tb)
-        _, J = self.kinematics(z)
-        Jp = J[self.n_nodes:self.n_nodes + self.N]      # (N, 2, n)
-        K2 = Km.reshape(self.N, 3, self.N, 3)[:, :2, :, :2]
-        dQ += np.einsum("pdn,pdqe,qem->nm", Jp, K2, Jp)
-        dQ[:nq, :nq] += self.net.load_geometric_stiffness(q, Fb)
-        if self.free:
-            Xw = self.particle_world(z)
-            Q[nq:nq + 2] += F[:, :2].sum(axis=0)
-            rel = Xw[:, :2] - (self.Xc + c)
-            Q[-1] += float(np.sum(rel[:, 0] * F[:, 1] - rel[:, 1] * F[:, 0]) + T[:, 2].sum())
+        Qm, dQm = self.magnetic_generalized(z)
+        Q += Qm
+        dQ += dQm
         # point forces: fluid drag and floor friction
         X, _ = self.kinematics(z)
         f = np.zeros((self.P, 2))
@@ -478,12 +515,6 @@ class RobotDynamics:
         tips = self.tips(z)
         return float(np.linalg.norm(tips[1] - tips[0])) if len(tips) >= 2 else float("nan")
 
-    def kinetic_energy(self, V):
-        return 0.5 * float(np.sum(self.masses * np.sum(V * V, axis=1)))
-
-    def elastic_energy(self, z):
-        q, _, _ = self.split(z)
-        return float(self.net.energy(q)) if hasattr(self.net, "energy") else float("nan")
 
 
 def _sphere_radius(volume):
