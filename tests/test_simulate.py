@@ -174,3 +174,18 @@ def test_energy_balance_over_a_cycle():
         worst.append(np.abs(imbalance).max() / U_max)
     # measured 7.2e-3 and 1.4e-3 of the largest strain energy
     assert worst[1] < 3e-3 and worst[1] < worst[0] / 3
+
+
+def test_speed_against_frequency(tmp_path, capsys):
+    f = tmp_path / "s.toml"
+    f.write_text(design(fluid="quasi-steady", floor="true"))
+    assert main(["simulate", str(f), "--out", str(tmp_path), "--periods", "0.2 s, 0.4 s", "--no-animation",
+                 "--json"]) == 0
+    s = json.loads(capsys.readouterr().out)
+    assert s["converged"] and [r["period_s"] for r in s["rows"]] == pytest.approx([0.2, 0.4])
+    assert [r["frequency_Hz"] for r in s["rows"]] == pytest.approx([5.0, 2.5])
+    for r, run_ in zip(s["rows"], s["runs"]):     # each row is its run's speed over its duration
+        assert r["speed_m_per_s"] == pytest.approx(run_["net_displacement"][0] / r["period_s"], rel=1e-9)
+    assert (tmp_path / "s_periods" / "speed_vs_frequency.png").exists()
+    assert (tmp_path / "s_P0.4s" / "trajectory.csv").exists()
+    assert main(["simulate", str(f), "--out", str(tmp_path), "--periods", "0.2 s, -1 s"]) == 2

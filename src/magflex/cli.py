@@ -148,6 +148,8 @@ def cmd_simulate(args):
     from .robots.simulate import run
 
     d = load_robot(args.design)
+    if args.periods:
+        return _simulate_periods(d, args)
     s = run(d, cycles=args.cycles, out=args.out, resume=not args.restart,
             progress=None if not args.json else False, animate=not args.no_animation)
     folder = Path(args.out) / d.name
@@ -170,6 +172,28 @@ def cmd_simulate(args):
     if not s["converged"]:
         print(f"magflex: not converged: {s['message']}; the last good state is t = {s['last_good']:g} s; "
               f"see {folder}/summary.json", file=sys.stderr)
+    return 0 if s["converged"] else 3
+
+
+def _simulate_periods(d, args):
+    from .robots.simulate import sweep_periods
+    from .units import to_si
+
+    periods = [float(to_si(p.strip() if any(c.isalpha() for c in p) else f"{p.strip()} s", "time",
+                           "--periods")) for p in args.periods.split(",") if p.strip()]
+    if d.simulation and args.cycles:
+        d.simulation["cycles"] = args.cycles
+    s = sweep_periods(d, periods, out=args.out, resume=not args.restart,
+                      progress=None if not args.json else False, animate=not args.no_animation)
+    if args.json:
+        json.dump(s, sys.stdout, indent=1, default=float)
+        sys.stdout.write("\n")
+    else:
+        print(f"{'period (s)':>10} {'f (Hz)':>8} {'speed (um/s)':>13} {'BL/cycle':>10} {'conv':>5}")
+        for r in s["rows"]:
+            print(f"{r['period_s']:10.4g} {r['frequency_Hz']:8.4g} {r['speed_m_per_s'] * 1e6:13.4g} "
+                  f"{r['body_lengths_per_cycle']:10.3g} {str(r['converged']):>5}")
+        print(f"wrote {', '.join(s['files'])}")
     return 0 if s["converged"] else 3
 
 
@@ -330,6 +354,8 @@ def build_parser():
     sm.add_argument("design", help="TOML robot design file ([robot], [program], [fluid], "
                                    "[environment], [simulation])")
     sm.add_argument("--cycles", type=int, help="periods of the program (default: the file's)")
+    sm.add_argument("--periods", help="run at each program period, e.g. '0.2 s, 0.5 s, 1 s' (the rise "
+                                      "time scaled with it): speed against frequency (CSV, PNG)")
     sm.add_argument("--out", default="out", help="output folder (results go to OUT/<design name>/)")
     sm.add_argument("--restart", action="store_true", help="ignore a previous partial run")
     sm.add_argument("--no-animation", action="store_true", help="skip the GIF / MP4")

@@ -122,6 +122,53 @@ def run(design, cycles=None, out="out", progress=None, resume=True, animate=True
         store.close()
 
 
+def sweep_periods(design, periods, out="out", progress=None, resume=True, animate=False):
+    """Run the design at each program period (s; the rise time scaled with it, the field and
+    duty kept) and tabulate the swimming speed against the frequency: ``out/<name>_periods/``
+    gets ``speed_vs_frequency.csv`` and ``.png``; each run keeps its own folder
+    ``out/<name>_P<period>s/``.  Returns {"converged", "runs": [...], "files"}."""
+    import copy
+
+    prog0 = design.robot.program
+    if not prog0.period:
+        raise MagflexInputError(f"Input --periods needs a program with a period; instead the program's "
+                                f"waveform is {prog0.waveform!r}")
+    rows, runs = [], []
+    for P in periods:
+        if not (np.isfinite(P) and P > 0):
+            raise MagflexInputError(f"Input --periods must be positive times; instead received {P!r} s")
+        d = copy.copy(design)
+        d.robot = copy.copy(design.robot)
+        d.robot.program = copy.copy(prog0)
+        d.robot.program.period = float(P)
+        d.robot.program.rise_time = prog0.rise_time * P / prog0.period
+        d.name = f"{design.name}_P{P:g}s"
+        sm = run(d, out=out, progress=progress, resume=resume, animate=animate)
+        runs.append(sm)
+        rows.append({"period_s": P, "frequency_Hz": 1.0 / P, "converged": sm["converged"],
+                     "speed_m_per_s": sm["speed"]["along_axis_m_per_s"],
+                     "body_lengths_per_cycle": sm["speed"]["body_lengths_per_cycle"],
+                     "net_displacement_x_m": sm["net_displacement"][0], "reynolds": sm["reynolds"]})
+    folder = Path(out) / f"{design.name}_periods"
+    folder.mkdir(parents=True, exist_ok=True)
+    write_csv(folder / "speed_vs_frequency.csv", rows)
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    f = np.array([r["frequency_Hz"] for r in rows])
+    ax.axhline(0.0, color="0.6", lw=0.8)
+    ax.plot(f, [r["speed_m_per_s"] * 1e6 for r in rows], "-o")
+    ax.set(xlabel="frequency (Hz)", ylabel="speed along the axis (um/s)",
+           title=f"{design.name}: speed against frequency")
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    save_figure(fig, folder / "speed_vs_frequency.png")
+    return {"converged": all(r["converged"] for r in rows), "rows": rows,
+            "runs": [{"design": r["design"], "period": r["period"], "converged": r["converged"],
+                      "net_displacement": r["net_displacement"], "speed": r["speed"]} for r in runs],
+            "files": [str(folder / "speed_vs_frequency.csv"), str(folder / "speed_vs_frequency.png")],
+            "units": {"period_s": "s", "frequency_Hz": "Hz", "speed_m_per_s": "m/s"}}
+
+
 def _bar(progress, total, name):
     if progress is False:
         return None
