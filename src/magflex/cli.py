@@ -109,12 +109,7 @@ def cmd_robot(args):
     path, summary = run(d, args.field, out=args.out, method=args.method, resume=not args.restart,
                         progress=None if not args.json else False, model=args.model)
     folder = Path(args.out) / d.name
-    for note in summary.get("notes", []):
-        print(f"magflex: note: {note}", file=sys.stderr)
-    if args.json:
-        json.dump(summary, sys.stdout, indent=1, default=float)
-        sys.stdout.write("\n")
-    else:
+    if not _notes_and_json(summary, args.json):
         print(f"robot: {d.path}  template: {summary['template']}  model: {summary['model']}  "
               f"magnetics: {summary['method']}")
         print(f"{'B (mT)':>8} {'opening (mm)':>13} {'change (um)':>12} {'grip (mN)':>10} "
@@ -153,12 +148,7 @@ def cmd_simulate(args):
     s = run(d, cycles=args.cycles, out=args.out, resume=not args.restart,
             progress=None if not args.json else False, animate=not args.no_animation)
     folder = Path(args.out) / d.name
-    for note in s.get("notes", []):
-        print(f"magflex: note: {note}", file=sys.stderr)
-    if args.json:
-        json.dump(s, sys.stdout, indent=1, default=float)
-        sys.stdout.write("\n")
-    else:
+    if not _notes_and_json(s, args.json):
         dx = s["net_displacement"]
         print(f"simulate: {d.path}  fluid: {s['fluid']['model']}  floor: {bool(s['floor'])}  "
               f"free: {s['free']}")
@@ -195,6 +185,17 @@ def _simulate_periods(d, args):
                   f"{r['body_lengths_per_cycle']:10.3g} {str(r['converged']):>5}")
         print(f"wrote {', '.join(s['files'])}")
     return 0 if s["converged"] else 3
+
+
+def _notes_and_json(summary, as_json):
+    """Print the run's notes to stderr and, with ``as_json``, the summary to stdout;
+    returns ``as_json`` (the caller prints its table otherwise)."""
+    for note in summary.get("notes", []):
+        print(f"magflex: note: {note}", file=sys.stderr)
+    if as_json:
+        json.dump(summary, sys.stdout, indent=1, default=float)
+        sys.stdout.write("\n")
+    return as_json
 
 
 def _num(v):

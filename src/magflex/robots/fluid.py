@@ -185,15 +185,20 @@ def rft_coefficients(viscosity, arm_length, width, thickness):
     return 4.0 * np.pi * mu / log, 2.0 * np.pi * mu / log
 
 
+def _arm_inputs(v, tangents, ds):
+    """(V (M, d), unit tangents (M, d), ds (M,)) checked against each other."""
+    V = _vectors(v, "v")
+    t, _, _ = frames(tangents)
+    if t.shape != V.shape:
+        fail("tangents", f"an array of shape {V.shape} (as v)", f"shape {t.shape}")
+    return V, t, _per_node(ds, "ds", V.shape[0])
+
+
 def rft_forces(v, tangents, ds, xi_perp, xi_par):
     """Resistive-force drag f = -(xi_par t t^T + xi_perp (I - t t^T)) v ds: (F (M, d) N,
     dF_dv (M, d, d) N s/m).  ``xi_*`` Pa s, (M,) or scalars."""
-    V = _vectors(v, "v")
-    t, _, _ = frames(tangents)
+    V, t, ds = _arm_inputs(v, tangents, ds)
     M, d = V.shape
-    if t.shape != V.shape:
-        fail("tangents", f"an array of shape {V.shape} (as v)", f"shape {t.shape}")
-    ds = _per_node(ds, "ds", M)
     xp = np.broadcast_to(np.asarray(xi_perp, float), (M,))
     xl = np.broadcast_to(np.asarray(xi_par, float), (M,))
     tt = _outer(t)
@@ -218,12 +223,8 @@ def cross_flow_forces(v, tangents, ds, width, thickness, density, drag_coefficie
     """Quadratic form drag f = -1/2 rho C_D |u| D v ds on the normal velocity u = (I - t t^T) v
     (module docstring): (F (M, d) N, dF_dv (M, d, d) N s/m), with the exact Jacobian
     -1/2 rho C_D ds (D v u^T / |u| + |u| D) (0 at u = 0, where F is flat)."""
-    V = _vectors(v, "v")
-    t, _, _ = frames(tangents)
+    V, t, ds = _arm_inputs(v, tangents, ds)
     M, d = V.shape
-    if t.shape != V.shape:
-        fail("tangents", f"an array of shape {V.shape} (as v)", f"shape {t.shape}")
-    ds = _per_node(ds, "ds", M)
     D = frontal_tensor(t, width, thickness)
     u = V - np.sum(t * V, axis=1)[:, None] * t                  # normal velocity (M, d)
     speed = np.linalg.norm(u, axis=1)
