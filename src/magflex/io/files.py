@@ -124,11 +124,13 @@ def write_csv(path, rows: list[dict]) -> Path:
     return atomic_write_text(path, buf.getvalue())
 
 
-def append_jsonl(fh, obj) -> None:
-    """Append one JSON line to the open text file ``fh``, flushed and fsync'ed."""
+def append_jsonl(fh, obj, sync=True) -> None:
+    """Append one JSON line to the open text file ``fh``, flushed (it survives a kill of
+    the process) and, with ``sync``, fsync'ed (it survives a crash of the machine)."""
     fh.write(to_json(obj) + "\n")
     fh.flush()
-    os.fsync(fh.fileno())
+    if sync:
+        os.fsync(fh.fileno())
 
 
 def read_jsonl(path) -> list:

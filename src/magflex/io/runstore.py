@@ -7,7 +7,7 @@ Files (all in ``folder``):
   its source code), its metadata, and ``complete: true`` once every output is written.
   Written atomically.
 * ``journal.jsonl`` -- append-only records, one JSON object per line, flushed and fsync'ed
-  line by line: ``{"type": "point", ...}`` per traced state, ``{"type": "trace_end", ...}``,
+  line by line (``magflex simulate``'s time steps: flushed, fsync'ed before each checkpoint): ``{"type": "point", ...}`` per traced state, ``{"type": "trace_end", ...}``,
   ``{"type": "step", ...}`` per load-controlled state (see :mod:`magflex.coupled.continuation`).
   Its first line is a header with the signature.  A truncated last line (a kill during a
   write) is dropped with a message.
@@ -126,8 +126,15 @@ class RunStore:
         atomic_write_text(self.folder / JOURNAL, "\n".join(lines) + "\n")
         self._open("a")
 
-    def _append(self, rec):
-        append_jsonl(self._fh, rec)
+    def _append(self, rec, sync=True):
+        append_jsonl(self._fh, rec, sync=sync)
+
+    def sync(self):
+        """fsync the journal (after records appended with ``sync=False``)."""
+        import os
+
+        self._fh.flush()
+        os.fsync(self._fh.fileno())
 
     def trace_point(self, rec):
         self._append({"type": "point", **rec})
@@ -142,9 +149,11 @@ class RunStore:
         self._n_steps = getattr(self, "_n_steps", self.count("step")) + 1
         checkpoint("step", self._n_steps)
 
-    def record(self, kind, rec):
-        """Append a record of another kind (e.g. a time step of ``magflex simulate``)."""
-        self._append({"type": kind, **rec})
+    def record(self, kind, rec, sync=True):
+        """Append a record of another kind (e.g. a time step of ``magflex simulate``);
+        ``sync=False``: flushed only (a caller that fsyncs with :meth:`sync` before each of
+        its checkpoints: the records a checkpoint needs then survive a crash too)."""
+        self._append({"type": kind, **rec}, sync=sync)
 
     def truncate(self, keep):
         """Keep only the records ``keep`` (a resumed run drops those after its checkpoint)."""

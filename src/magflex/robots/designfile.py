@@ -186,6 +186,8 @@ SIMULATION = Table({
     "rtol": Key(Number(Range(0, 0.1, lo_open=True)), default=1e-4, doc="relative error per step"),
     "atol": Key(Quantity("length", POSITIVE), default="10 nm", doc="absolute error per step"),
     "frames_per_cycle": Key(Integer(POSITIVE), default=24, doc="animation / VTU frames per cycle"),
+    "start": Key(Enum(("rest", "equilibrium")), default="rest",
+                 doc="the state at t = 0: at rest, or the static equilibrium under the field at t = 0"),
 })
 
 SCHEMA = Table({
@@ -292,7 +294,7 @@ def _fluid_and_floor(si):
         floor = (FloorFriction(mu_s, env_in.get("friction_kinetic"), v_stick=env_in.get("v_stick", 1e-6))
                  if env["floor"] and env["gravity"] else None)
     sim = {"cycles": 2, "duration": None, "free": True, "relaxation_time": 0.0, "rtol": 1e-4,
-           "atol": 1e-8, "frames_per_cycle": 24}
+           "atol": 1e-8, "frames_per_cycle": 24, "start": "rest"}
     sim.update(si.get("simulation", {}))
     return fluid, floor, env, sim
 

@@ -143,6 +143,8 @@ class RobotDynamics:
         self.weight = (self.masses - self.rho_f * vol) * (G_EARTH if gravity else 0.0)   # N, submerged
         self._lin = None
         self._lin_key = None
+        self._kin_memo = None
+        self._slips = []        # (node point, object point, unit tangent) of the last forces()
         self._K_key = None
         self.reuse_tol = float(magnetic_reuse) * float(np.min(net.particles.radii))
         self.stats = {"magnetic_solves": 0, "magnetic_stiffness_solves": 0, "magnetic_reused": 0}
@@ -169,6 +171,18 @@ class RobotDynamics:
         return X, J
 
     def kinematics(self, z):
+        """(X (P, 2) m, J = dX/dz (P, 2, n)) of the mass points; read-only arrays, the last
+        call's kept (one Newton iteration asks for the same z several times)."""
+        memo = self._kin_memo
+        if memo is not None and np.array_equal(memo[0], z):
+            return memo[1], memo[2]
+        X, J = self._kinematics(z)
+        X.flags.writeable = False
+        J.flags.writeable = False
+        self._kin_memo = (np.array(z, float), X, J)
+        return X, J
+
+    def _kinematics(self, z):
         q, c, th = self.split(z)
         Xb, Jb = self.body_points(q)
         nb = self.n_body
@@ -180,7 +194,7 @@ class RobotDynamics:
             Rm, dR = _rot(th), _drot(th)
             rel = Xb - self.Xc
             X[:nb] = self.Xc + c + rel @ Rm.T
-            J[:nb, :, :self.nq] = np.einsum("ij,pjn->pin", Rm, Jb)
+            J[:nb, :, :self.nq] = np.matmul(Rm, Jb)
             J[:nb, 0, self.nq] = J[:nb, 1, self.nq + 1] = 1.0
             J[:nb, :, self.nq + 2] = rel @ dR.T
         for j in range(len(self.objects)):
@@ -353,7 +367,8 @@ class RobotDynamics:
         _, J = self.kinematics(z)
         Jp = J[self.n_nodes:self.n_nodes + self.N]      # (N, 2, n)
         K2 = Km.reshape(self.N, 3, self.N, 3)[:, :2, :, :2]
-        dQ += np.einsum("pdn,pdqe,qem->nm", Jp, K2, Jp)
+        Jpf = Jp.reshape(2 * self.N, n)
+        dQ += Jpf.T @ (K2.reshape(2 * self.N, 2 * self.N) @ Jpf)
         dQ[:nq, :nq] += self.net.load_geometric_stiffness(q, Fb)
         if self.free:
             Xw = self.particle_world(z)
@@ -450,6 +465,7 @@ class RobotDynamics:
         Qv = np.zeros(self.n)
         D = np.zeros((self.n, self.n))
         dR = _drot(th)
+        self._slips = []
         for j, tj in enumerate(terms):
             so = slice(o0 + 2 * j, o0 + 2 * j + 2)
             g, Hcc, Hqc = tj["g"], tj["Hcc"], tj["Hqc"]
@@ -476,12 +492,25 @@ class RobotDynamics:
                 nw = Rm @ nrm
                 tw = np.array([-nw[1], nw[0]])
                 slip = float(tw @ (V[pn] - V[po]))
+                self._slips.append((pn, po, tw))
                 phi, dphi = self.friction_law(slip, N * mu)
                 fn = -phi * tw                                  # on the node; -fn on the object
                 Jrel = J[pn] - J[po]                            # (2, n)
                 Qv += Jrel.T @ fn
                 D -= dphi * np.outer(Jrel.T @ tw, tw @ Jrel)
         return Qv, D
+
+    def newton_limit(self, z, V, dV):
+        """The integrator's hook: the fraction of a Newton update to take (the floor's
+        transition-aware limit, :meth:`FloorFriction.step_limit`)."""
+        alpha = 1.0 if self.floor is None else self.floor.step_limit(V, dV, self.weight)
+        v = self.floor.v_eps if self.floor is not None else 1e-6
+        for pn, po, tw in self._slips:          # the contacts' slips, alike
+            s = float(tw @ (V[pn] - V[po]))
+            ds = float(tw @ (dV[pn] - dV[po]))
+            if abs(s) > v and s * (s + ds) < 0:
+                alpha = min(alpha, -s / ds)
+        return alpha
 
     def friction_law(self, slip, cap):
         """(f, df/dslip) of the regularised Coulomb friction at a contact with capacity

@@ -71,6 +71,26 @@ class FloorFriction:
         D = -(ratio[:, None, None] * (I - uu) + np.where(small, ratio, dphi)[:, None, None] * uu)
         return f, D
 
+    def step_limit(self, V, dV, N):
+        """The fraction alpha in (0, 1] of a Newton update dV (P, d) of the velocities V to
+        take: a loaded point sliding faster than v_stick whose update reverses its direction
+        (V . (V + dV) < 0) stops where the update passes closest to rest, alpha = -V.dV/|dV|^2
+        (the smallest over the points).  Newton on the regularised law otherwise jumps across
+        the stick band, where the tangent it used (~0 while sliding) is wrong by mu N /
+        v_stick, and cycles between the two directions; from rest the tangent is the stick
+        band's and Newton converges (the transition-aware step of Castro et al., 2019,
+        Drake's TAMSI solver).  Changes the iteration, not the solution."""
+        V = np.asarray(V, float)
+        dV = np.asarray(dV, float)
+        loaded = (np.asarray(N) > 0) & (self.mu_s > 0)
+        s = np.linalg.norm(V, axis=1)
+        vd = np.sum(V * dV, axis=1)
+        dd = np.sum(dV * dV, axis=1)
+        rev = loaded & (s > self.v_eps) & (s * s + vd < 0)      # V . (V + dV) < 0
+        if not rev.any():
+            return 1.0
+        return float(np.clip(np.min(-vd[rev] / dd[rev]), 0.0, 1.0))
+
     def events(self, V, N):
         s = np.linalg.norm(np.asarray(V, float), axis=1)
         loaded = np.asarray(N) > 0

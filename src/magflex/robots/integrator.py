@@ -138,7 +138,20 @@ def integrate(system, z0, t_span, zdot0=None, rtol=1e-4, atol=1e-8, h0=None, h_m
     "interrupted"; ``step.history`` is the live :class:`History` and ``step.h_next`` the next
     step size, what a checkpoint needs).  ``start`` = {"history": History, "h": step}
     continues an interrupted integration from its checkpoint (z0, zdot0 are then ignored).
-    Returns a :class:`Result`."""
+    Returns a :class:`Result`.
+
+    BLAS runs on one thread: the Newton matrices are small (n of a few hundred), where a
+    second thread only adds overhead, and beside another job it oversubscribes the cores
+    (measured: the gripper's 179 x 179 LU 163 ms with two threads, 0.3 ms with one)."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(1, user_api="blas"):
+        return _integrate(system, z0, t_span, zdot0, rtol, atol, h0, h_max, h_min, on_step,
+                          max_steps, start)
+
+
+def _integrate(system, z0, t_span, zdot0, rtol, atol, h0, h_max, h_min, on_step, max_steps, start):
+    """:func:`integrate` (its arguments, positional)."""
     t0, t1 = map(float, t_span)
     h = min(h0 if h0 is not None else (t1 - t0) * 1e-4, h_max)
     if start is None:
@@ -231,6 +244,7 @@ def _attempt(system, hist, h, atol, rtol, cnt):
     # last step's acceleration, which after a stick (a jump to the creep speed) lands in
     # the sliding branch of a Stribeck friction law (two roots of the implicit step)
     z = z_n + h * zd_n
+    limit = getattr(system, "newton_limit", None)
     A = None
     lu = None
     prev = np.inf
@@ -241,11 +255,12 @@ def _attempt(system, hist, h, atol, rtol, cnt):
         zdot = hist.derivative(h, z, "z")
         fr = system.forces(t, z, V, zdot)
         Cg = fr.get("Cg")
-        inert = np.einsum("pdn,pde,pe->n", J, Mt, Acc) - np.einsum("pdn,pd->n", J, fr["f"])
+        Jf = J.reshape(-1, J.shape[2])                      # (P d, n)
+        inert = Jf.T @ (np.matmul(Mt, Acc[:, :, None])[:, :, 0] - fr["f"]).ravel()
         r = inert - fr["Q"] - fr.get("Qv", 0.0) + (Cg @ zdot if Cg is not None else 0.0)
         if lu is None:
-            A = (g * g * np.einsum("pdn,pde,pem->nm", J, Mt, J) - fr["dQdz"]
-                 - g * np.einsum("pdn,pde,pem->nm", J, fr["dfdV"], J))
+            W = g * g * Mt - g * fr["dfdV"]                 # (P, d, d): inertia and drag
+            A = Jf.T @ np.matmul(W, J).reshape(Jf.shape) - fr["dQdz"]
             if Cg is not None:
                 A = A + g * Cg
             if "dQdzdot" in fr:
@@ -255,10 +270,20 @@ def _attempt(system, hist, h, atol, rtol, cnt):
         dz = -_solve(lu, r)
         if not np.all(np.isfinite(dz)):
             raise FloatingPointError("a non-finite Newton step")
+        alpha = limit(z, V, g * (J.reshape(-1, J.shape[2]) @ dz).reshape(V.shape)) if limit else 1.0
+        if alpha < 1.0:                  # a limited step: a fresh matrix where it lands
+            dz = alpha * dz
+            lu = None
         z = z + dz
         cnt["newton"] += 1
         size = _weighted(dz, z, atol, rtol)
-        if size < NEWTON_TOL:
+        if alpha < 1.0:
+            prev = np.inf
+            continue
+        # converged when the step, or the remaining error theta/(1 - theta) x step that the
+        # observed contraction theta promises, is below NEWTON_TOL
+        theta = size / prev if prev < np.inf else 1.0
+        if size < NEWTON_TOL or (theta < 0.9 and theta / (1.0 - theta) * size < NEWTON_TOL):
             break
         if size > 0.5 * prev:           # slow contraction: a fresh matrix next iteration
             lu = None

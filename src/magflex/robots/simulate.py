@@ -21,6 +21,10 @@ saved atomically to ``checkpoint.npz`` every ``CHECKPOINT_EVERY`` steps and at t
 killed run started again continues from the checkpoint (the journal's records after it are
 dropped and recomputed), reproducing the uninterrupted run.
 
+Magnetics in time: the multipole solver's ``rtol`` defaults to a tenth of the integrator's
+``[simulation] rtol`` (at most 1e-5; ``[solver] rtol`` overrides): a force error below the
+step's own error changes nothing a user can see, and each solve costs a quarter.
+
 ``--json`` / the returned summary: ``converged``, ``status``, ``message``, ``cycles``,
 ``period`` (s), ``duration`` (s), ``body_length`` (m, the body's extent along its axis),
 ``reynolds`` (the frequency Reynolds number f L^2 / nu; None without a fluid),
@@ -47,6 +51,7 @@ from .dynamics import RobotDynamics
 from .integrator import History, integrate
 
 CHECKPOINT_EVERY = 25
+MAGNETIC_RTOL_MAX = 1e-5   # the magnetic solver's rtol in time, unless [solver] rtol says
 MIN_PERIOD = 1e-6   # s: a program period the integrator still resolves (h_min 1e-12 s, 20 steps/period)
 
 
@@ -57,6 +62,9 @@ def build_system(design):
     net = robot.network(contact=True, contact_stiffness=design.contact_stiffness, **design.rod_options)
     method = design.solver.get("method", "multipole")
     opts = {k: v for k, v in design.solver.items() if k != "method"}
+    # the magnetic forces to a tenth of the step's error (at most 1e-5): the multipole degree
+    # halves against the solver's static default of 1e-6 (the swimmer: degree 8 for 15)
+    opts.setdefault("rtol", min(MAGNETIC_RTOL_MAX, 0.1 * sim["rtol"]))
     sysm = RobotDynamics(net, robot.program, design.fluid, floor=design.floor, free=sim["free"],
                          relaxation_time=sim["relaxation_time"], method=method, options=opts,
                          gravity=design.environment.get("gravity", True))
@@ -79,6 +87,40 @@ def duration_of(design, cycles):
         raise MagflexInputError("Input [simulation] duration must be given for a program without a "
                                 f"period (waveform {prog.waveform!r}); instead received nothing")
     return None, None, float(sim["duration"])
+
+
+def equilibrium_start(design, sysm, net, store=None):
+    """The coordinates z at t = 0 of ``[simulation] start``: zero (at rest, undeformed), or
+    for ``"equilibrium"`` the static equilibrium of the body under the program's field at
+    t = 0 (traced by load continuation from 0, as ``magflex robot`` does, with the objects
+    held where they are and the base at rest): a grip made slowly, before what the run
+    shows (the transporter: the gradient switched on later).  Raises
+    MechanicsConvergenceError when the static path does not converge."""
+    z0 = np.zeros(sysm.n)
+    if design.simulation.get("start", "rest") != "equilibrium":
+        return z0
+    from ..coupled import MagneticLoad, trace
+    from ..coupled.load import program_field
+    from ..errors import MechanicsConvergenceError
+
+    prog = design.robot.program
+    B = float(np.linalg.norm(prog.uniform(0.0)))
+    if B == 0.0:
+        return z0
+    method = design.solver.get("method", "multipole")
+    opts = {k: v for k, v in design.solver.items() if k != "method"}
+    load = MagneticLoad(net.particles, method=method, options=opts, field=program_field(prog, 0.0))
+    path = trace(net, load, B_max=B, B_targets=[B], gap_floor=design.gap_floor)
+    last = path.loading[-1] if path.loading else None
+    if last is None or not last.converged or abs(last.B - B) > 1e-9 * B:
+        raise MechanicsConvergenceError(
+            f"the static equilibrium at t = 0 (B = {B * 1e3:.6g} mT) of [simulation] start = "
+            f"'equilibrium' did not converge: {path.message}")
+    z0[:sysm.nq] = np.asarray(last.q, float)
+    if store is not None:
+        store.notes.append(f"started from the static equilibrium at {B * 1e3:.6g} mT "
+                           f"({len(path.loading)} traced states)")
+    return z0
 
 
 def _body_length(robot):
@@ -112,7 +154,8 @@ def run(design, cycles=None, out="out", progress=None, resume=True, animate=True
         writer = _Writer(store, sysm, frames, records)
         bar = _bar(progress, t_end, design.name)
         writer.bar = bar
-        res = integrate(sysm, np.zeros(sysm.n), (0.0, t_end), rtol=sim["rtol"], atol=_atol(sysm, sim),
+        z0 = np.zeros(sysm.n) if start is not None else equilibrium_start(design, sysm, net, store)
+        res = integrate(sysm, z0, (0.0, t_end), rtol=sim["rtol"], atol=_atol(sysm, sim),
                         h_max=_h_max(design, t_end), on_step=writer, start=start)
         writer.checkpoint(force=True)
         if bar is not None:
@@ -229,14 +272,15 @@ class _Writer:
                "B": np.asarray(B, float).tolist(), "theta": float(s.split(st.z)[2]),
                "speed_max": float(np.max(np.linalg.norm(st.V, axis=1))), "h": st.h, "newton": st.newton,
                "objects": s.objects_world(st.z).tolist(), "events": st.events}
-        self.store.record("tstep", rec)
+        self.store.record("tstep", rec, sync=False)
         self.rows.append({"type": "tstep", **rec})
         if self.prev is not None:
             for k in np.nonzero((self.frames > self.prev.t - 1e-15) & (self.frames <= st.t + 1e-15))[0]:
                 if int(k) not in self.frame_z:
                     z = _hermite(self.prev, st, self.frames[k])
                     self.frame_z[int(k)] = z
-                    self.store.record("frame", {"k": int(k), "t": float(self.frames[k]), "z": z.tolist()})
+                    self.store.record("frame", {"k": int(k), "t": float(self.frames[k]), "z": z.tolist()},
+                                      sync=False)
         elif st.t == 0.0:
             self.frame_z[0] = st.z.copy()
             self.store.record("frame", {"k": 0, "t": 0.0, "z": st.z.tolist()})
@@ -266,6 +310,7 @@ class _Writer:
 
         buf = io.BytesIO()
         np.savez(buf, **arrays)
+        self.store.sync()            # the records up to this checkpoint are on disk first
         atomic_write_bytes(self.store.path("checkpoint.npz"), buf.getvalue())
 
 
