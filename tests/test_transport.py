@@ -1,0 +1,92 @@
+"""The transporter's motion in time against the static floor balance: below the threshold
+gradient of :func:`magflex.robots.sweep.floor_balance` floor friction holds the robot
+(it creeps at the regularisation's speed), above it the robot slides; a run started from the
+static equilibrium stays there; the transition-aware Newton limit of the floor friction."""
+import tomllib
+
+import numpy as np
+import pytest
+
+from magflex.robots.designfile import RobotDesign
+from magflex.robots.floor import FloorFriction
+from magflex.robots.simulate import build_system, equilibrium_start, run
+from magflex.robots.sweep import floor_balance
+
+DESIGN = """
+name = "{name}"
+[robot]
+material = "silicone-stable"
+template = "swimmer"
+local_compliance = "stokes"
+joints = "rigid"
+[robot.parameters]
+n_elements = 8
+[program]
+waveform = "constant"
+B = "100 mT"
+direction = [1, 0, 0]
+gradient = "{g} T/m"
+gradient_on = "0.01 s"
+rise_time = "0.005 s"
+[fluid]
+model = "quasi-steady"
+[environment]
+floor = true
+friction = 0.5
+friction_kinetic = 0.5
+[solver]
+method = "dipole"
+[simulation]
+duration = "{T} s"
+start = "equilibrium"
+frames_per_cycle = 4
+"""
+
+
+def design(g, T=0.04, name="t"):
+    return RobotDesign(tomllib.loads(DESIGN.format(g=g, T=T, name=name)))
+
+
+def test_floor_step_limit_stops_a_reversal_at_its_closest_approach_to_rest():
+    f = FloorFriction(0.5, v_stick="1 um/s")
+    N = np.array([1e-6])
+    assert f.step_limit([[1e-3, 0.0]], [[-3e-3, 0.0]], N) == pytest.approx(1 / 3, rel=1e-12)
+    assert f.step_limit([[1e-3, 0.0]], [[-2e-3, 2e-3]], N) == pytest.approx(0.25, rel=1e-12)
+    assert f.step_limit([[1e-3, 0.0]], [[-0.5e-3, 0.0]], N) == 1.0          # no reversal
+    assert f.step_limit([[0.5e-6, 0.0]], [[-3e-6, 0.0]], N) == 1.0          # inside the stick band
+    assert f.step_limit([[1e-3, 0.0]], [[-3e-3, 0.0]], np.array([0.0])) == 1.0   # not on the floor
+
+
+@pytest.fixture(scope="module")
+def threshold():
+    d = design(0.0)
+    sysm, net = build_system(d)
+    z0 = equilibrium_start(d, sysm, net)
+    X = sysm.particle_world(z0)
+    bal = floor_balance(d.robot, net, X, 0.1, d.environment, "dipole")
+    return bal["threshold_gradient_T_per_m"], z0, d, sysm
+
+
+def test_a_run_from_the_static_equilibrium_stays_there(threshold, tmp_path):
+    _, z0, d, _ = threshold
+    assert np.abs(z0).max() > 1e-6                  # the tails are bent at 100 mT
+    s = run(d, out=str(tmp_path), progress=False, animate=False, vtu=False, plot=False)
+    assert s["converged"]
+    # the static equilibrium is the dynamics' too: nothing moves (1e-9 m: the step's error)
+    c = np.array([r["centroid"] for r in s["trajectory"]])
+    op = np.array([r["opening"] for r in s["trajectory"]])
+    assert np.abs(c - c[0]).max() < 1e-9 and np.abs(op - op[0]).max() < 1e-9
+
+
+@pytest.mark.parametrize("factor", [0.7, 1.5])
+def test_the_threshold_gradient_of_the_floor_balance_starts_the_motion(threshold, tmp_path, factor):
+    g_star = threshold[0]
+    assert 0.01 < g_star < 10
+    s = run(design(factor * g_star, name=f"g{factor}"), out=str(tmp_path), progress=False, animate=False,
+            vtu=False, plot=False)
+    assert s["converged"]
+    dx = s["net_displacement"][0]
+    if factor < 1:     # held: creep at v_stick atanh(0.7) = 0.87 um/s over 0.03 s
+        assert abs(dx) < 0.1e-6
+    else:              # slides along the gradient (+x)
+        assert dx > 20e-6
