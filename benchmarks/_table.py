@@ -1,9 +1,15 @@
-"""Tiny helpers shared by the benchmark scripts: timing, peak memory, a printed table."""
+"""Tiny helpers shared by the benchmark scripts: timing, peak memory, a printed table.
+
+Importing it turns the calibration disk cache off (``MAGFLEX_CACHE_DIR=off``, unless it is
+set): the benchmarks time the 3D calibrations as a first run does."""
 from __future__ import annotations
 
+import os
 import resource
 import time
 import tracemalloc
+
+os.environ.setdefault("MAGFLEX_CACHE_DIR", "off")
 
 
 def timed(fn, repeat=5):

@@ -3,6 +3,15 @@ import pytest
 
 import magflex as mf
 
+
+@pytest.fixture(scope="session", autouse=True)
+def hermetic_disk_cache(tmp_path_factory):
+    """The persistent calibration cache (magflex.io.cache) in a folder of this session: the
+    suite never reads or writes the user's ~/.cache/magflex (subprocesses inherit it)."""
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setenv("MAGFLEX_CACHE_DIR", str(tmp_path_factory.mktemp("magflex-cache")))
+        yield
+
 R = 180e-6  # the paper's particle radius
 
 

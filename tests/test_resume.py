@@ -26,7 +26,9 @@ CASES = {   # name -> (design file, extra CLI arguments, output sub-folder)
 
 
 def run_cli(design, args, out, kill_at=None):
-    env = dict(os.environ, MPLBACKEND="Agg")
+    # no disk cache: a run killed at its calibration must compute it (not read the
+    # reference run's), and each run starts as a fresh machine would
+    env = dict(os.environ, MPLBACKEND="Agg", MAGFLEX_CACHE_DIR="off")
     env.pop("MAGFLEX_KILL_AT", None)
     if kill_at:
         env["MAGFLEX_KILL_AT"] = kill_at

@@ -1,12 +1,18 @@
 """The rod's calibration against one linear 3D FEM solve of the same strip and particles
 (``RodModel(local_compliance="fem")``): stiffening factors of EA and EI over the particles,
 the neutral-axis shift of eccentric rows, and the local mobility of the particles on the
-self-equilibrated in-plane load patterns.  See :mod:`magflex.mechanics.rod.model`."""
+self-equilibrated in-plane load patterns.  See :mod:`magflex.mechanics.rod.model`.
+
+Cached per :func:`calibration_key` in memory (``_FEM_CACHE``) and on disk
+(:mod:`magflex.io.cache`, kind ``calibration``; ``MAGFLEX_CACHE_DIR=off`` disables it): a
+record on disk is read through :func:`preload_calibration`, and equals what
+:func:`export_calibration` gives for the computed calibration, bit for bit."""
 from __future__ import annotations
 
 import numpy as np
 
 from ...errors import MagflexInputError
+from ...io import cache as diskcache
 from ...io.checkpoint import checkpoint
 from .local import inplane_compliance, mirror_average, rigid_basis, stokes_mobility
 
@@ -86,6 +92,16 @@ def preload_calibration(record) -> None:
                                  None if M is None else np.asarray(M, float), dict(record["info"]))
 
 
+def _from_disk(key) -> None:
+    """Preload the calibration ``key`` from the disk cache, if it holds a valid record."""
+    rec = diskcache.load("calibration", key)
+    if isinstance(rec, dict) and rec.get("key") == key:
+        try:
+            preload_calibration(rec)
+        except (KeyError, TypeError, ValueError):     # a malformed record: recomputed
+            _FEM_CACHE.pop(key, None)
+
+
 def fem_calibration(rod, fa, fb, calibrate):
     """The rod's FEM calibration (module docstring, ``local_compliance="fem"``): one linear
     3D FEM of the clamped strip gives (1, ``calibrate``) the stiffening factors of EI and EA
@@ -98,10 +114,13 @@ def fem_calibration(rod, fa, fb, calibrate):
     key = calibration_key(rod, fa, fb, calibrate)
     flip = _mirrored(rod)
     if key not in _FEM_CACHE:
+        _from_disk(key)
+    if key not in _FEM_CACHE:
         # one BLAS thread: threaded reductions change the calibration by ~1e-7 from run to
         # run (the cached or resumed sweeps must be reproducible)
         with threadpool_limits(1):
             _FEM_CACHE[key] = _calibrate(_mirror_rod(rod) if flip else rod, fa, fb, calibrate)
+        diskcache.save("calibration", key, export_calibration(key))
     out = _FEM_CACHE[key]
     return _mirror_result(out) if flip else out
 

@@ -10,8 +10,10 @@ outermost particle (at s from the root) moves it sideways by u_FEM; the rod netw
 rigid roots by u_rod; a root compliance c adds c s to it, so c = (u_FEM - u_rod)/s (floored
 at 0).  The arms' own sections were calibrated against
 a clamped 3D strip already, so c is the base's share.  Cross-couplings between the arms
-through the base are not represented.  Cached per body geometry in memory (``magflex robot``
-also keeps it in the output folder's ``calibration.json``).
+through the base are not represented.  Cached per body geometry (:func:`joints_key`) in
+memory and on disk (:mod:`magflex.io.cache`, kind ``joints``; ``MAGFLEX_CACHE_DIR=off``
+disables it; a record on disk is read through :func:`preload_joints`); ``magflex robot``
+also keeps it in the output folder's ``calibration.json``.
 """
 from __future__ import annotations
 
@@ -20,6 +22,7 @@ import hashlib
 import numpy as np
 
 from ...errors import MagflexInputError
+from ...io import cache as diskcache
 
 _CACHE: dict = {}
 
@@ -66,7 +69,15 @@ def calibrate_joints(net):
     """(compliances (arms,), key, info) for a network (module docstring)."""
     key = joints_key(net)
     if key not in _CACHE:
+        rec = diskcache.load("joints", key)
+        if isinstance(rec, dict) and rec.get("joints_key") == key:
+            try:
+                preload_joints(rec)
+            except (KeyError, TypeError, ValueError):     # a malformed record: recomputed
+                _CACHE.pop(key, None)
+    if key not in _CACHE:
         _CACHE[key] = _calibrate(net)
+        diskcache.save("joints", key, export_joints(key))
     rec = _CACHE[key]
     return rec["compliance"], key, rec["info"]
 
