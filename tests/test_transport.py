@@ -78,15 +78,36 @@ def test_a_run_from_the_static_equilibrium_stays_there(threshold, tmp_path):
     assert np.abs(c - c[0]).max() < 1e-9 and np.abs(op - op[0]).max() < 1e-9
 
 
-@pytest.mark.parametrize("factor", [0.7, 1.5])
-def test_the_threshold_gradient_of_the_floor_balance_starts_the_motion(threshold, tmp_path, factor):
+def test_the_threshold_gradient_of_the_floor_balance_starts_the_motion(threshold, tmp_path, capsys):
+    import json
+
+    from magflex.cli import main
+
     g_star = threshold[0]
     assert 0.01 < g_star < 10
-    s = run(design(factor * g_star, name=f"g{factor}"), out=str(tmp_path), progress=False, animate=False,
-            vtu=False, plot=False)
-    assert s["converged"]
-    dx = s["net_displacement"][0]
-    if factor < 1:     # held: creep at v_stick atanh(0.7) = 0.87 um/s over 0.03 s
-        assert abs(dx) < 0.1e-6
-    else:              # slides along the gradient (+x)
-        assert dx > 20e-6
+    f = tmp_path / "t.toml"
+    f.write_text(DESIGN.format(g=g_star, T=0.04, name="t"))
+    args = ["simulate", str(f), "--out", str(tmp_path), "--gradients", f"{0.7 * g_star}, {1.5 * g_star} T/m",
+            "--no-animation", "--json"]
+    assert main(args) == 0
+    s = json.loads(capsys.readouterr().out)
+    held, slides = s["rows"]
+    assert held["gradient_T_per_m"] == pytest.approx(0.7 * g_star) and s["converged"]
+    # held: creep at v_stick atanh(0.7) = 0.87 um/s over 0.03 s; above: slides along +x
+    assert abs(held["net_displacement_x_m"]) < 0.1e-6
+    assert slides["net_displacement_x_m"] > 20e-6 and slides["speed_m_per_s"] > 0
+    for name in ("transport_vs_gradient.csv", "transport_vs_gradient.png"):
+        assert (tmp_path / "t_gradients" / name).exists()
+    # a program without a gradient cannot be swept in it
+    f.write_text(DESIGN.format(g=0.0, T=0.04, name="t0"))
+    assert main(["simulate", str(f), "--out", str(tmp_path), "--gradients", "0.1"]) == 2
+    assert "needs a program with a gradient" in capsys.readouterr().err
+
+
+def test_stokes_on_a_floor_needs_equal_friction_coefficients(tmp_path):
+    text = DESIGN.format(g=0.0, T=0.01, name="s").replace('model = "quasi-steady"', 'model = "stokes"')
+    from magflex.errors import MagflexInputError
+
+    with pytest.raises(MagflexInputError, match="friction_kinetic"):
+        build_system(RobotDesign(tomllib.loads(text.replace("friction_kinetic = 0.5", "friction_kinetic = 0.4"))))
+    build_system(RobotDesign(tomllib.loads(text)))     # mu_k = mu_s: fine

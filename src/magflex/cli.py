@@ -145,6 +145,8 @@ def cmd_simulate(args):
     d = load_robot(args.design)
     if args.periods:
         return _simulate_periods(d, args)
+    if args.gradients:
+        return _simulate_gradients(d, args)
     s = run(d, cycles=args.cycles, out=args.out, resume=not args.restart,
             progress=None if not args.json else False, animate=not args.no_animation)
     folder = Path(args.out) / d.name
@@ -162,6 +164,29 @@ def cmd_simulate(args):
     if not s["converged"]:
         print(f"magflex: not converged: {s['message']}; the last good state is t = {s['last_good']:g} s; "
               f"see {folder}/summary.json", file=sys.stderr)
+    return 0 if s["converged"] else 3
+
+
+def _simulate_gradients(d, args):
+    from .robots.simulate import sweep_gradients
+    from .units import to_si
+
+    grads = [float(to_si(g.strip() if any(c.isalpha() for c in g) else f"{g.strip()} T/m",
+                         "field_gradient", "--gradients")) for g in args.gradients.split(",") if g.strip()]
+    s = sweep_gradients(d, grads, out=args.out, resume=not args.restart,
+                        progress=None if not args.json else False, animate=not args.no_animation)
+    if args.json:
+        json.dump(s, sys.stdout, indent=1, default=float)
+        sys.stdout.write("\n")
+    else:
+        print(f"{'G (T/m)':>8} {'speed (mm/s)':>13} {'slip (um)':>10} {'held':>5} {'lost at (s)':>11} {'conv':>5}")
+        for r in s["rows"]:
+            sp = "-" if r["speed_m_per_s"] is None else f"{r['speed_m_per_s'] * 1e3:.4g}"
+            sl = "-" if r["object_slip_m"] is None else f"{r['object_slip_m'] * 1e6:.4g}"
+            print(f"{r['gradient_T_per_m']:8.4g} {sp:>13} {sl:>10} {str(r['held_at_end']):>5} "
+                  f"{str(r['lost_at_s'] if r['lost_at_s'] is None else round(r['lost_at_s'], 4)):>11} "
+                  f"{str(r['converged']):>5}")
+        print(f"wrote {', '.join(s['files'])}")
     return 0 if s["converged"] else 3
 
 
@@ -357,6 +382,8 @@ def build_parser():
     sm.add_argument("--cycles", type=int, help="periods of the program (default: the file's)")
     sm.add_argument("--periods", help="run at each program period, e.g. '0.2 s, 0.5 s, 1 s' (the rise "
                                       "time scaled with it): speed against frequency (CSV, PNG)")
+    sm.add_argument("--gradients", help="run at each gradient along the robot's axis, e.g. '0.1, 0.2, 0.5 T/m' "
+                                        "(the program's gradient scaled): transport against gradient (CSV, PNG)")
     sm.add_argument("--out", default="out", help="output folder (results go to OUT/<design name>/)")
     sm.add_argument("--restart", action="store_true", help="ignore a previous partial run")
     sm.add_argument("--no-animation", action="store_true", help="skip the GIF / MP4")

@@ -118,7 +118,12 @@ class MagneticLoad:
             self._mu = np.asarray(r.info["mu_effective"], float)
         if adaptive and X.shape[0] > 1 and r.converged:
             g = self._gap(X)
-            self._frozen = (int(r.degree), g)
+            # keep the lower degree of the adaptive loop's last comparison: the force change
+            # from it to r.degree, below rtol, is its error estimate (r.degree is more
+            # accurate than rtol asks, and costs ~1.5-2x more per solve)
+            hist = r.info.get("degree_history") or []
+            L = int(hist[-2][0]) if len(hist) >= 2 and hist[-1][1] is not None else int(r.degree)
+            self._frozen = (L, g)
             self._checked = (g, float(r.error_estimate or 0.0))
 
     def _check_kept_degree(self, p, f, X, r, opts):

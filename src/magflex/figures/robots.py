@@ -1,7 +1,10 @@
 """Analogues of the paper's robot figures: Fig. 13(a-b) (the swimmer), 14(b) (the
 transporter gripping its bead) and 15(b) (the gripper): each robot at rest and at the
 largest field of its example's sweep, coloured by displacement, and its tip opening and
-grip force against the field.  The sweeps are `magflex robot` runs of the built-in examples
+grip force against the field.  In time (`magflex simulate` runs of
+``examples/swimmer_motion.toml`` and ``transporter_motion.toml``, with their animations in
+their run folders): Fig. 13(c) (the swimmer's tails and centroid over its cycles) and the
+transport run (robot and bead under the gradient).  The sweeps are `magflex robot` runs of the built-in examples
 (``examples/swimmer.toml``, ``transporter.toml``, ``gripper.toml``) in ``out/<name>/``
 (reused when complete: their VTU series are there too); ``quick`` runs them with the
 analytic local compliance, rigid roots and three fields up to 0.9 x the example's largest
@@ -111,5 +114,60 @@ def make_all(out="out", quick=False):
                              "run_folder": str(folder), "opening_change_m": steps[-1]["opening_change"],
                              "grip_force_N": steps[-1]["grip_force"], "hold_force_N": s.get("hold_force"),
                              "transport": s.get("transport")}
+    summary.update(_motion_figures(out, quick, plt))
     write_json(out / "robots_summary.json", summary)
+    return summary
+
+
+MOTION = (("fig13c_swimming", "swimmer_motion", "Fig. 13(c): the swimmer in time"),
+          ("fig14c_transport", "transporter_motion", "Fig. 14: transport under the gradient"))
+
+
+def _motion_figures(out, quick, plt):
+    """Fig. 13(c) and the transport run from `magflex simulate` runs (``quick``: rigid
+    roots, the analytic local compliance, one cycle / a third of the duration)."""
+    from ..robots.designfile import load_robot
+    from ..robots.simulate import run
+
+    summary = {}
+    for fig_name, name, title in MOTION:
+        d = load_robot(example_path(name))
+        if quick:
+            d.rod_options = {"local_compliance": "stokes", "joints": "rigid"}
+            d.name = f"{name}-quick"
+            if d.simulation.get("duration"):
+                d.simulation["duration"] = d.simulation["duration"] / 3
+            d.simulation["cycles"] = 1
+        s = run(d, out=out, progress=False, animate=True)
+        tr = s["trajectory"]
+        t = np.array([r["t"] for r in tr])
+        c = np.array([r["centroid"] for r in tr])
+        B = np.array([np.linalg.norm(r["B"]) for r in tr]) * 1e3
+        fig, axes = plt.subplots(1, 2, figsize=(12, 4.0))
+        ax = axes[0]
+        ax.plot(t, (c[:, 0] - c[0, 0]) * 1e6, color="C0", label="centroid x")
+        if tr[0].get("objects"):
+            o = np.array([r["objects"][0] for r in tr])
+            ax.plot(t, (o[:, 0] - o[0, 0]) * 1e6, "--", color="C2", label="bead x")
+        ax.set(xlabel="t (s)", ylabel="displacement (um)", title=title)
+        ax.legend(fontsize=8)
+        ax.grid(alpha=0.3)
+        ax = axes[1]
+        ax.plot(t, np.array([r["opening"] for r in tr]) * 1e3, color="C0")
+        ax.set(xlabel="t (s)", ylabel="tip opening (mm)", title="tails and field")
+        ax.grid(alpha=0.3)
+        ax2 = ax.twinx()
+        ax2.fill_between(t, 0, B, color="C3", alpha=0.15, step="post")
+        ax2.set_ylabel("|B| (mT)", color="C3")
+        fig.tight_layout()
+        png = save_figure(fig, out / f"{fig_name}.png")
+        write_csv(out / f"{fig_name}.csv", [{"t_s": r["t"], "x_m": r["centroid"][0], "y_m": r["centroid"][1],
+                                             "opening_m": r["opening"], "B_T": float(np.linalg.norm(r["B"])),
+                                             "object_x_m": r["objects"][0][0] if r.get("objects") else ""}
+                                            for r in tr])
+        summary[fig_name] = {"design": name, "converged": s["converged"], "message": s["message"],
+                             "png": str(Path(png).name), "csv": f"{fig_name}.csv",
+                             "run_folder": str(out / d.name), "animation": str(out / d.name / "robot.gif"),
+                             "net_displacement_m": s["net_displacement"], "speed": s["speed"],
+                             "transport": s.get("transport"), "reynolds": s["reynolds"]}
     return summary

@@ -31,6 +31,8 @@ act in the plane (a planar model: the robot would sink out of it).
 """
 from __future__ import annotations
 
+import time
+
 import numpy as np
 
 import copy
@@ -72,6 +74,13 @@ class RobotDynamics:
         self.tau = float(relaxation_time)
         if not (np.isfinite(self.tau) and self.tau >= 0):
             fail("relaxation_time", "a time >= 0 (s)", relaxation_time)
+        if fluid.model == "stokes" and floor is not None and floor.mu_k < floor.mu_s:
+            # without inertia a point leaving stick has only the weak Stokes drag against
+            # the friction's fall from mu_s to mu_k: its speed jumps (no smooth solution;
+            # Newton fails at the first slip)
+            fail("environment.friction_kinetic", f"equal to environment.friction ({floor.mu_s:g}) with "
+                 "[fluid] model = 'stokes' (no inertia: static-to-kinetic weakening has no solution "
+                 "there; use quasi-steady for it)", floor.mu_k)
         self.nq = net.n
         # the objects move: copies (their centres change), two translation coordinates each
         self.objects = []
@@ -147,7 +156,8 @@ class RobotDynamics:
         self._slips = []        # (node point, object point, unit tangent) of the last forces()
         self._K_key = None
         self.reuse_tol = float(magnetic_reuse) * float(np.min(net.particles.radii))
-        self.stats = {"magnetic_solves": 0, "magnetic_stiffness_solves": 0, "magnetic_reused": 0}
+        self.stats = {"magnetic_solves": 0, "magnetic_stiffness_solves": 0, "magnetic_reused": 0,
+                      "magnetic_time_s": 0.0}
 
     # -- kinematics ---------------------------------------------------------------------------
     def split(self, z):
@@ -267,6 +277,13 @@ class RobotDynamics:
             self._lin = (Xw0, Fb @ R3.T, Tb @ R3.T, Kw)
             self.stats["magnetic_reused"] += 1
             return
+        tic = time.perf_counter()
+        self._solve_at(z_pred, Xw, key)
+        self.stats["magnetic_time_s"] += time.perf_counter() - tic
+
+    def _solve_at(self, z_pred, Xw, key):
+        """A fresh magnetic solve at the predicted state (forces; the stiffness too unless a
+        nearby one serves, see :meth:`_stale_stiffness`)."""
         R3 = self._R3(z_pred)
         big = np.kron(np.eye(self.N), R3)
         Kb = self._stale_stiffness(key)
@@ -351,7 +368,7 @@ class RobotDynamics:
         dX = (self.particle_world(z) - X0).ravel()
         return (F0.ravel() + K0 @ dX).reshape(self.N, 3), T0, K0
 
-    def magnetic_generalized(self, z):
+    def magnetic_generalized(self, z, jacobian=True):
         """(Q (n,), dQ/dz (n, n)): the generalized magnetic force of the step's linearised
         magnetics (:meth:`begin_step`) at z, and its Newton matrix (exact stiffness mapped by
         the Jacobian, the rod's geometric term; the base's rotation's geometric term left out)."""
@@ -364,12 +381,13 @@ class RobotDynamics:
         R3[:2, :2] = _rot(th)
         Fb, Tb = F @ R3, T @ R3                         # body-frame forces / torques
         Q[:nq] += self.net.generalized_load(q, Fb, Tb)
-        _, J = self.kinematics(z)
-        Jp = J[self.n_nodes:self.n_nodes + self.N]      # (N, 2, n)
-        K2 = Km.reshape(self.N, 3, self.N, 3)[:, :2, :, :2]
-        Jpf = Jp.reshape(2 * self.N, n)
-        dQ += Jpf.T @ (K2.reshape(2 * self.N, 2 * self.N) @ Jpf)
-        dQ[:nq, :nq] += self.net.load_geometric_stiffness(q, Fb)
+        if jacobian:
+            _, J = self.kinematics(z)
+            Jp = J[self.n_nodes:self.n_nodes + self.N]      # (N, 2, n)
+            K2 = Km.reshape(self.N, 3, self.N, 3)[:, :2, :, :2]
+            Jpf = Jp.reshape(2 * self.N, n)
+            dQ += Jpf.T @ (K2.reshape(2 * self.N, 2 * self.N) @ Jpf)
+            dQ[:nq, :nq] += self.net.load_geometric_stiffness(q, Fb)
         if self.free:
             Xw = self.particle_world(z)
             Q[nq:nq + 2] += F[:, :2].sum(axis=0)
@@ -408,20 +426,29 @@ class RobotDynamics:
             o.center = self.Xc + Rm.T @ uj
         return Rm, u
 
-    def forces(self, t, z, V, zdot):
+    partial_jacobian = True     # forces(..., jacobian=False): the integrator reuses its matrix
+
+    def forces(self, t, z, V, zdot, jacobian=True):
+        """The integrator's force terms at (t, z, V, zdot): a dict with Q (n,), dQdz (n, n),
+        f, dfdV (point forces, their velocity Jacobian), and Qv, dQdzdot (contact friction),
+        Cg (viscoelasticity).  ``jacobian=False`` leaves the z-Jacobians of the elastic and
+        magnetic terms out (dQdz zero, Cg absent): an iteration on a reused Newton matrix
+        needs the residual only."""
         q, c, th = self.split(z)
         n, nq = self.n, self.nq
         if self.objects:
             Rm_o, u_o = self._place_objects(z)
-        f_el, K_el = self.net.internal(q)
+        f_el, K_el = self.net.internal(q, tangent=jacobian)
         Q = np.zeros(n)
         dQ = np.zeros((n, n))
         Q[:nq] -= f_el
-        dQ[:nq, :nq] -= K_el
+        if jacobian:
+            dQ[:nq, :nq] -= K_el
         extra = self._object_contact(z, Rm_o, u_o, Q, dQ, V) if self.objects else None
-        Qm, dQm = self.magnetic_generalized(z)
+        Qm, dQm = self.magnetic_generalized(z, jacobian=jacobian)
         Q += Qm
-        dQ += dQm
+        if jacobian:
+            dQ += dQm
         # point forces: fluid drag and floor friction
         X, _ = self.kinematics(z)
         f = np.zeros((self.P, 2))
@@ -448,6 +475,10 @@ class RobotDynamics:
         if extra is not None:
             out["Qv"], out["dQdzdot"] = extra
         if self.tau > 0:
+            if not jacobian:       # the damping force itself: tau K_el zdot
+                out["Qv"] = out.get("Qv", 0.0) - np.concatenate([self.tau * (self.net.elastic(q)[1] @ zdot[:nq]),
+                                                                 np.zeros(n - nq)])
+                return out
             Cg = np.zeros((n, n))
             Cg[:nq, :nq] = self.tau * self.net.elastic(q)[1]
             out["Cg"] = Cg

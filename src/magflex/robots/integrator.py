@@ -46,7 +46,13 @@ The system interface (duck typed):
   force ``Qv`` (n,) with ``dQdzdot`` (n, n) (forces between two points: contact friction);
 * ``breakpoints(t0, t1)`` (optional): times in (t0, t1] where the forcing is not smooth
   (a square wave's edges): steps end on them and the method restarts at order 1;
-* ``events(t, z, V)`` (optional): a list of event dicts for the accepted state.
+* ``events(t, z, V)`` (optional): a list of event dicts for the accepted state;
+* ``partial_jacobian = True`` (optional): ``forces`` takes ``jacobian=False`` for the
+  iterations that reuse the Newton matrix (then ``dQdz`` and ``Cg`` may be left out: the
+  residual alone);
+* ``newton_limit(z, V, dV) -> alpha`` (optional): the fraction in (0, 1] of a Newton update
+  (dV the update of the points' velocities) to take, e.g. a friction law's
+  transition-aware limit (a limited step is never the last one).
 """
 from __future__ import annotations
 
@@ -245,6 +251,7 @@ def _attempt(system, hist, h, atol, rtol, cnt):
     # the sliding branch of a Stribeck friction law (two roots of the implicit step)
     z = z_n + h * zd_n
     limit = getattr(system, "newton_limit", None)
+    partial = getattr(system, "partial_jacobian", False)
     A = None
     lu = None
     prev = np.inf
@@ -253,7 +260,8 @@ def _attempt(system, hist, h, atol, rtol, cnt):
         V = hist.derivative(h, X, "X")
         Acc = hist.derivative(h, V, "V")
         zdot = hist.derivative(h, z, "z")
-        fr = system.forces(t, z, V, zdot)
+        fr = (system.forces(t, z, V, zdot, jacobian=lu is None) if partial
+              else system.forces(t, z, V, zdot))
         Cg = fr.get("Cg")
         Jf = J.reshape(-1, J.shape[2])                      # (P d, n)
         inert = Jf.T @ (np.matmul(Mt, Acc[:, :, None])[:, :, 0] - fr["f"]).ravel()
@@ -277,7 +285,7 @@ def _attempt(system, hist, h, atol, rtol, cnt):
         z = z + dz
         cnt["newton"] += 1
         size = _weighted(dz, z, atol, rtol)
-        if alpha < 1.0:
+        if alpha < 1.0 and size >= NEWTON_TOL:
             prev = np.inf
             continue
         # converged when the step, or the remaining error theta/(1 - theta) x step that the

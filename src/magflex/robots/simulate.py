@@ -379,7 +379,8 @@ def _outputs(design, sysm, net, res, writer, store, n_cycles, period, t_end, ani
         "trajectory": [{"t": r["t"], "centroid": r["centroid"], "opening": r["opening"], "B": r["B"],
                         "objects": r.get("objects", [])} for r in rows],
         "object_displacement": (np.array(last.get("objects", [])) - np.array(rows[0].get("objects", []))).tolist(),
-        "events": _event_changes(rows), "notes": store.notes,
+        "events": _event_changes(rows), "transport": transport_summary(rows, design),
+        "grip": grip_summary(rows), "notes": store.notes,
         "units": {"t": "s", "centroid": "m", "opening": "m", "B": "T", "period": "s", "duration": "s",
                   "body_length": "m", "net_displacement": "m"}}
     write_json(store.path("summary.json"), summary)
@@ -406,6 +407,102 @@ def _outputs(design, sysm, net, res, writer, store, n_cycles, period, t_end, ani
         files += ["robot.gif", "robot.mp4"]
     store.complete(files)
     return summary
+
+
+def grip_summary(rows):
+    """With an object: ``closing_time_s`` (the first time an arm touches it, from t = 0),
+    ``contacts`` (how many times a contact began: the bounces), ``held_at_end`` and
+    ``normal_force_end_N`` (the contacts' normal forces summed at the last step); None
+    without an object."""
+    if not rows or not rows[0].get("objects"):
+        return None
+    held = [[e for e in r["events"] if e["kind"] == "object_contact"] for r in rows]
+    starts = [rows[k]["t"] for k in range(len(rows)) if held[k] and (k == 0 or not held[k - 1])]
+    return {"closing_time_s": starts[0] if starts else None, "contacts": len(starts),
+            "held_at_end": bool(held[-1]),
+            "normal_force_end_N": float(sum(e.get("normal_force_N", 0.0) for e in held[-1]))}
+
+
+def transport_summary(rows, design):
+    """The transport block of a run under a gradient (None without one): the robot's mean
+    speed along its axis once the gradient is fully on (from ``gradient_on + rise_time`` to
+    the end; m/s), and with an object its slip along the axis relative to the body's
+    centroid over the same window (m; negative: it falls behind), whether it is still held
+    at the end (an object contact), and ``lost_at``, the time its last contact ended (s)."""
+    prog = design.robot.program
+    if not np.any(prog.G):
+        return None
+    ax = np.asarray(design.robot.axis, float)
+    t = np.array([r["t"] for r in rows])
+    t_full = prog.gradient_on + prog.rise_time
+    k0 = int(np.searchsorted(t, t_full))
+    out = {"gradient_on_s": prog.gradient_on, "full_from_s": t_full, "speed_m_per_s": None,
+           "object_slip_m": None, "held_at_end": None, "lost_at_s": None}
+    if k0 >= len(rows) - 1:
+        return out
+    c = np.array([r["centroid"][:2] for r in rows])
+    out["speed_m_per_s"] = float((c[-1] - c[k0]) @ ax / (t[-1] - t[k0]))
+    if rows[0].get("objects"):
+        o = np.array([r["objects"][0] for r in rows])
+        out["object_slip_m"] = float(((o[-1] - o[k0]) - (c[-1] - c[k0])) @ ax)
+        held = ["object_contact" in {e["kind"] for e in r["events"]} for r in rows]
+        out["held_at_end"] = bool(held[-1])
+        ends = [t[k] for k in range(1, len(rows)) if held[k - 1] and not held[k]]
+        out["lost_at_s"] = None if held[-1] or not ends else float(ends[-1])
+    return out
+
+
+def sweep_gradients(design, gradients, out="out", progress=None, resume=True, animate=False):
+    """Run the design at each gradient g (T/m along the robot's axis: the program's gradient
+    tensor scaled to a^T G a = g) and tabulate the transport against it: ``out/<name>_gradients/
+    transport_vs_gradient.csv`` and ``.png``; each run in ``out/<name>_G<g>/``.  Returns
+    {"converged", "rows", "runs", "files", "units"}."""
+    import copy
+
+    prog0 = design.robot.program
+    ax = np.array([*np.asarray(design.robot.axis, float)[:2], 0.0])
+    g0 = float(ax @ prog0.G @ ax)
+    if g0 == 0.0:
+        raise MagflexInputError("Input --gradients needs a program with a gradient along the robot's "
+                                "axis ([program] gradient); instead the program has none")
+    rows, runs = [], []
+    for g in gradients:
+        if not np.isfinite(g):
+            raise MagflexInputError(f"Input --gradients must be finite gradients; instead received {g!r} T/m")
+        d = copy.copy(design)
+        d.robot = copy.copy(design.robot)
+        d.robot.program = copy.copy(prog0)
+        d.robot.program.G = prog0.G * (g / g0)
+        d.name = f"{design.name}_G{g:g}"
+        sm = run(d, out=out, progress=progress, resume=resume, animate=animate)
+        runs.append(sm)
+        tr = sm["transport"] or {}
+        rows.append({"gradient_T_per_m": g, "converged": sm["converged"], "speed_m_per_s": tr.get("speed_m_per_s"),
+                     "net_displacement_x_m": sm["net_displacement"][0],
+                     "object_slip_m": tr.get("object_slip_m"), "held_at_end": tr.get("held_at_end"),
+                     "lost_at_s": tr.get("lost_at_s"), "reynolds_speed": sm["reynolds_speed"]})
+    folder = Path(out) / f"{design.name}_gradients"
+    folder.mkdir(parents=True, exist_ok=True)
+    write_csv(folder / "transport_vs_gradient.csv", rows)
+    plt = pyplot()
+    fig, ax1 = plt.subplots(figsize=(5.5, 3.8))
+    G = np.array([r["gradient_T_per_m"] for r in rows])
+    v = np.array([np.nan if r["speed_m_per_s"] is None else r["speed_m_per_s"] * 1e3 for r in rows])
+    ax1.plot(G, v, "-o", color="C0", label="robot speed")
+    lost = [r["held_at_end"] is False for r in rows]
+    if any(lost):
+        ax1.plot(G[lost], v[lost], "x", ms=10, color="C3", label="object lost")
+    ax1.set(xlabel="gradient along the axis (T/m)", ylabel="speed along the axis (mm/s)",
+            title=f"{design.name}: transport against gradient")
+    ax1.grid(alpha=0.3)
+    ax1.legend(fontsize=8)
+    fig.tight_layout()
+    save_figure(fig, folder / "transport_vs_gradient.png")
+    return {"converged": all(r["converged"] for r in rows), "rows": rows,
+            "runs": [{"design": r["design"], "converged": r["converged"], "net_displacement": r["net_displacement"],
+                      "transport": r["transport"]} for r in runs],
+            "files": [str(folder / "transport_vs_gradient.csv"), str(folder / "transport_vs_gradient.png")],
+            "units": {"gradient_T_per_m": "T/m", "speed_m_per_s": "m/s", "object_slip_m": "m", "lost_at_s": "s"}}
 
 
 def _event_changes(rows):
@@ -500,7 +597,10 @@ def draw_frame(ax, sysm, net, z, t, robot, vmax):
     Bv = np.asarray(robot.program.uniform(t), float)
     amp = max(robot.program.amplitude, 1e-30)
     ref = sysm.kinematics(np.zeros(sysm.n))[0]
-    lo, hi = ref.min(axis=0) * 1e3 - 1.0, ref.max(axis=0) * 1e3 + 1.0
+    shift = sysm.centroid(z) - sysm.centroid(np.zeros(sysm.n))
+    if np.linalg.norm(shift) < 0.5e-3:   # the frame stays put; a body that travels is followed
+        shift = np.zeros(2)
+    lo, hi = (ref.min(axis=0) + shift) * 1e3 - 1.0, (ref.max(axis=0) + shift) * 1e3 + 1.0
     ax.set_xlim(lo[0], hi[0] + 1.5)
     ax.set_ylim(lo[1], hi[1])
     ax.set_aspect("equal")
@@ -523,6 +623,9 @@ def plot_motion(rows, png, title, L):
     fig, axes = plt.subplots(1, 2, figsize=(11, 3.8))
     axes[0].plot(t, (c[:, 0] - c[0, 0]) * 1e6, label="x")
     axes[0].plot(t, (c[:, 1] - c[0, 1]) * 1e6, label="y")
+    if rows[0].get("objects"):
+        o = np.array([r["objects"][0] for r in rows])
+        axes[0].plot(t, (o[:, 0] - o[0, 0]) * 1e6, "--", label="object x")
     axes[0].set(xlabel="t (s)", ylabel="centroid displacement (um)", title=f"{title}: centroid")
     axes[0].legend(fontsize=8)
     axes[1].plot(t, op * 1e3)
