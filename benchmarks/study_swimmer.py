@@ -1,7 +1,10 @@
 """What moves the swimmer: examples/swimmer_motion.toml (2 Hz square wave, 150 mT, water,
 floor mu 0.5/0.4, free base) and its variants, 2 cycles each: frequency (1, 2, 4 Hz), field
 (100, 150, 180 mT), duty (0.25, 0.5, 0.75), fluid (water = quasi-steady, stokes) with and
-without the floor (Stokes with mu_k = mu_s = 0.5, and water alike for the comparison).  For each: the net displacement of the mass centroid over the second
+without the floor (mu_k = mu_s = 0.5 where compared with Stokes).  Stokes runs of the
+example's calibrated body take microsecond steps (not understood yet: see the README), so
+water and Stokes are compared on the tests' simple body (analytic local compliance, rigid
+roots, dipole magnetics, 100 mT at 5 Hz, 0.02 s edges).  For each: the net displacement of the mass centroid over the second
 cycle (the first carries the start), in um and body lengths per cycle, and the speed.
 
 Writes out/swimmer_study/study.csv and study.png (the runs in out/swimmer_study/runs/).
@@ -52,15 +55,55 @@ def variant(name, period=None, B=None, duty=None, fluid=None, floor=True, same_m
     return d
 
 
+SIMPLE = """
+name = "simple"
+[robot]
+material = "silicone-stable"
+template = "swimmer"
+local_compliance = "stokes"
+joints = "rigid"
+[robot.parameters]
+n_elements = 8
+[program]
+waveform = "square"
+B = "100 mT"
+direction = [1, 0, 0]
+period = "0.2 s"
+rise_time = "0.02 s"
+[fluid]
+model = "{fluid}"
+[environment]
+floor = {floor}
+friction = 0.5
+friction_kinetic = 0.5
+[solver]
+method = "dipole"
+[simulation]
+cycles = 2
+"""
+
+
+def simple(name, fluid, floor):
+    import tomllib
+
+    from magflex.robots.designfile import RobotDesign
+
+    d = RobotDesign(tomllib.loads(SIMPLE.format(fluid=fluid, floor=str(floor).lower())))
+    d.name = name
+    return d
+
+
 cases = [("water_floor_2Hz", {}), ("water_floor_1Hz", {"period": 1.0}), ("water_floor_4Hz", {"period": 0.25}),
          ("water_floor_100mT", {"B": 0.10}), ("water_floor_180mT", {"B": 0.18}),
          ("water_floor_duty25", {"duty": 0.25}), ("water_floor_duty75", {"duty": 0.75}),
          ("water_nofloor_2Hz", {"floor": False}), ("water_floor_mu_k05", {"same_mu": True}),
-         ("stokes_floor_2Hz", {"fluid": "stokes"}),
-         ("stokes_nofloor_2Hz", {"fluid": "stokes", "floor": False})]
+         ("simple_water_floor", {"simple": ("quasi-steady", True)}),
+         ("simple_water_nofloor", {"simple": ("quasi-steady", False)}),
+         ("simple_stokes_floor", {"simple": ("stokes", True)}),
+         ("simple_stokes_nofloor", {"simple": ("stokes", False)})]
 rows = []
 for name, kw in cases:
-    d = variant(name, **kw)
+    d = simple(name, *kw["simple"]) if "simple" in kw else variant(name, **kw)
     s = run(d, out=str(folder / "runs"), progress=None, animate=False, vtu=False)
     P = s["period"]
     tr = s["trajectory"]

@@ -125,7 +125,7 @@ MOTION = (("fig13c_swimming", "swimmer_motion", "Fig. 13(c): the swimmer in time
 
 def _motion_figures(out, quick, plt):
     """Fig. 13(c) and the transport run from `magflex simulate` runs (``quick``: rigid
-    roots, the analytic local compliance, one cycle / a third of the duration)."""
+    roots, the analytic local compliance, one cycle / 0.6 of the duration)."""
     from ..robots.designfile import load_robot
     from ..robots.simulate import run
 
@@ -136,7 +136,7 @@ def _motion_figures(out, quick, plt):
             d.rod_options = {"local_compliance": "stokes", "joints": "rigid"}
             d.name = f"{name}-quick"
             if d.simulation.get("duration"):
-                d.simulation["duration"] = d.simulation["duration"] / 3
+                d.simulation["duration"] = 0.6 * d.simulation["duration"]   # the gradient full for 0.02 s
             d.simulation["cycles"] = 1
         s = run(d, out=out, progress=False, animate=True)
         tr = s["trajectory"]

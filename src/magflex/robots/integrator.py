@@ -191,7 +191,7 @@ def _integrate(system, z0, t_span, zdot0, rtol, atol, h0, h_max, h_min, on_step,
             break
         try:
             z_new, info = _attempt(system, hist, hh, atol, rtol, cnt)
-        except (MechanicsConvergenceError, np.linalg.LinAlgError, FloatingPointError) as exc:
+        except (MechanicsConvergenceError, np.linalg.LinAlgError, FloatingPointError, OverflowError) as exc:
             cnt["newton_failures"] += 1
             h = hh / 2
             last_reason = f"{type(exc).__name__}: {exc}"

@@ -23,7 +23,10 @@ dropped and recomputed), reproducing the uninterrupted run.
 
 Magnetics in time: the multipole solver's ``rtol`` defaults to a tenth of the integrator's
 ``[simulation] rtol`` (at most 1e-5; ``[solver] rtol`` overrides): a force error below the
-step's own error changes nothing a user can see, and each solve costs a quarter.
+step's own error changes nothing a user can see, and each solve costs a quarter.  In
+``stokes`` (no inertia) it is 1e-7 and every step solves afresh: there the small jump of the
+forces from one solve to the next (the kept degree, the linearised reuse) is a jump of the
+velocities, which the error control would chase with microsecond steps.
 
 ``--json`` / the returned summary: ``converged``, ``status``, ``message``, ``cycles``,
 ``period`` (s), ``duration`` (s), ``body_length`` (m, the body's extent along its axis),
@@ -52,6 +55,7 @@ from .integrator import History, integrate
 
 CHECKPOINT_EVERY = 25
 MAGNETIC_RTOL_MAX = 1e-5   # the magnetic solver's rtol in time, unless [solver] rtol says
+MAGNETIC_STOKES = {"rtol": 1e-7, "reuse": 0.0}   # in stokes: tighter, no reuse (see build_system)
 MIN_PERIOD = 1e-6   # s: a program period the integrator still resolves (h_min 1e-12 s, 20 steps/period)
 
 
@@ -64,10 +68,14 @@ def build_system(design):
     opts = {k: v for k, v in design.solver.items() if k != "method"}
     # the magnetic forces to a tenth of the step's error (at most 1e-5): the multipole degree
     # halves against the solver's static default of 1e-6 (the swimmer: degree 8 for 15)
-    opts.setdefault("rtol", min(MAGNETIC_RTOL_MAX, 0.1 * sim["rtol"]))
+    # without inertia (stokes) a force's jump between two solves is a velocity jump: the
+    # solve to 1e-7 and re-solved every step (MAGNETIC_STOKES)
+    stokes = design.fluid.model == "stokes"
+    opts.setdefault("rtol", MAGNETIC_STOKES["rtol"] if stokes else min(MAGNETIC_RTOL_MAX, 0.1 * sim["rtol"]))
     sysm = RobotDynamics(net, robot.program, design.fluid, floor=design.floor, free=sim["free"],
                          relaxation_time=sim["relaxation_time"], method=method, options=opts,
-                         gravity=design.environment.get("gravity", True))
+                         gravity=design.environment.get("gravity", True),
+                         magnetic_reuse=MAGNETIC_STOKES["reuse"] if stokes else 1e-3)
     return sysm, net
 
 
@@ -383,6 +391,10 @@ def _outputs(design, sysm, net, res, writer, store, n_cycles, period, t_end, ani
         "grip": grip_summary(rows), "notes": store.notes,
         "units": {"t": "s", "centroid": "m", "opening": "m", "B": "T", "period": "s", "duration": "s",
                   "body_length": "m", "net_displacement": "m"}}
+    if fl.model == "quasi-steady" and summary["reynolds_speed"] and summary["reynolds_speed"] > 100:
+        store.notes.append(f"the fastest point reached Re = {summary['reynolds_speed']:.0f} (speed x body "
+                           "length / nu): beyond the quasi-steady model's range (Re ~ 1-100); its drag is "
+                           "an estimate there")
     write_json(store.path("summary.json"), summary)
     write_csv(store.path("trajectory.csv"), [
         {"t_s": r["t"], "x_m": r["centroid"][0], "y_m": r["centroid"][1], "z_m": r["centroid"][2],
