@@ -138,6 +138,13 @@ def _motion_figures(out, quick, plt):
             if d.simulation.get("duration"):
                 d.simulation["duration"] = 0.6 * d.simulation["duration"]   # the gradient full for 0.02 s
             d.simulation["cycles"] = 1
+            if d.simulation.get("start") == "equilibrium":
+                # the quick models pull in below the transporter's 200 mT: its static grip
+                # would snap into contact first (minutes); 0.9 x the field
+                import copy
+
+                d.robot.program = copy.copy(d.robot.program)
+                d.robot.program.B = 0.9 * d.robot.program.B
         s = run(d, out=out, progress=False, animate=True)
         tr = s["trajectory"]
         t = np.array([r["t"] for r in tr])
