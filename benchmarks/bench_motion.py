@@ -26,7 +26,8 @@ from _table import rss_mb, table  # noqa: E402
 
 from magflex.examples import path as example  # noqa: E402
 from magflex.robots.designfile import load_robot  # noqa: E402
-from magflex.robots.simulate import build_system, run, sweep_periods  # noqa: E402
+from magflex.robots.simulate import build_system, run  # noqa: E402
+from magflex.robots.timesweeps import sweep_periods  # noqa: E402
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--quick", action="store_true", help="skip the sweep and the reference run")

@@ -168,7 +168,7 @@ def cmd_simulate(args):
 
 
 def _simulate_gradients(d, args):
-    from .robots.simulate import sweep_gradients
+    from .robots.timesweeps import sweep_gradients
     from .units import to_si
 
     grads = [float(to_si(g.strip() if any(c.isalpha() for c in g) else f"{g.strip()} T/m",
@@ -191,7 +191,7 @@ def _simulate_gradients(d, args):
 
 
 def _simulate_periods(d, args):
-    from .robots.simulate import sweep_periods
+    from .robots.timesweeps import sweep_periods
     from .units import to_si
 
     periods = [float(to_si(p.strip() if any(c.isalpha() for c in p) else f"{p.strip()} s", "time",
