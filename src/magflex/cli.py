@@ -167,18 +167,32 @@ def cmd_simulate(args):
     return 0 if s["converged"] else 3
 
 
-def _simulate_gradients(d, args):
-    from .robots.timesweeps import sweep_gradients
+def _values(text, unit, quantity, name):
+    """A comma-separated list of quantities in SI (a bare number in ``unit``)."""
     from .units import to_si
 
-    grads = [float(to_si(g.strip() if any(c.isalpha() for c in g) else f"{g.strip()} T/m",
-                         "field_gradient", "--gradients")) for g in args.gradients.split(",") if g.strip()]
-    s = sweep_gradients(d, grads, out=args.out, resume=not args.restart,
-                        progress=None if not args.json else False, animate=not args.no_animation)
-    if args.json:
+    return [float(to_si(v.strip() if any(c.isalpha() for c in v) else f"{v.strip()} {unit}", quantity, name))
+            for v in text.split(",") if v.strip()]
+
+
+def _sweep_kwargs(args):
+    return {"out": args.out, "resume": not args.restart, "progress": None if not args.json else False,
+            "animate": not args.no_animation}
+
+
+def _sweep_json(s, as_json):
+    """Print a sweep's result as JSON with ``as_json``; True if printed."""
+    if as_json:
         json.dump(s, sys.stdout, indent=1, default=float)
         sys.stdout.write("\n")
-    else:
+    return as_json
+
+
+def _simulate_gradients(d, args):
+    from .robots.timesweeps import sweep_gradients
+
+    s = sweep_gradients(d, _values(args.gradients, "T/m", "field_gradient", "--gradients"), **_sweep_kwargs(args))
+    if not _sweep_json(s, args.json):
         print(f"{'G (T/m)':>8} {'speed (mm/s)':>13} {'slip (um)':>10} {'held':>5} {'lost at (s)':>11} {'conv':>5}")
         for r in s["rows"]:
             sp = "-" if r["speed_m_per_s"] is None else f"{r['speed_m_per_s'] * 1e3:.4g}"
@@ -192,18 +206,12 @@ def _simulate_gradients(d, args):
 
 def _simulate_periods(d, args):
     from .robots.timesweeps import sweep_periods
-    from .units import to_si
 
-    periods = [float(to_si(p.strip() if any(c.isalpha() for c in p) else f"{p.strip()} s", "time",
-                           "--periods")) for p in args.periods.split(",") if p.strip()]
+    periods = _values(args.periods, "s", "time", "--periods")
     if d.simulation and args.cycles:
         d.simulation["cycles"] = args.cycles
-    s = sweep_periods(d, periods, out=args.out, resume=not args.restart,
-                      progress=None if not args.json else False, animate=not args.no_animation)
-    if args.json:
-        json.dump(s, sys.stdout, indent=1, default=float)
-        sys.stdout.write("\n")
-    else:
+    s = sweep_periods(d, periods, **_sweep_kwargs(args))
+    if not _sweep_json(s, args.json):
         print(f"{'period (s)':>10} {'f (Hz)':>8} {'speed (um/s)':>13} {'BL/cycle':>10} {'conv':>5}")
         for r in s["rows"]:
             print(f"{r['period_s']:10.4g} {r['frequency_Hz']:8.4g} {r['speed_m_per_s'] * 1e6:13.4g} "

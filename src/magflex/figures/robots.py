@@ -11,6 +11,7 @@ analytic local compliance, rigid roots and three fields up to 0.9 x the example'
 (a smoke run, not the figures)."""
 from __future__ import annotations
 
+import copy
 import json
 from pathlib import Path
 
@@ -141,8 +142,6 @@ def _motion_figures(out, quick, plt):
             if d.simulation.get("start") == "equilibrium":
                 # the quick models pull in below the transporter's 200 mT: its static grip
                 # would snap into contact first (minutes); 0.9 x the field
-                import copy
-
                 d.robot.program = copy.copy(d.robot.program)
                 d.robot.program.B = 0.9 * d.robot.program.B
         s = run(d, out=out, progress=False, animate=True)

@@ -80,11 +80,35 @@ def load(kind: str, key: str):
         return None
     try:
         data = json.loads(path.read_bytes())
-        if data["stamp"] != stamp():
-            return None
-        return data["record"]
-    except (OSError, ValueError, KeyError, TypeError):   # ValueError: JSON and UTF-8 errors
-        return None                                      # TypeError: JSON that is not a dict
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):   # absent, unreadable, not JSON
+        return None
+    if not isinstance(data, dict) or "record" not in data or data.get("stamp") != stamp():
+        return None
+    return data["record"]
+
+
+def load_into(kind: str, key: str, key_field: str, preload, memory: dict) -> None:
+    """Hand the record (kind, key) to ``preload`` (which puts it into the in-memory cache
+    ``memory``) when it is a dict whose ``key_field`` is ``key``; a record that ``preload``
+    cannot read is dropped from ``memory`` (the value is then computed again)."""
+    rec = load(kind, key)
+    if isinstance(rec, dict) and rec.get(key_field) == key:
+        try:
+            preload(rec)
+        except (KeyError, TypeError, ValueError):     # a malformed record: recomputed
+            memory.pop(key, None)
+
+
+def _finite(v) -> bool:
+    """True unless a float in ``v`` (nested dicts, lists, numpy arrays) is NaN or inf."""
+    if isinstance(v, dict):
+        return all(_finite(x) for x in v.values())
+    if isinstance(v, (list, tuple)):
+        return all(_finite(x) for x in v)
+    if isinstance(v, (np.ndarray, float, np.floating)):
+        a = np.asarray(v)
+        return a.dtype.kind not in "fc" or bool(np.all(np.isfinite(a)))
+    return True
 
 
 def _plain(v):
@@ -101,12 +125,9 @@ def save(kind: str, key: str, record) -> Path | None:
     when the cache is disabled, the record holds a non-finite float or the folder cannot be
     written (warned once per folder)."""
     path = _path(kind, key)
-    if path is None or record is None:
+    if path is None or record is None or not _finite(record):    # strict JSON has no NaN / inf
         return None
-    try:
-        text = json.dumps({"stamp": stamp(), "record": record}, allow_nan=False, default=_plain)
-    except ValueError:           # NaN or inf: strict JSON has no such number
-        return None
+    text = json.dumps({"stamp": stamp(), "record": record}, allow_nan=False, default=_plain)
     try:
         path.parent.mkdir(parents=True, exist_ok=True)
         return atomic_write_bytes(path, text.encode("utf-8"))

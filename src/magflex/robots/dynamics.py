@@ -535,7 +535,7 @@ class RobotDynamics:
         """The integrator's hook: the fraction of a Newton update to take (the floor's
         transition-aware limit, :meth:`FloorFriction.step_limit`)."""
         alpha = 1.0 if self.floor is None else self.floor.step_limit(V, dV, self.weight)
-        v = self.floor.v_eps if self.floor is not None else 1e-6
+        v = self._v_stick
         for pn, po, tw in self._slips:          # the contacts' slips, alike
             s = float(tw @ (V[pn] - V[po]))
             ds = float(tw @ (dV[pn] - dV[po]))
@@ -543,10 +543,15 @@ class RobotDynamics:
                 alpha = min(alpha, -s / ds)
         return alpha
 
+    @property
+    def _v_stick(self):
+        """The regularisation speed of the contacts' friction: the floor's, else 1 um/s."""
+        return self.floor.v_eps if self.floor is not None else 1e-6
+
     def friction_law(self, slip, cap):
         """(f, df/dslip) of the regularised Coulomb friction at a contact with capacity
         cap = mu N: f = cap tanh(slip / v_stick) (odd in the slip)."""
-        v = self.floor.v_eps if self.floor is not None else 1e-6
+        v = self._v_stick
         th = np.tanh(slip / v)
         return cap * th, cap * (1.0 - th * th) / v
 

@@ -55,13 +55,18 @@ MAGNETIC_RTOL_MAX = 1e-5   # the magnetic solver's rtol in time, unless [solver]
 MIN_PERIOD = 1e-6   # s: a program period the integrator still resolves (h_min 1e-12 s, 20 steps/period)
 
 
+def _solver(design):
+    """(method, options) of the design's ``[solver]`` table."""
+    return (design.solver.get("method", "multipole"),
+            {k: v for k, v in design.solver.items() if k != "method"})
+
+
 def build_system(design):
     """(RobotDynamics, its network) of a :class:`~magflex.robots.designfile.RobotDesign`."""
     robot = design.robot
     sim = design.simulation
     net = robot.network(contact=True, contact_stiffness=design.contact_stiffness, **design.rod_options)
-    method = design.solver.get("method", "multipole")
-    opts = {k: v for k, v in design.solver.items() if k != "method"}
+    method, opts = _solver(design)
     # the magnetic forces to a tenth of the step's error (at most 1e-5): the multipole degree
     # halves against the solver's static default of 1e-6 (the swimmer: degree 8 for 15)
     opts.setdefault("rtol", min(MAGNETIC_RTOL_MAX, 0.1 * sim["rtol"]))
@@ -107,8 +112,7 @@ def equilibrium_start(design, sysm, net, store=None):
     B = float(np.linalg.norm(prog.uniform(0.0)))
     if B == 0.0:
         return z0
-    method = design.solver.get("method", "multipole")
-    opts = {k: v for k, v in design.solver.items() if k != "method"}
+    method, opts = _solver(design)
     load = MagneticLoad(net.particles, method=method, options=opts, field=program_field(prog, 0.0))
     path = trace(net, load, B_max=B, B_targets=[B], gap_floor=design.gap_floor)
     last = path.loading[-1] if path.loading else None

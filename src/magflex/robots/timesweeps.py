@@ -15,13 +15,25 @@ from ..io.plot import pyplot, save_figure
 from .simulate import run
 
 
+def _variant(design, name, **program):
+    """A shallow copy of ``design`` named ``name`` whose program has the attributes
+    ``program`` changed (design, robot and program copied; the rest shared)."""
+    import copy
+
+    d = copy.copy(design)
+    d.robot = copy.copy(design.robot)
+    d.robot.program = copy.copy(design.robot.program)
+    for k, v in program.items():
+        setattr(d.robot.program, k, v)
+    d.name = name
+    return d
+
+
 def sweep_periods(design, periods, out="out", progress=None, resume=True, animate=False):
     """Run the design at each program period (s; the rise time scaled with it, the field and
     duty kept) and tabulate the swimming speed against the frequency: ``out/<name>_periods/``
     gets ``speed_vs_frequency.csv`` and ``.png``; each run keeps its own folder
     ``out/<name>_P<period>s/``.  Returns {"converged", "runs": [...], "files"}."""
-    import copy
-
     prog0 = design.robot.program
     if not prog0.period:
         raise MagflexInputError(f"Input --periods needs a program with a period; instead the program's "
@@ -30,12 +42,8 @@ def sweep_periods(design, periods, out="out", progress=None, resume=True, animat
     for P in periods:
         if not (np.isfinite(P) and P > 0):
             raise MagflexInputError(f"Input --periods must be positive times; instead received {P!r} s")
-        d = copy.copy(design)
-        d.robot = copy.copy(design.robot)
-        d.robot.program = copy.copy(prog0)
-        d.robot.program.period = float(P)
-        d.robot.program.rise_time = prog0.rise_time * P / prog0.period
-        d.name = f"{design.name}_P{P:g}s"
+        d = _variant(design, f"{design.name}_P{P:g}s", period=float(P),
+                     rise_time=prog0.rise_time * P / prog0.period)
         sm = run(d, out=out, progress=progress, resume=resume, animate=animate)
         runs.append(sm)
         rows.append({"period_s": P, "frequency_Hz": 1.0 / P, "converged": sm["converged"],
@@ -67,8 +75,6 @@ def sweep_gradients(design, gradients, out="out", progress=None, resume=True, an
     tensor scaled to a^T G a = g) and tabulate the transport against it: ``out/<name>_gradients/
     transport_vs_gradient.csv`` and ``.png``; each run in ``out/<name>_G<g>/``.  Returns
     {"converged", "rows", "runs", "files", "units"}."""
-    import copy
-
     prog0 = design.robot.program
     ax = np.array([*np.asarray(design.robot.axis, float)[:2], 0.0])
     g0 = float(ax @ prog0.G @ ax)
@@ -79,11 +85,7 @@ def sweep_gradients(design, gradients, out="out", progress=None, resume=True, an
     for g in gradients:
         if not np.isfinite(g):
             raise MagflexInputError(f"Input --gradients must be finite gradients; instead received {g!r} T/m")
-        d = copy.copy(design)
-        d.robot = copy.copy(design.robot)
-        d.robot.program = copy.copy(prog0)
-        d.robot.program.G = prog0.G * (g / g0)
-        d.name = f"{design.name}_G{g:g}"
+        d = _variant(design, f"{design.name}_G{g:g}", G=prog0.G * (g / g0))
         sm = run(d, out=out, progress=progress, resume=resume, animate=animate)
         runs.append(sm)
         tr = sm["transport"] or {}

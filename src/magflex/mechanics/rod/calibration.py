@@ -92,16 +92,6 @@ def preload_calibration(record) -> None:
                                  None if M is None else np.asarray(M, float), dict(record["info"]))
 
 
-def _from_disk(key) -> None:
-    """Preload the calibration ``key`` from the disk cache, if it holds a valid record."""
-    rec = diskcache.load("calibration", key)
-    if isinstance(rec, dict) and rec.get("key") == key:
-        try:
-            preload_calibration(rec)
-        except (KeyError, TypeError, ValueError):     # a malformed record: recomputed
-            _FEM_CACHE.pop(key, None)
-
-
 def fem_calibration(rod, fa, fb, calibrate):
     """The rod's FEM calibration (module docstring, ``local_compliance="fem"``): one linear
     3D FEM of the clamped strip gives (1, ``calibrate``) the stiffening factors of EI and EA
@@ -114,7 +104,7 @@ def fem_calibration(rod, fa, fb, calibrate):
     key = calibration_key(rod, fa, fb, calibrate)
     flip = _mirrored(rod)
     if key not in _FEM_CACHE:
-        _from_disk(key)
+        diskcache.load_into("calibration", key, "key", preload_calibration, _FEM_CACHE)
     if key not in _FEM_CACHE:
         # one BLAS thread: threaded reductions change the calibration by ~1e-7 from run to
         # run (the cached or resumed sweeps must be reproducible)

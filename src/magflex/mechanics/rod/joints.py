@@ -69,12 +69,7 @@ def calibrate_joints(net):
     """(compliances (arms,), key, info) for a network (module docstring)."""
     key = joints_key(net)
     if key not in _CACHE:
-        rec = diskcache.load("joints", key)
-        if isinstance(rec, dict) and rec.get("joints_key") == key:
-            try:
-                preload_joints(rec)
-            except (KeyError, TypeError, ValueError):     # a malformed record: recomputed
-                _CACHE.pop(key, None)
+        diskcache.load_into("joints", key, "joints_key", preload_joints, _CACHE)
     if key not in _CACHE:
         _CACHE[key] = _calibrate(net)
         diskcache.save("joints", key, export_joints(key))
