@@ -64,3 +64,29 @@ n_elements = 40
 [deform]
 field = "{sweep}"
 """
+
+
+def simple_swimmer_toml(name, program, fluid, environment, simulation):
+    """The tests' cheap swimmer in time: the built-in template with 8 elements per arm, rigid
+    roots, the Stokes local compliance and dipole magnetics (no 3D calibration, fast solves);
+    ``program``, ``fluid``, ``environment`` and ``simulation`` are the bodies (TOML lines) of
+    those tables."""
+    return f"""name = "{name}"
+[robot]
+material = "silicone-stable"
+template = "swimmer"
+local_compliance = "stokes"
+joints = "rigid"
+[robot.parameters]
+n_elements = 8
+[program]
+{program}
+[fluid]
+{fluid}
+[environment]
+{environment}
+[solver]
+method = "dipole"
+[simulation]
+{simulation}
+"""

@@ -15,36 +15,16 @@ from magflex.cli import main
 from magflex.robots.designfile import RobotDesign
 from magflex.robots.simulate import run
 
-SWIMMER = """
-name = "{name}"
-[robot]
-material = "silicone-stable"
-template = "swimmer"
-local_compliance = "stokes"
-joints = "rigid"
-[robot.parameters]
-n_elements = 8
-[program]
-waveform = "square"
-B = "100 mT"
-direction = [{dx}, 0, 0]
-period = "{period} s"
-rise_time = "{rise} s"
-[fluid]
-model = "{fluid}"
-viscosity = "{mu} mPa s"
-[environment]
-floor = {floor}
-[solver]
-method = "dipole"
-[simulation]
-cycles = 1
-frames_per_cycle = 6
-"""
-
+from conftest import simple_swimmer_toml
 
 def design(name="s", dx=1, period=0.2, rise=0.02, fluid="stokes", mu=1.0, floor="false"):
-    return SWIMMER.format(name=name, dx=dx, period=period, rise=rise, fluid=fluid, mu=mu, floor=floor)
+    return simple_swimmer_toml(
+        name,
+        program=f'waveform = "square"\nB = "100 mT"\ndirection = [{dx}, 0, 0]\n'
+                f'period = "{period} s"\nrise_time = "{rise} s"',
+        fluid=f'model = "{fluid}"\nviscosity = "{mu} mPa s"',
+        environment=f"floor = {floor}",
+        simulation="cycles = 1\nframes_per_cycle = 6")
 
 
 def simulate(text, tmp_path):
@@ -189,3 +169,23 @@ def test_speed_against_frequency(tmp_path, capsys):
     assert (tmp_path / "s_periods" / "speed_vs_frequency.png").exists()
     assert (tmp_path / "s_P0.4s" / "trajectory.csv").exists()
     assert main(["simulate", str(f), "--out", str(tmp_path), "--periods", "0.2 s, -1 s"]) == 2
+
+
+def test_grip_summary_counts_contacts_and_their_forces():
+    """The grip block from a hand-made event record: the first touch, the bounces (a contact
+    that ends and starts again), the forces summed at the last step; None without objects."""
+    from magflex.robots.simulate import grip_summary
+
+    def row(t, forces):
+        return {"t": t, "objects": [[0.0, 0.0]],
+                "events": [{"kind": "floor_stick"}] + [{"kind": "object_contact", "normal_force_N": f}
+                                                       for f in forces]}
+
+    rows = [row(0.0, []), row(1e-3, []), row(2e-3, [1e-4]), row(3e-3, []), row(4e-3, [2e-4, 3e-4])]
+    g = grip_summary(rows)
+    assert g["closing_time_s"] == 2e-3 and g["contacts"] == 2 and g["held_at_end"]
+    assert g["normal_force_end_N"] == pytest.approx(5e-4, rel=1e-12)
+    g = grip_summary(rows[:4])
+    assert g["contacts"] == 1 and not g["held_at_end"] and g["normal_force_end_N"] == 0.0
+    assert grip_summary(rows[:2])["closing_time_s"] is None
+    assert grip_summary([{"t": 0.0, "objects": [], "events": []}]) is None

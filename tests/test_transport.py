@@ -12,39 +12,21 @@ from magflex.robots.floor import FloorFriction
 from magflex.robots.simulate import build_system, equilibrium_start, run
 from magflex.robots.sweep import floor_balance
 
-DESIGN = """
-name = "{name}"
-[robot]
-material = "silicone-stable"
-template = "swimmer"
-local_compliance = "stokes"
-joints = "rigid"
-[robot.parameters]
-n_elements = 8
-[program]
-waveform = "constant"
-B = "100 mT"
-direction = [1, 0, 0]
-gradient = "{g} T/m"
-gradient_on = "0.01 s"
-rise_time = "0.005 s"
-[fluid]
-model = "quasi-steady"
-[environment]
-floor = true
-friction = 0.5
-friction_kinetic = 0.5
-[solver]
-method = "dipole"
-[simulation]
-duration = "{T} s"
-start = "equilibrium"
-frames_per_cycle = 4
-"""
+from conftest import simple_swimmer_toml
+
+
+def design_text(g, T=0.04, name="t"):
+    return simple_swimmer_toml(
+        name,
+        program=('waveform = "constant"\nB = "100 mT"\ndirection = [1, 0, 0]\n'
+                 f'gradient = "{g} T/m"\ngradient_on = "0.01 s"\nrise_time = "0.005 s"'),
+        fluid='model = "quasi-steady"',
+        environment="floor = true\nfriction = 0.5\nfriction_kinetic = 0.5",
+        simulation=f'duration = "{T} s"\nstart = "equilibrium"\nframes_per_cycle = 4')
 
 
 def design(g, T=0.04, name="t"):
-    return RobotDesign(tomllib.loads(DESIGN.format(g=g, T=T, name=name)))
+    return RobotDesign(tomllib.loads(design_text(g, T, name)))
 
 
 def test_floor_step_limit_stops_a_reversal_at_its_closest_approach_to_rest():
@@ -86,7 +68,7 @@ def test_the_threshold_gradient_of_the_floor_balance_starts_the_motion(threshold
     g_star = threshold[0]
     assert 0.01 < g_star < 10
     f = tmp_path / "t.toml"
-    f.write_text(DESIGN.format(g=g_star, T=0.04, name="t"))
+    f.write_text(design_text(g_star, 0.04, "t"))
     args = ["simulate", str(f), "--out", str(tmp_path), "--gradients", f"{0.7 * g_star}, {1.5 * g_star} T/m",
             "--no-animation", "--json"]
     assert main(args) == 0
@@ -99,13 +81,13 @@ def test_the_threshold_gradient_of_the_floor_balance_starts_the_motion(threshold
     for name in ("transport_vs_gradient.csv", "transport_vs_gradient.png"):
         assert (tmp_path / "t_gradients" / name).exists()
     # a program without a gradient cannot be swept in it
-    f.write_text(DESIGN.format(g=0.0, T=0.04, name="t0"))
+    f.write_text(design_text(0.0, 0.04, "t0"))
     assert main(["simulate", str(f), "--out", str(tmp_path), "--gradients", "0.1"]) == 2
     assert "needs a program with a gradient" in capsys.readouterr().err
 
 
 def test_stokes_on_a_floor_needs_equal_friction_coefficients(tmp_path):
-    text = DESIGN.format(g=0.0, T=0.01, name="s").replace('model = "quasi-steady"', 'model = "stokes"')
+    text = design_text(0.0, 0.01, "s").replace('model = "quasi-steady"', 'model = "stokes"')
     from magflex.errors import MagflexInputError
 
     with pytest.raises(MagflexInputError, match="friction_kinetic"):

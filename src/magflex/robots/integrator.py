@@ -66,6 +66,9 @@ ERR_FACTOR = 4.0 / 7.0   # LTE ~ (4/7)(corrector - predictor), constant-step BDF
 SAFETY = 0.9
 MAX_NEWTON = 12
 NEWTON_TOL = 1e-3        # Newton's step, in units of the error tolerance
+# after a breakpoint (order 1 again, the forcing's kink ahead) the step restarts at this
+# fraction of the controller's proposal: local, so a run's steps do not depend on its length
+RESTART = 0.25
 
 
 def bdf_weights(h, h_prev):
@@ -211,7 +214,7 @@ def _integrate(system, z0, t_span, zdot0, rtol, atol, h0, h_max, h_min, on_step,
         h = min(hh * max(grow, 0.2), h_max)
         if hit and nxt in bps:
             hist.restart()
-            h = min(h, max((t1 - t0) * 1e-6, h_min * 10))
+            h = max(RESTART * h, h_min * 10)
         st = Step(t=t_new, z=z_new, zdot=info["zdot"], X=info["X"], V=info["V"], newton=info["newton"],
                   h=hh, err=err, events=_events(system, t_new, z_new, info["V"]), history=hist, h_next=h)
         steps.append(st)
