@@ -116,6 +116,9 @@ def test_bad_simulation_input_names_the_key(tmp_path, capsys):
         f.write_text(design(rise=0.0).replace('period = "0.2 s"', f'period = "{period}"'))
         assert main(["simulate", str(f), "--out", str(tmp_path)]) == 2
         assert "program.period" in capsys.readouterr().err
+    f.write_text(design().replace("cycles = 1", 'cycles = 1\nduration = "0.1 s"'))
+    assert main(["simulate", str(f), "--out", str(tmp_path)]) == 2      # not silently ignored
+    assert "[simulation] duration" in capsys.readouterr().err
 
 
 def test_the_motion_example_loads_with_its_fluid_floor_and_program():

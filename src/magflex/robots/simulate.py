@@ -80,6 +80,11 @@ def duration_of(design, cycles):
     prog = design.robot.program
     sim = design.simulation
     if prog.period:
+        if sim.get("duration") is not None:
+            raise MagflexInputError(
+                f"Input [simulation] duration applies to a program without a period; a periodic "
+                f"program (waveform {prog.waveform!r}) runs whole cycles: give [simulation] cycles "
+                f"or --cycles instead; instead received duration = {sim['duration']:g} s")
         if prog.period < MIN_PERIOD:
             raise MagflexInputError(f"Input program.period must be at least {MIN_PERIOD:g} s for magflex "
                                     f"simulate (20 steps per period above the integrator's smallest "
