@@ -344,6 +344,19 @@ def cmd_figures(args):
     raise MagflexInputError(f"unknown figure set {args.which!r}")
 
 
+def cmd_report(args):
+    from .report import build_report
+
+    status = build_report(args.out, runs=args.runs, run="quick" if args.quick else "full" if args.full else None)
+    print(f"report: {status['index']}")
+    for path in status["missing"]:
+        print(f"magflex: missing: {path}", file=sys.stderr)
+    if not status["complete"]:
+        print(f"magflex: the report is incomplete: {len(status['missing'])} files are missing (listed in "
+              f"the page); run the figure sets, or add --quick to run them", file=sys.stderr)
+    return 0 if status["complete"] else 4
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="magflex", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -423,6 +436,17 @@ def build_parser():
     g.add_argument("--out", default="out", help="output folder (created)")
     g.add_argument("--points", type=int, default=19, help="points per curve")
     g.set_defaults(func=cmd_figures)
+
+    rp = sub.add_parser("report", help="the reproduced paper as one HTML page (figures, validation, "
+                                       "designs, decisions); exit 4 when files are missing")
+    rp.add_argument("--out", default="out/report", help="report folder: index.html, files/, designs/")
+    rp.add_argument("--runs", default="out", help="folder of the figure runs (magflex figures ... --out RUNS)")
+    mode = rp.add_mutually_exclusive_group()
+    mode.add_argument("--quick", action="store_true", help="first run the figure sets with missing files, "
+                                                           "quick (smoke runs, minutes)")
+    mode.add_argument("--full", action="store_true", help="first run the figure sets with missing files, "
+                                                          "in full")
+    rp.set_defaults(func=cmd_report)
     return ap
 
 
