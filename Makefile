@@ -12,8 +12,11 @@ $(STAMP): pyproject.toml
 	$(BIN)/pip install --quiet -e ".[all,test]"
 	touch $(STAMP)
 
+# the whole reproduction in quick mode (Figs. 9-12 in full, Figs. 3b, 6-8 and 13-15 as smoke
+# runs) into out/, then the page out/report/index.html; figure sets already complete in out/
+# are reused (delete out/ for a fresh run, or run `magflex figures deformation|robots` in full)
 demo: $(STAMP)
-	$(BIN)/magflex figures magnetics --out out/
+	$(BIN)/magflex report --out out/report --runs out --quick
 
 test: $(STAMP)
 	MPLBACKEND=Agg $(BIN)/python -m pytest -q -n 2

@@ -128,7 +128,7 @@ def animation(title: str, gif: str | None, mp4: str | None, notes: list[str]) ->
                      f'{esc(title)}: GIF (<a href="{esc(gif)}">file</a>)</figcaption></figure>')
     if mp4:
         parts.append(f'<figure><video src="{esc(mp4)}" controls muted loop playsinline '
-                     f'preload="metadata"></video><figcaption>{esc(title)}: MP4 '
+                     f'preload="auto"></video><figcaption>{esc(title)}: MP4 '
                      f'(<a href="{esc(mp4)}">file</a>)</figcaption></figure>')
     parts += [f'<p class="missing">missing: {esc(n)}</p>' for n in notes]
     return f'<div class="anim">{"".join(parts)}</div>'

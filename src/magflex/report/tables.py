@@ -298,8 +298,10 @@ def robot_numbers(summary: dict | None) -> list[Check]:
         text = (f"opening change {s['opening_change_m'] * 1e6:.4g} um, grip {s['grip_force_N'] * 1e3:.4g} mN"
                 + (f"; threshold gradient {s['transport']['threshold_gradient_T_per_m']:.3g} T/m, "
                    f"moves: {s['transport']['moves']}" if s.get("transport") else ""))
+        ref = ("3D FEM of the same body: the README's validation table (benchmark, full run)"
+               if key == "fig15_gripper" else "no reference computed here (our numbers)")
         out.append(Check(key.split("_")[0].replace("fig", "Fig. "), f"{s['design']} at its largest field",
-                         "3D FEM of the gripper's body: README validation table", text,
+                         ref, text,
                          "converged" if s["converged"] else "not converged", src))
     for key in ("fig13c_swimming", "fig14c_transport"):
         s = summary.get(key)
@@ -307,7 +309,7 @@ def robot_numbers(summary: dict | None) -> list[Check]:
             continue
         dx = s["net_displacement_m"]
         out.append(Check(key.split("_")[0].replace("fig", "Fig. "), f"{s['design']} in time",
-                         "scallop theorem, energy balance: README validation table",
+                         "no reference computed here (the integrator's checks: README validation table)",
                          f"net displacement ({dx[0] * 1e6:.4g}, {dx[1] * 1e6:.4g}) um; "
                          f"Re_f = {s['reynolds']:.3g}" if s.get("reynolds") is not None else
                          f"net displacement ({dx[0] * 1e6:.4g}, {dx[1] * 1e6:.4g}) um",
