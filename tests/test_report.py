@@ -130,7 +130,7 @@ def test_missing_figures_are_listed_in_the_page_and_in_the_status(report, runs):
 def test_links_are_relative_and_inside_the_report(report):
     out, _ = report
     page = (out / "index.html").read_text()
-    refs = re.findall(r'(?:src|href)="([^"#]+)"', page)
+    refs = [r for r in re.findall(r'(?:src|href)="([^"#]+)"', page) if not r.startswith(("http:", "https:"))]
     assert refs and not [r for r in refs if r.startswith(("/", "file:"))]
     missing = [r for r in refs if not (out / html.unescape(r)).is_file()]
     assert not missing, missing
@@ -186,3 +186,16 @@ def test_report_cli_empty_runs_exits_4_and_names_the_missing(tmp_path, capsys):
     assert "incomplete" in err and "magnetics_summary.json" in err
     assert (tmp_path / "rep" / "index.html").is_file()
     assert len(collect(tmp_path / "none").missing_sets()) == 3
+
+
+def test_quick_runs_only_the_sets_with_missing_files(runs, tmp_path, monkeypatch):
+    import magflex.report.build as build
+
+    calls = []
+    monkeypatch.setattr(build, "run_figure_set", lambda s, folder, quick: calls.append((s, quick)) or 0.0)
+    status = build_report(tmp_path / "rep", runs=runs, run="quick")
+    # magnetics and the robots' animations are there; deformation and the robots' figures are not
+    assert calls == [("deformation", True), ("robots", True)]
+    assert status["ran"] == {"deformation": {"mode": "quick", "seconds": 0.0},
+                             "robots": {"mode": "quick", "seconds": 0.0}}
+    assert not status["complete"]   # the fake runs wrote nothing: still listed as missing
