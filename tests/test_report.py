@@ -108,9 +108,14 @@ def test_a_missing_image_and_a_broken_video_are_detected(report, tmp_path):
     shutil.copytree(out, broken)
     (broken / "files" / "fig10_force_vs_field.png").unlink()
     (broken / "files" / "fig13c_swimming.mp4").write_bytes(b"not a video")
-    check, _ = page_check(broken / "index.html", tmp_path)
+    index = broken / "index.html"
+    index.write_text(index.read_text().replace("</body>", "<script>notDefined();</script></body>"))
+    check, console = page_check(index, tmp_path)
     assert not check["ok"]
     assert sorted(check["failed"]) == ["files/fig10_force_vs_field.png", "files/fig13c_swimming.mp4"]
+    # an error raised on the page reaches both the page's check and Chromium's console log
+    assert any("notDefined" in e for e in check["errors"])
+    assert any("notDefined" in line for line in console)
 
 
 def test_missing_figures_are_listed_in_the_page_and_in_the_status(report, runs):

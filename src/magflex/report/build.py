@@ -163,8 +163,12 @@ def _intro(c, modes, ran, where) -> str:
                                                       f"{v['seconds']:.0f} s)" for s, v in ran.items())
                 if ran else "")
     quick = any(m == "quick" for m in modes.values())
+    figs = [a for f in c.figures.values() for a in f.values()]
+    anims = [a for f in c.animations.values() for a in f.values()]
+    counts = (f" Found {sum(a.path is not None for a in figs)} of {len(figs)} figure and data files "
+              f"and {sum(a.path is not None for a in anims)} of {len(anims)} animations.")
     return (f"magflex {page.esc(__version__)}, generated {datetime.now(timezone.utc):%Y-%m-%d %H:%M} UTC "
-            f"from the figure runs in <code>{page.esc(c.runs)}</code>. Figure sets: {mode_text}{ran_text}."
+            f"from the figure runs in <code>{page.esc(c.runs)}</code>. Figure sets: {mode_text}{ran_text}.{counts}"
             + (" <strong>Quick runs are smoke runs (coarse models, fewer fields and cycles), not the "
                "paper's figures</strong>: run <code>magflex figures deformation|robots</code> without "
                "<code>--quick</code> for those." if quick else "")

@@ -77,18 +77,17 @@ _INLINE = [
 
 
 def inline(text: str) -> str:
-    """Escape ``text`` and render inline code, bold, italics and http(s) links."""
-    parts = re.split(r"(`[^`]*`)", text)
-    out = []
-    for p in parts:
-        if len(p) >= 2 and p.startswith("`") and p.endswith("`"):
-            out.append(f"<code>{html.escape(p[1:-1])}</code>")
-            continue
-        s = html.escape(p, quote=False)
-        for pat, rep in _INLINE:
-            s = pat.sub(rep, s)
-        out.append(s)
-    return "".join(out)
+    """Escape ``text`` and render inline code, bold, italics and http(s) links.  Code spans
+    are set aside first (placeholders), so bold or italic text may contain them."""
+    codes = []
+
+    def keep(m):
+        codes.append(f"<code>{html.escape(m.group(1))}</code>")
+        return f"\x00{len(codes) - 1}\x00"
+    s = html.escape(re.sub(r"`([^`]*)`", keep, text.replace("\x00", "")), quote=False)
+    for pat, rep in _INLINE:
+        s = pat.sub(rep, s)
+    return re.sub("\x00(\\d+)\x00", lambda m: codes[int(m.group(1))], s)
 
 
 def _table_html(rows: list[list[str]]) -> str:
