@@ -183,6 +183,8 @@ def test_report_cli_out_is_a_file_exit_2(tmp_path, capsys):
     assert main(["report", "--out", str(f), "--runs", str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "magflex: error:" in err and "afile" in err and "folder" in err
+    assert main(["report", "--out", str(tmp_path / "rep"), "--runs", str(f)]) == 2
+    assert "--runs must be the folder" in capsys.readouterr().err
 
 
 def test_report_cli_empty_runs_exits_4_and_names_the_missing(tmp_path, capsys):

@@ -13,7 +13,8 @@ Runs that did not converge are shown as such (the paper law's folds make ``figur
 deformation`` report unconverged states by design) and do not make the report incomplete.
 
 Errors: an ``OUT`` that is a file or cannot be written raises
-:class:`~magflex.io.files.AtomicWriteError` (exit 2).
+:class:`~magflex.io.files.AtomicWriteError`, a ``RUNS`` that is a file
+:class:`~magflex.errors.MagflexInputError` (both exit 2).
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ from datetime import datetime, timezone
 from pathlib import Path
 
 from .. import __version__
+from ..errors import MagflexInputError
 from ..examples import FOLDER as EXAMPLES
 from ..io import atomic_write_text, outdir, write_json
 from . import catalogue, markdown, page, tables
@@ -185,8 +187,11 @@ def build_report(out, runs="out", run: str | None = None) -> dict:
     """
     if run not in (None, "quick", "full"):
         raise ValueError(f"run must be None, 'quick' or 'full'; got {run!r}")
-    out = outdir(out)
     runs = Path(runs)
+    if runs.exists() and not runs.is_dir():
+        raise MagflexInputError(f"Input --runs must be the folder of the figure runs; instead received "
+                                f"{str(runs)!r}, which is a file")
+    out = outdir(out)
     c = collect(runs)
     ran = {}
     if run is not None and c.missing_sets():
