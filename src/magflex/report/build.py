@@ -127,18 +127,25 @@ def _convergence_html(c) -> str:
             "Decisions).</p>" + page.table(["run", "converged", "message"], rows))
 
 
-def _designs_html(designs: Path) -> str:
+def copy_designs(designs: Path) -> list[Path]:
+    """Copy the example design files the figure sets run (and ``row4.toml``, the rows of
+    Figs. 9-12) into ``designs``; returns the copies."""
+    used = sorted({n for names in catalogue.DESIGNS.values() for n in names} | {"row4"})
+    for name in used:
+        _copy(EXAMPLES / f"{name}.toml", designs / f"{name}.toml")
+    return [designs / f"{name}.toml" for name in used]
+
+
+def _designs_html(paths: list[Path]) -> str:
     parts = ["<p>The built-in example design files the figure sets run (copied into "
              "<code>designs/</code>; magnetics builds its rows of four spheres in code, as in "
              "<code>examples/row4.toml</code>). Quick runs change some options in code: the "
              "analytic local compliance, rigid roots, fewer fields and cycles (see "
              "<code>magflex.figures</code>).</p>"]
-    used = sorted({n for names in catalogue.DESIGNS.values() for n in names} | {"row4"})
-    for name in used:
-        src = EXAMPLES / f"{name}.toml"
-        _copy(src, designs / src.name)
-        parts.append(f'<details><summary><a href="designs/{page.esc(src.name)}">{page.esc(src.name)}'
-                     f"</a></summary><pre>{page.esc(src.read_text(encoding='utf-8'))}</pre></details>")
+    for p in paths:
+        parts.append(f'<details><summary><a href="{page.esc(p.parent.name)}/{page.esc(p.name)}">'
+                     f"{page.esc(p.name)}</a></summary><pre>{page.esc(p.read_text(encoding='utf-8'))}"
+                     "</pre></details>")
     return "\n".join(parts)
 
 
@@ -177,6 +184,19 @@ def _intro(c, modes, ran, where) -> str:
             + f" README sections from {page.esc(where)}.")
 
 
+def _validation_html(checks, hrefs, readme, where) -> str:
+    """The computed checks, then the README's validation section."""
+    return ("<h3>Computed from this report's runs</h3><p>Each number below is read from the "
+            "files named in the last column (written by the figure runs) and compared with a "
+            "reference the figure code did not compute: the paper's constants and claims, closed "
+            "forms, and the 3D FEM column of the README's deformation table.</p>"
+            + _checks_html(checks, hrefs)
+            + "<h3>The README's validation tables</h3>"
+            + _readme_html(readme, where, README_SECTIONS["validation"],
+                           "Rendered from README.md: asserted by the test suite or measured by the "
+                           "benchmarks, not re-run by this report."))
+
+
 def build_report(out, runs="out", run: str | None = None) -> dict:
     """Write ``OUT/index.html`` and ``OUT/report.json`` (see the module docstring).
 
@@ -210,19 +230,11 @@ def build_report(out, runs="out", run: str | None = None) -> dict:
               + tables.deformation_checks(c.runs, c.summaries.get("deformation"), _fem_rows(readme))
               + tables.robot_numbers(c.summaries.get("robots")))
     modes = run_modes(c)
-    validation = ("<h3>Computed from this report's runs</h3><p>Each number below is read from the "
-                  "files named in the last column (written by the figure runs) and compared with a "
-                  "reference the figure code did not compute: the paper's constants and claims, closed "
-                  "forms, and the 3D FEM column of the README's deformation table.</p>"
-                  + _checks_html(checks, hrefs)
-                  + "<h3>The README's validation tables</h3>"
-                  + _readme_html(readme, where, README_SECTIONS["validation"],
-                                 "Rendered from README.md: asserted by the test suite or measured by the "
-                                 "benchmarks, not re-run by this report."))
+    validation = _validation_html(checks, hrefs, readme, where)
     sections = [(s, SET_TITLES[s], _figures_html(c, s, hrefs)) for s in catalogue.SETS]
     sections += [("validation", "Validation", validation),
                  ("convergence", "Convergence of the runs", _convergence_html(c)),
-                 ("designs", "Designs used", _designs_html(designs)),
+                 ("designs", "Designs used", _designs_html(copy_designs(designs))),
                  ("decisions", "Decisions and deviations from the paper",
                   _readme_html(readme, where, README_SECTIONS["decisions"],
                                "Rendered from README.md (errata of the paper and our reading of it)."))]

@@ -8,7 +8,8 @@ of the robots' runs are not at fixed names (the run folders end in ``-quick`` fo
 runs): :mod:`magflex.report.collect` reads them from ``robots_summary.json``.
 
 This is data, not logic; the figure modules (:mod:`magflex.figures`) are the source of
-the file names, and ``tests/test_report.py`` checks that the two agree.
+the file names (``tests/test_report.py`` checks the magnetics set against a real run; a
+complete ``make demo`` report checks the others).
 """
 from __future__ import annotations
 
