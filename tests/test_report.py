@@ -206,3 +206,15 @@ def test_quick_runs_only_the_sets_with_missing_files(runs, tmp_path, monkeypatch
     assert status["ran"] == {"deformation": {"mode": "quick", "seconds": 0.0},
                              "robots": {"mode": "quick", "seconds": 0.0}}
     assert not status["complete"]   # the fake runs wrote nothing: still listed as missing
+
+
+def test_fem_table_parsing_and_the_difference_convention():
+    table = [["case", "field", "rod", "3D FEM", "difference"],
+             ["compression (free ends)", "150 mT", "−62.88", "−64.32", "−2.2%"],
+             ["", "160 mT", "−75.46", "−77.96", "−3.2%"],
+             ["bending (cantilever, field at 45°)", "20 mT", "−0.81 / 1.345°", "−0.81 / 1.320°", ""]]
+    rows = tables.parse_fem_table(table)
+    assert [(r["case"], round(r["B_T"] * 1e3), r["fem"]) for r in rows] == [
+        ("compression", 150, [-64.32]), ("compression", 160, [-77.96]), ("bending", 20, [-0.81, 1.32])]
+    # as the README's tables: smaller in magnitude is negative
+    assert tables._rel(-62.88, -64.32) == "-2.24%"

@@ -111,8 +111,9 @@ def magnetics_checks(runs: Path) -> list[Check]:
 def _sin2_fit(theta_deg, T):
     """Amplitude of the least-squares fit T = A sin 2theta and the largest residual / |A|."""
     s = np.sin(2 * np.radians(theta_deg))
-    A = float(s @ T / (s @ s))
-    return A, float(np.max(np.abs(T - A * s)) / abs(A))
+    A = float(s @ T / (s @ s)) if s @ s > 0 else 0.0
+    # (no angle strictly between 0 and 90 deg, or no torque: the departure is undefined)
+    return A, float(np.max(np.abs(T - A * s)) / abs(A)) if A != 0 else float("nan")
 
 
 def _torque_checks(runs: Path) -> list[Check]:
@@ -164,9 +165,12 @@ def mooney_rivlin_reference(C10=PAPER_C10, C01=PAPER_C01) -> dict:
     return {"zero_stress": -C01 / C10, "tangent_zero": float(real[0]), "G": 2 * (C10 + C01)}
 
 
-def _zero_crossing(x, y) -> float:
-    """Linear interpolation of the first sign change of y (x ascending)."""
-    k = int(np.nonzero(np.sign(y[:-1]) != np.sign(y[1:]))[0][0])
+def _zero_crossing(x, y) -> float | None:
+    """Linear interpolation of the first sign change of y (x ascending); None without one."""
+    changes = np.nonzero(np.sign(y[:-1]) != np.sign(y[1:]))[0]
+    if changes.size == 0:
+        return None
+    k = int(changes[0])
     return float(x[k] - y[k] * (x[k + 1] - x[k]) / (y[k + 1] - y[k]))
 
 
@@ -183,8 +187,10 @@ def deformation_checks(runs: Path, summary: dict | None, fem_rows: list[dict] | 
         comp = lam < 1
         z = _zero_crossing(lam[comp], P[comp])
         out.append(Check("Fig. 3(b)", "compressive stretch where the paper law's stress is zero again",
-                         f"-C01/C10 = {ref['zero_stress']:.4f}", f"{z:.4f} (interpolated on the plotted grid)",
-                         _rel(z, ref["zero_stress"]), (src,)))
+                         f"-C01/C10 = {ref['zero_stress']:.4f}",
+                         "no zero in the plotted range" if z is None else
+                         f"{z:.4f} (interpolated on the plotted grid)",
+                         "" if z is None else _rel(z, ref["zero_stress"]), (src,)))
         stable = np.array([r["stable"] == "True" for r in f3])
         first = float(lam[np.argmax(stable)])
         step = float(lam[1] - lam[0])
