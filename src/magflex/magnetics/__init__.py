@@ -4,6 +4,8 @@ fast for many particles) and ``"fem"`` (NGSolve magnetostatics, for validation a
 nonlinear B-H)."""
 from __future__ import annotations
 
+from functools import lru_cache
+
 from ..errors import MagflexInputError
 from ..fields import as_field
 from .result import MagneticResult
@@ -27,14 +29,20 @@ def solve(particles, field, method: str = "multipole", **options) -> MagneticRes
     else:
         raise MagflexInputError(f"Input method must be one of {', '.join(METHODS)}; "
                                 f"instead received {method!r}")
-    import inspect
-
-    allowed = set(inspect.signature(_solve).parameters) - {"particles", "field"}
+    allowed = _options_of(_solve)
     unknown = set(options) - allowed
     if unknown:
         raise MagflexInputError(f"Input options {sorted(unknown)} are not understood by "
                                 f"method={method!r}; it accepts {sorted(allowed)}")
     return _solve(particles, field, **options)
+
+
+@lru_cache(maxsize=None)
+def _options_of(fn):
+    """The keyword options a method's solver accepts (inspected once per solver)."""
+    import inspect
+
+    return frozenset(inspect.signature(fn).parameters) - {"particles", "field"}
 
 
 __all__ = ["solve", "MagneticResult", "METHODS"]

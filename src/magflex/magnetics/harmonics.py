@@ -309,11 +309,18 @@ def forces_and_torques(a, A, torques=True):
     ``A`` may have a higher degree than ``a`` (the force needs A to degree L+1).
     """
     LA, La = A.shape[-2] - 1, a.shape[-2] - 1
-    if La < LA:
-        ap = np.zeros_like(A)
-        ap[..., :La + 1, LA - La:LA + La + 1] = a
-        a = ap
-    Wp, Wm, Wz, Vp, Vm, Vz = _force_weights(LA)
+    # every term pairs a_(n,m) with A at order m or m +- 1: only the orders |m| <= ma + 1
+    # (ma the highest order present in a) contribute -- e.g. 3 of 2L+1 columns for a field
+    # along a row -- so the sums run over that window (the same terms, fewer zeros)
+    a_cols = np.nonzero(np.any(a.reshape(-1, a.shape[-1]) != 0, axis=0))[0]
+    ma = int(np.max(np.abs(a_cols - La))) if a_cols.size else 0
+    k = min(ma + 1, LA)
+    ap = np.zeros(a.shape[:-2] + (LA + 1, 2 * k + 1), dtype=complex)
+    ka = min(k, La)
+    ap[..., :La + 1, k - ka:k + ka + 1] = a[..., :, La - ka:La + ka + 1]
+    a = ap
+    A = A[..., LA - k:LA + k + 1]
+    Wp, Wm, Wz, Vp, Vm, Vz = (w[:, LA - k:LA + k + 1] for w in _force_weights(LA))
     # conj(a) at degree n-1 aligned with A at degree n
     ac = np.zeros_like(a)
     ac[..., 1:, :] = np.conj(a[..., :-1, :])

@@ -166,6 +166,8 @@ class _Interactions:
         at zero."""
         if Lout <= a.shape[-2] and self._use_dense(a.shape[-2] - 1, batch=a.ndim == 4):
             return self._total_planar(a, Lout)
+        if self.collinear and self.N > 1 and Lout == a.shape[-2]:
+            return self._total_collinear(a, Lout)
         if a.ndim == 4:
             return np.stack([self.total(x, Lout) for x in a])
         out = np.zeros((self.N, Lout + 1, 2 * Lout + 1), dtype=complex)
@@ -336,49 +338,77 @@ class _Interactions:
             return rhs.copy()
         if self._use_dense(rhs.shape[-2] - 1, batch=True):
             return self._solve_planar(B, rhs, residual=False)[0]     # one LU per parity
+        if self.collinear:
+            return self._solve_collinear(B, rhs)[0]                  # one solve per order
         return np.stack([self.solve(B, r, tol)[0] for r in rhs])
 
-    def _collinear_lu(self, B, L, mm):
-        key = (L, mm, B.tobytes())
-        if key not in self._lu:
-            from scipy.linalg import lu_factor
-
-            F = hm.axial_factors(L)
+    def _collinear_operator(self, L, mm):
+        """Pair operator of order ``mm`` for centres on the frame's z axis, built once per
+        geometry, degree and order: (T (N, nd + 1, N, nd), deg), source degrees
+        ``deg`` = max(mm, 1)..L, target degrees max(mm, 1)..L + 1 (the extra row serves
+        :meth:`total` to degree L + 1), zero on the diagonal blocks.  One vectorised build
+        over the pairs (no loop)."""
+        key = ("collinear", L, mm)
+        if key not in self._dense:
             lo = max(mm, 1)
             deg = np.arange(lo, L + 1)
-            nd = deg.size
-            Fm = F[mm][lo - mm:, lo - mm:]  # rows k, cols n, degrees lo..L
-            M = np.eye(self.N * nd)
-            R = self.R
-            for p in range(self.ii.size):
-                i, j, d = self.ii[p], self.jj[p], self.d[p]
-                T = Fm * (R[i] / d) ** deg[:, None] * (R[j] / d) ** (deg[None, :] + 1) * (R[j] / R[i])
-                if self.flip[p]:
-                    T = T * (-1.0) ** (deg[:, None] + deg[None, :])
-                M[i * nd:(i + 1) * nd, j * nd:(j + 1) * nd] -= B[i, deg][:, None] * T
-            self._lu[key] = (M, lu_factor(M), deg)
-        return self._lu[key]
+            deg_r = np.arange(lo, L + 2)
+            F = hm.axial_factors(L + 1)[mm][lo - mm:, lo - mm:L + 1 - mm]   # rows k, cols n
+            Rt, Rs, d = self.Rt[:, None, None], self.Rs[:, None, None], self.d[:, None, None]
+            Tp = F[None] * (Rt / d) ** deg_r[None, :, None] * (Rs / d) ** (deg[None, None, :] + 1) * (Rs / Rt)
+            sign = np.where((deg_r[:, None] + deg[None, :]) % 2 == 0, 1.0, -1.0)
+            Tp = np.where(self.flip[:, None, None], Tp * sign, Tp)
+            T = np.zeros((self.N, deg_r.size, self.N, deg.size))
+            T[self.ii, :, self.jj, :] = Tp
+            self._dense[key] = (T, deg)
+        return self._dense[key]
 
     def _solve_collinear(self, B, rhs):
-        from scipy.linalg import lu_solve
-
-        N, L = self.N, rhs.shape[1] - 1
+        """Solve (I - B T) a = rhs, rhs (N, L+1, 2L+1) or a batch (K, N, L+1, 2L+1), per
+        order |m| present in rhs (orders decouple on the axis): one dense real solve of
+        all right-hand sides (Re and Im of orders +-m, every batch member) per order.
+        Returns (a, relative residual, 1, True)."""
+        N, L = self.N, rhs.shape[-2] - 1
         a = np.zeros_like(rhs)
+        rb = rhs.reshape((-1,) + rhs.shape[-3:])          # (K, N, L+1, 2L+1)
+        K = rb.shape[0]
         res_max = 0.0
-        for mm in range(0, L + 1):
+        for mm in _orders(rhs):
             cols = [L] if mm == 0 else [L - mm, L + mm]
-            if not np.any(rhs[:, :, cols]):
-                continue
-            M, lu, deg = self._collinear_lu(B, L, mm)
+            T, deg = self._collinear_operator(L, mm)
             nd = deg.size
-            r = rhs[:, deg][:, :, cols].reshape(N * nd, len(cols))
+            M = np.eye(N * nd) - (B[:, deg][:, :, None, None] * T[:, :nd]).reshape(N * nd, N * nd)
+            r = rb[:, :, deg][..., cols].transpose(1, 2, 0, 3).reshape(N * nd, K * len(cols))
             rr = np.concatenate([r.real, r.imag], axis=1)
-            sol = lu_solve(lu, rr)
+            sol = np.linalg.solve(M, rr)
             res = np.linalg.norm(M @ sol - rr) / max(np.linalg.norm(rr), 1e-300)
-            res_max = max(res_max, res)
-            x = sol[:, :len(cols)] + 1j * sol[:, len(cols):]
-            a[:, deg[0]:, cols] = x.reshape(N, nd, len(cols))
+            res_max = max(res_max, float(res))
+            x = sol[:, :r.shape[1]] + 1j * sol[:, r.shape[1]:]
+            x = x.reshape(N, nd, K, len(cols)).transpose(2, 0, 1, 3)
+            for q, c in enumerate(cols):
+                a.reshape(rb.shape)[:, :, deg[0]:, c] = x[..., q]
         return a, res_max, 1, True
+
+    def _total_collinear(self, a, Lout):
+        """:meth:`total` for centres on the axis with Lout = La + 1, from the cached
+        per-order operators (degree 0 left at zero, as in the coplanar path)."""
+        La = a.shape[-2] - 1
+        N = self.N
+        ab = a.reshape((-1,) + a.shape[-3:])
+        K = ab.shape[0]
+        out = np.zeros((K, N, Lout + 1, 2 * Lout + 1), dtype=complex)
+        for mm in _orders(a):
+            cin = [La] if mm == 0 else [La - mm, La + mm]
+            cout = [Lout] if mm == 0 else [Lout - mm, Lout + mm]
+            T, deg = self._collinear_operator(La, mm)
+            nd, nr = deg.size, deg.size + 1
+            x = ab[:, :, deg][..., cin].transpose(1, 2, 0, 3).reshape(N * nd, K * len(cin))
+            Tm = T.reshape(N * nr, N * nd)
+            y = (Tm @ x.real) + 1j * (Tm @ x.imag)
+            y = y.reshape(N, nr, K, len(cin)).transpose(2, 0, 1, 3)
+            for q, c in enumerate(cout):
+                out[:, :, deg[0]:, c] = y[..., q]
+        return out.reshape(a.shape[:-3] + out.shape[1:])
 
     def _solve_gmres(self, B, rhs, tol, x0):
         N, L = self.N, rhs.shape[1] - 1
@@ -408,6 +438,18 @@ class _Interactions:
         return unpack(x), res, it[0], info == 0
 
 
+def _orders(c):
+    """The orders |m| of c (..., L+1, 2L+1) above round-off, ascending: an order whose
+    largest coefficient is below ``PARITY_ROUNDOFF`` of the largest one is round-off of
+    an exact zero (e.g. m = +-1 of a field along the axis after the frame rotation,
+    ~1e-17) and is not solved for (its solution is ~1e-17 of the answer)."""
+    L = c.shape[-2] - 1
+    size = np.abs(c.reshape(-1, 2 * L + 1)).max(axis=0)
+    size = np.maximum(size[L:], size[L::-1])
+    return np.nonzero(size > PARITY_ROUNDOFF * size.max())[0] if size.max() > 0 else size[:0].astype(int)
+
+
+@lru_cache(maxsize=32)
 def _mask(L):
     n = np.arange(L + 1)[:, None]
     m = np.arange(-L, L + 1)[None, :]
@@ -480,6 +522,25 @@ def _pad_batch(c, L):
     """:func:`_pad` over a leading batch axis: (K, N, L1, M) -> (K, N, L+1, 2L+1)."""
     Kb, N = c.shape[:2]
     return _pad(c.reshape((Kb * N,) + c.shape[2:]), L).reshape(Kb, N, L + 1, 2 * L + 1)
+
+
+def _material_groups(mats):
+    """[(material, indices)] of the spheres sharing each material object (one vectorised
+    secant evaluation per material instead of one call per sphere)."""
+    groups = {}
+    for i, m in enumerate(mats):
+        groups.setdefault(id(m), (m, []))[1].append(i)
+    return [(m, np.array(idx)) for m, idx in groups.values()]
+
+
+def secant_permeabilities(groups, H, mu_init):
+    """Secant relative permeability of each sphere at interior field magnitude H (N,),
+    A/m; the initial permeability ``mu_init`` for linear materials."""
+    mu = mu_init.copy()
+    for m, idx in groups:
+        if not m.linear:
+            mu[idx] = m.mu_secant(H[idx])
+    return mu
 
 
 def initial_degree(pos, R, mu_max, rtol):
@@ -555,9 +616,11 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
                               error_estimate=0.0)
     mats = particles.materials
     linear = all(m.linear for m in mats)
-    mu0_guess = np.array([m.mu_r_initial if m.linear else
-                          float(m.mu_secant(3.0 * np.linalg.norm(H[i]) / (m.mu_r_initial + 2.0)))
-                          for i, m in enumerate(mats)])
+    groups = _material_groups(mats)
+    mu_init = np.empty(N)
+    for m, idx in groups:
+        mu_init[idx] = m.mu_r_initial
+    mu0_guess = secant_permeabilities(groups, 3.0 * np.linalg.norm(H, axis=1) / (mu_init + 2.0), mu_init)
 
     if mu_guess is not None and not linear:
         g = np.asarray(mu_guess, dtype=float)
@@ -582,8 +645,16 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
     inter = _Interactions(pos_f, R, collinear=axis is not None, planar=normal is not None)
     lin_tol = min(1e-10, rtol * 1e-3)
 
+    A0_cache = {}
+
+    def applied(L):
+        """The applied coefficients to degree L (built once per degree; callers copy)."""
+        if L not in A0_cache:
+            A0_cache[L] = applied_coefficients(Hf, Gf, R, Hs, L)
+        return A0_cache[L]
+
     def solve_at(L, mu, a_prev=None):
-        A0 = applied_coefficients(Hf, Gf, R, Hs, L)
+        A0 = applied(L)
         B = response(mu, L)
         a, res, its, ok = inter.solve(B, B[:, :, None] * A0, lin_tol, x0=a_prev)
         A = _pad(A0, L + 1) + inter.total(a, L + 1)
@@ -602,8 +673,7 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
                 return a, A, res, its, ok, mu, 0, True
             Hin = np.linalg.norm(hm.vector_from_l1(A[:, 1, (L + 1) - 1:(L + 1) + 2]
                                                    + a[:, 1, L - 1:L + 2]), axis=1) * Hs
-            mu_new = np.array([m.mu_secant(h) if not m.linear else m.mu_r_initial
-                               for m, h in zip(mats, Hin)], dtype=float)
+            mu_new = secant_permeabilities(groups, Hin, mu_init)
             its_sat += 1
             # stop on the change of each sphere's dipole response beta = (mu-1)/(mu+2): the
             # answer depends on mu only through the responses B_n, whose relative
@@ -720,12 +790,12 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
             want = np.zeros(3 * N, bool)
             want[np.asarray(stiffness, int)] = True
             cols = np.nonzero(np.abs(Q[want]).sum(axis=0) > 0)[0] if want.any() else []
-        Kf = _stiffness(inter, a, applied_coefficients(Hf, Gf, R, Hs, L + 2), response(mu, L), R, Hs,
+        Kf = _stiffness(inter, a, applied(L + 2), response(mu, L), R, Hs,
                         lin_tol, columns=cols)
         K = Q @ Kf @ Q.T
         if stiffness is not True:
             K[:, ~want] = 0.0
-    A0 = applied_coefficients(Hf, Gf, R, Hs, L)
+    A0 = applied(L)
     W = -0.5 * MU0 * Hs ** 2 * float(np.sum(R ** 3 * hm.interaction_sum(a, A0)))
     info = {"collinear": axis is not None, "coplanar": normal is not None,
             "degree_history": history,

@@ -92,4 +92,8 @@ def _jsonable(v):
 def assembly_torque(positions, forces, sphere_torques, center=None):
     """Total torque about ``center`` (default: centroid)."""
     c = positions.mean(axis=0) if center is None else np.asarray(center, float)
-    return np.cross(positions - c, forces).sum(axis=0) + sphere_torques.sum(axis=0), c
+    r, F = positions - c, forces
+    # r x F written out (np.cross costs ~40 us of overhead per call on small arrays)
+    rxF = np.stack([r[:, 1] * F[:, 2] - r[:, 2] * F[:, 1], r[:, 2] * F[:, 0] - r[:, 0] * F[:, 2],
+                    r[:, 0] * F[:, 1] - r[:, 1] * F[:, 0]], axis=1)
+    return rxF.sum(axis=0) + sphere_torques.sum(axis=0), c
