@@ -211,7 +211,9 @@ def translate_axial(c, d, Rs, Rt, flip=None):
         s_in = s_in * sgn
     x = c * s_out[:, :, None]
     if L <= 60:  # one batched matmul over orders: F_all (2L+1, L+1, L+1) @ x (2L+1, L+1, P)
-        out = np.matmul(_axial_dense(L), np.transpose(x, (2, 1, 0)))
+        # (x laid out contiguously first: a strided operand takes numpy's slow non-BLAS loop,
+        # 20x slower for many pairs)
+        out = np.matmul(_axial_dense(L), np.ascontiguousarray(np.transpose(x, (2, 1, 0))))
         return np.transpose(out, (2, 1, 0)) * s_in[:, :, None]
     out = np.zeros_like(c)
     for mm in range(L1):

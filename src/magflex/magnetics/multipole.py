@@ -109,11 +109,17 @@ class _Interactions:
 
     ``collinear``: centres on the frame's z axis at heights ``t`` -- pairs translate
     axially (orders m decouple); otherwise rotate-translate-rotate per pair.
+    ``pair_index`` (ii, jj): only these ordered pairs (target ii, source jj), for
+    :meth:`pairs` alone (the truncated interactions of :mod:`.largen` group pairs by
+    degree); default every ordered pair, row-major.
     """
 
-    def __init__(self, pos, R, collinear, planar=False):
+    def __init__(self, pos, R, collinear, planar=False, pair_index=None):
         N = pos.shape[0]
-        ii, jj = np.nonzero(~np.eye(N, dtype=bool))   # row-major: ii sorted, N - 1 per sphere
+        if pair_index is None:
+            ii, jj = np.nonzero(~np.eye(N, dtype=bool))   # row-major: ii sorted, N - 1 per sphere
+        else:
+            ii, jj = pair_index
         self.ii, self.jj, self.N, self.R = ii, jj, N, R
         self.Rt, self.Rs = R[ii], R[jj]
         self.collinear = collinear
@@ -565,7 +571,7 @@ def initial_degree(pos, R, mu_max, rtol):
 # ---------------------------------------------------------------------------------------
 def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
           max_degree: int = 200, saturation_rtol: float = 1e-6, max_saturation_iter: int = 100,
-          stiffness=False, mu_guess=None, error_check=True):
+          stiffness=False, mu_guess=None, error_check=True, interactions="auto"):
     """Multipole solution; see the module docstring.  Returns a :class:`MagneticResult`.
 
     ``degree`` fixes L (no adaptivity); with ``error_check`` (default) the forces are also
@@ -587,7 +593,7 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     """
     with _blas_controller().limit(limits=1, user_api="blas"):
         return _solve(particles, field, rtol, degree, max_degree, saturation_rtol,
-                      max_saturation_iter, stiffness, mu_guess, error_check)
+                      max_saturation_iter, stiffness, mu_guess, error_check, interactions)
 
 
 @lru_cache(maxsize=1)
@@ -598,8 +604,25 @@ def _blas_controller():
     return ThreadpoolController()
 
 
+INTERACTIONS = ("exact", "truncated", "auto")
+#: interactions="auto" takes the truncated operator for general 3D arrangements (neither
+#: collinear nor coplanar) of at least this many spheres (measured: the exact operator takes
+#: 18 s at N = 100; the truncated one agrees with it within rtol, see tests)
+AUTO_TRUNCATED_N = 64
+
+
+def _use_truncated(interactions, N, axis, normal):
+    """Whether the truncated pair operator serves this solve (see ``interactions``)."""
+    if interactions not in INTERACTIONS:
+        raise MagflexInputError(f"Input interactions must be one of {', '.join(INTERACTIONS)}; "
+                                f"instead received {interactions!r}")
+    if interactions == "auto":
+        return N >= AUTO_TRUNCATED_N and axis is None and normal is None
+    return interactions == "truncated" and N > 1
+
+
 def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_saturation_iter,
-           stiffness, mu_guess, error_check):
+           stiffness, mu_guess, error_check, interactions="exact"):
     """:func:`solve` (its arguments, positional)."""
     t0 = time.perf_counter()
     pos, R = particles.positions, particles.radii
@@ -642,7 +665,18 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
     pos_f = (pos - pos.mean(axis=0)) @ Rm           # frame coordinates (x' = Rm^T x)
     Hf = H @ Rm
     Gf = np.einsum("ai,nab,bj->nij", Rm, G, Rm)
-    inter = _Interactions(pos_f, R, collinear=axis is not None, planar=normal is not None)
+    truncated = _use_truncated(interactions, N, axis, normal)
+    if truncated and stiffness is not False and stiffness is not None:
+        raise MagflexInputError("Input stiffness must be False with interactions='truncated' "
+                                "(the stiffness needs the exact pair operator); instead received "
+                                f"{stiffness!r}")
+    if truncated:
+        from .largen import TruncatedInteractions
+
+        # pairs at least as close as needing the initial degree are re-expanded at the full L
+        inter = TruncatedInteractions(pos_f, R, rtol, full_degree=initial_degree(pos, R, 0.0, rtol))
+    else:
+        inter = _Interactions(pos_f, R, collinear=axis is not None, planar=normal is not None)
     lin_tol = min(1e-10, rtol * 1e-3)
 
     A0_cache = {}
@@ -798,6 +832,7 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
     A0 = applied(L)
     W = -0.5 * MU0 * Hs ** 2 * float(np.sum(R ** 3 * hm.interaction_sum(a, A0)))
     info = {"collinear": axis is not None, "coplanar": normal is not None,
+            "interactions": "truncated" if truncated else "exact",
             "degree_history": history,
             "mu_effective": mu.tolist(), "saturation_iterations": its_sat,
             "time_s": time.perf_counter() - t0,

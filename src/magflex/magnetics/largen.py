@@ -1,0 +1,356 @@
+"""Truncated pair interactions for many spheres (``interactions="truncated"`` of
+:func:`magflex.magnetics.multipole.solve`).
+
+The exact operator re-expands every sphere's outgoing field about every other sphere at
+the full degree L (Wigner rotation + axial translation, O(L^3) per pair and as much memory
+for the cached rotations): O(N^2 L^3) in all, 18 s at N = 100 and 190 s at N = 300.  A
+far pair needs far fewer degrees, so each ordered pair p (target i, source j, centre
+distance d) gets its own degree l_p <= L:
+
+* the source's outgoing expansion is cut at degree l_p and re-expanded about the target
+  to degree l_p + 1 (the force pairs a_n with A_(n+1), so a dipole source still gives the
+  field gradient that pulls on the target's dipole);
+* pairs of equal l_p >= 2 are re-expanded together by the exact rotate-translate-rotate
+  kernels (:class:`magflex.magnetics.multipole._Interactions` on the subset);
+* pairs with l_p = 1 (the far field) are point dipoles: one dense real matrix maps the
+  sources' dipoles to the targets' fields (degree 1) and one to their gradients (degree 2),
+  built once per geometry (O(N^2) memory: 27 N^2 doubles, 216 MB at N = 1000).
+
+Error estimate (documented, checked against the exact operator in
+``tests/test_multipole_largen.py``).  A sphere's multipole of degree n is induced by its
+nearest neighbour and falls like rho_s^n, rho = e^-xi with cosh xi = d/(R_i + R_j) the
+bispherical parameter of that neighbour pair (the decay of the two-sphere problem); its
+re-expansion about a far target at distance d falls like rho_p^n.  The force a pair
+exerts is at most (d_min/d)^4 of the largest force (d_min the closest centre distance in
+the assembly).  The relative force error of cutting pair p at degree l is estimated as
+
+    eps_p(l) = (d_min/d)^4 (rho_p rho_near)^l,
+
+rho_near the larger of the two spheres' nearest-neighbour factors, and l_p is the smallest
+l >= 1 with eps_p(l) <= ``PAIR_TOL_FACTOR`` * rtol.  The factor (< 1) pays for the many
+pairs whose errors add up (their number grows like d^3 while each falls like d^-5); it is
+calibrated on random clouds, see the constant.  The adaptive degree loop of the solver
+raises L (the degree of the near pairs) as for the exact operator; l_p does not change with
+L except that it is capped at L.
+
+The linear system (I - B T) a = B A0 is solved by restarted GMRES on the packed
+coefficients.  Its diagonal blocks are the identity (a sphere's response to its own field
+is the response B itself), so a block-diagonal preconditioner is the identity and none is
+applied; the iteration count is set by the near-pair coupling (measured 10-20 per degree
+for iron spheres at gaps >= 0.5R).
+"""
+from __future__ import annotations
+
+import math
+from functools import lru_cache
+
+import numpy as np
+from scipy.sparse.linalg import LinearOperator, gmres
+from scipy.special import sph_harm_y, sph_harm_y_all
+
+from . import harmonics as hm
+
+#: pair degrees: eps_p(l) <= PAIR_TOL_FACTOR * rtol (see the module docstring); 0.05
+#: keeps the forces of random iron clouds (N = 30-100, gaps >= 0.5R) within rtol of the
+#: exact operator (measured in tests/test_multipole_largen.py)
+PAIR_TOL_FACTOR = 0.1
+#: GMRES restart length (memory: restart x unknowns complex numbers)
+GMRES_RESTART = 60
+#: GMRES iteration limit (restart cycles x restart length)
+GMRES_MAXITER = 20
+
+
+def pair_degrees(pos, R, rtol, tol_factor=PAIR_TOL_FACTOR):
+    """Degree l_p >= 1 of every ordered pair (row-major ii, jj) from the error estimate
+    of the module docstring: (ii, jj, l_p), l_p an integer array (large for close pairs:
+    the caller caps it at L)."""
+    N = pos.shape[0]
+    ii, jj = np.nonzero(~np.eye(N, dtype=bool))
+    d = np.linalg.norm(pos[ii] - pos[jj], axis=1)
+    s = np.maximum(d / (R[ii] + R[jj]), 1.0 + 1e-12)
+    rho = np.exp(-np.arccosh(s))                          # e^-xi of each pair
+    rho_nn = np.full(N, 0.0)                               # nearest-neighbour factor
+    np.maximum.at(rho_nn, ii, rho)
+    rho_near = np.maximum(rho_nn[ii], rho_nn[jj])
+    w = (d.min() / d) ** 4
+    # smallest l with w (rho rho_near)^l <= tol: l >= log(w / tol) / -log(rho rho_near)
+    q = -np.log(rho * rho_near)
+    l = np.ceil(np.log(w / (tol_factor * rtol)) / q)
+    return ii, jj, np.clip(l, 1, hm.MAX_DEGREE).astype(int)
+
+
+def _l1_linear(c):
+    """Cartesian (complex) vector of degree-1 coefficients: :func:`harmonics.vector_from_l1`
+    without taking the real part, so that the map is complex-linear (GMRES needs it)."""
+    s2, S = math.sqrt(2.0), math.sqrt(4.0 * math.pi / 3.0)
+    return np.stack([(c[..., 0] - c[..., 2]) / s2, (c[..., 0] + c[..., 2]) / (1j * s2), c[..., 1]],
+                    axis=-1) / S
+
+
+_SYM = ((0, 0), (1, 1), (2, 2), (0, 1), (0, 2), (1, 2))
+
+
+def _gradient_to_l2():
+    """Q (6, 5): degree-2 local coefficients of the potential -1/2 r.G r (unit radius) per
+    unique component of a symmetric G (order of ``_SYM``; off-diagonal entries count twice)."""
+    pts, _, _, _ = hm.sphere_quadrature(2)
+    vals = np.stack([-0.5 * pts[:, a] * pts[:, b] * (1.0 if a == b else 2.0) for a, b in _SYM], axis=1)
+    return hm.project(vals, 2)[:, 2, :]                    # (6, 5)
+
+
+def dipole_far_matrices(pos, R, ii, jj):
+    """Dense real matrices of the point-dipole far field of the ordered pairs (ii, jj):
+    K1 (3N, 3N) maps the sources' degree-1 Cartesian vectors v_j (``_l1_linear`` of a_j1;
+    the potential Hs R_j^3 v.r/r^3) to the targets' -H/Hs (degree-1 local vector), K2 (6N, 3N)
+    to R_i grad H/Hs (unique components ``_SYM``).  Built on the full N x N grid (masked)."""
+    N = pos.shape[0]
+    mask = np.zeros((N, N))
+    mask[ii, jj] = 1.0
+    r = pos[:, None, :] - pos[None, :, :]                                   # (N, N, 3)
+    d = np.sqrt(np.einsum("ijk,ijk->ij", r, r))
+    np.fill_diagonal(d, 1.0)
+    e = r / d[:, :, None]
+    I = np.eye(3)
+    c1 = mask * (R[None, :] / d) ** 3
+    K1 = -c1[:, :, None, None] * (3.0 * e[:, :, :, None] * e[:, :, None, :] - I)   # (N, N, 3, 3)
+    K1 = np.ascontiguousarray(K1.transpose(0, 2, 1, 3)).reshape(3 * N, 3 * N)
+    # d_b H_a = 3 Hs R_j^3/d^4 [v_a e_b + v_b e_a + (v.e) delta_ab - 5 (v.e) e_a e_b]
+    c2 = mask * 3.0 * R[:, None] * R[None, :] ** 3 / d ** 4
+    K2 = np.empty((N, 6, N, 3))
+    for k, (a, b) in enumerate(_SYM):
+        # coefficient of v_c in the (a, b) entry
+        K2[:, k] = (c2[:, :, None] * (I[a][None, None, :] * e[:, :, b, None] + I[b][None, None, :] * e[:, :, a, None]
+                                      + (I[a, b] - 5.0 * e[:, :, a, None] * e[:, :, b, None]) * e))
+    return K1, K2.reshape(6 * N, 3 * N)
+
+
+@lru_cache(maxsize=64)
+def m2l_constants(ls, lt):
+    """Real constants c (nt, ns) of the pair re-expansion in closed form,
+
+        T[(k, m'), (n, m)] = c Y_(n+k)^(m-m')(u_hat) (Rt/d)^k (Rs/d)^(n+1) (Rs/Rt),
+
+    (u = target - source centre, d = |u|; packed degrees 1..lt rows, 1..ls columns, see
+    :func:`harmonics.packed_degrees`): the entries of the rotate-translate-rotate operator
+    are spherical harmonics of degree n + k of the pair direction.  c is read off the
+    exact operator (:class:`multipole._Interactions`) at three generic directions by least
+    squares (agreement 3e-13; checked in tests/test_multipole_largen.py).  Returns
+    (c, J = n + k, mu = m - m')."""
+    from .multipole import _Interactions
+
+    n_s, m_s = hm.packed_degrees(ls)
+    n_t, m_t = hm.packed_degrees(lt)
+    J = n_t[:, None] + n_s[None, :]
+    mu = m_s[None, :] - m_t[:, None]
+    num = np.zeros((n_t.size, n_s.size), complex)
+    den = np.zeros((n_t.size, n_s.size))
+    d = 3.0
+    for u in ([0.3, -0.5, 0.81], [-0.7, 0.2, -0.4], [0.1, 0.9, 0.25]):
+        u = d * np.asarray(u) / np.linalg.norm(u)
+        inter = _Interactions(np.array([u, [0.0, 0.0, 0.0]]), np.ones(2), collinear=False,
+                              pair_index=(np.array([0]), np.array([1])))
+        T = np.empty((n_t.size, n_s.size), complex)
+        for b in range(n_s.size):               # source sphere 1, one basis function each
+            a = np.zeros((2, ls + 1, 2 * ls + 1), complex)
+            a[1, n_s[b], ls + m_s[b]] = 1.0
+            T[:, b] = inter.pairs(a, lt)[0, n_t, lt + m_t]
+        Y = sph_harm_y(J, mu, np.arccos(u[2] / d), np.arctan2(u[1], u[0]))
+        num += T * d ** (J + 1) * np.conj(Y)
+        den += np.abs(Y) ** 2
+    c = (num / den).real
+    c.setflags(write=False)
+    return c, J, mu
+
+
+def pair_blocks(pos, ii, jj, ls, lt):
+    """Radius-free re-expansion blocks T0 (P, nt, ns) of the pairs (ii, jj), source degrees
+    1..ls to target degrees 1..lt (packed), from :func:`m2l_constants`:
+    T0[(k, m'), (n, m)] = c Y_(n+k)^(m-m')(u_hat) / d^(n+k+1), u = pos[ii] - pos[jj].
+    The operator of target i, source j is R_i^(k-1) T0 R_j^(n+2); that of target j,
+    source i is R_j^(k-1) (-1)^(n+k) T0 R_i^(n+2) (Y_J(-u) = (-1)^J Y_J(u)), so one block
+    serves both orders.  ``pos`` in units of the radii (keeps d^-(n+k+1) in range)."""
+    c, J, mu = m2l_constants(ls, lt)
+    u = pos[ii] - pos[jj]
+    d = np.linalg.norm(u, axis=1)
+    th, ph = np.arccos(np.clip(u[:, 2] / d, -1.0, 1.0)), np.arctan2(u[:, 1], u[:, 0])
+    Jm = ls + lt
+    # all Y_q^mu at once, (Jm+1, 2Jm+1, P), order mu at index mu mod (2Jm+1)
+    Y = sph_harm_y_all(Jm, Jm, th, ph)
+    Y /= d[None, None, :] ** (np.arange(Jm + 1)[:, None, None] + 1)
+    T = np.ascontiguousarray(np.moveaxis(Y[J, mu % (2 * Jm + 1)], -1, 0))    # (P, nt, ns)
+    T *= c[None]
+    return T
+
+
+@lru_cache(maxsize=64)
+def real_basis(l):
+    """Unitary A (nl, nl) on packed degrees 1..l taking the coefficients c of a real
+    potential (c_n,-m = (-1)^m conj(c_nm)) to real coordinates: c_n0, sqrt2 Re c_nm and
+    sqrt2 Im c_nm (m > 0).  Complex-linear: for any coefficients x = p + i q (p, q real
+    potentials) A x = A p + i A q, so a real operator in this basis acts on Re and Im."""
+    n, m = hm.packed_degrees(l)
+    A = np.zeros((n.size, n.size), complex)
+    idx = {(a, b): k for k, (a, b) in enumerate(zip(n, m))}
+    s2 = math.sqrt(2.0)
+    for k, (a, b) in enumerate(zip(n, m)):
+        if b == 0:
+            A[k, k] = 1.0
+        elif b > 0:
+            kn = idx[(a, -b)]
+            A[k, k], A[k, kn] = 1 / s2, (-1) ** b / s2                 # sqrt2 Re c_nm
+            A[kn, k], A[kn, kn] = 1 / (1j * s2), -(-1) ** b / (1j * s2)  # sqrt2 Im c_nm
+    A.setflags(write=False)
+    return A
+
+
+def real_blocks(T0, ls, lt):
+    """The blocks of :func:`pair_blocks` in the real basis of :func:`real_basis`: real
+    (P, nt, ns), A_t T0 A_s^H (the imaginary part is round-off: the operator maps real
+    potentials to real potentials)."""
+    At, As = real_basis(lt), real_basis(ls)
+    P, nt, ns = T0.shape
+    # two BLAS products over all pairs at once (a broadcast batched matmul is 50x slower)
+    X = (T0.reshape(P * nt, ns) @ As.conj().T).reshape(P, nt, ns).transpose(1, 0, 2).reshape(nt, P * ns)
+    return np.ascontiguousarray((At @ X).real.reshape(nt, P, ns).transpose(1, 0, 2))
+
+
+class TruncatedInteractions:
+    """Pair re-expansions with per-pair degrees (module docstring); the interface of
+    :class:`magflex.magnetics.multipole._Interactions` that the solver uses for general
+    3D arrangements (``total``, ``solve``).  ``full_degree``: pairs whose estimated
+    degree reaches it are re-expanded at the solver's degree L (the near pairs, so that the
+    adaptive loop's check on L sees them)."""
+
+    collinear = False
+    planar = False
+
+    def __init__(self, pos, R, rtol, full_degree, tol_factor=PAIR_TOL_FACTOR):
+        self.N = pos.shape[0]
+        scale = float(R.max())
+        self.pos, self.R = pos / scale, R / scale
+        ii, jj, lp = pair_degrees(pos, R, rtol, tol_factor) if self.N > 1 else (
+            np.zeros(0, int), np.zeros(0, int), np.zeros(0, int))
+        self.pair_degree = lp
+        far = lp == 1
+        self.n_far = int(far.sum())
+        self.K1, self.K2 = dipole_far_matrices(self.pos, self.R, ii[far], jj[far])
+        self.Q = _gradient_to_l2()
+        # unordered pairs (i < j; the degree is symmetric) of each degree l >= 2; l >=
+        # full_degree -> "full" (None)
+        up = (ii < jj) & ~far
+        lcls = np.where(lp[up] >= full_degree, -1, lp[up])
+        self.classes = [(None if l < 0 else int(l), ii[up][lcls == l], jj[up][lcls == l])
+                        for l in np.unique(lcls)]
+        self._blocks = {}
+
+    def counts(self, L):
+        """Ordered pairs per effective degree at solver degree L: {degree: count}
+        (degree 1: point dipoles)."""
+        out = {1: self.n_far} if self.n_far else {}
+        for l, ci, _ in self.classes:
+            k = L if l is None else min(l, L)
+            out[k] = out.get(k, 0) + 2 * ci.size
+        return out
+
+    def _class_blocks(self, ls, lt, members):
+        """Real blocks and index bookkeeping of the classes merged into (ls, lt), built
+        once: (Tr, ci, cj, Si, Sj) with Si, Sj (N, P) sparse sums over the pairs of each
+        target (i for the order j -> i, j for i -> j)."""
+        key = (ls, lt, tuple(c[0] for c in members))
+        if key not in self._blocks:
+            from scipy.sparse import csr_matrix
+
+            ci = np.concatenate([c[1] for c in members])
+            cj = np.concatenate([c[2] for c in members])
+            Tr = real_blocks(pair_blocks(self.pos, ci, cj, ls, lt), ls, lt)
+            P, ones = ci.size, np.ones(ci.size)
+            Si = csr_matrix((ones, (ci, np.arange(P))), shape=(self.N, P))
+            Sj = csr_matrix((ones, (cj, np.arange(P))), shape=(self.N, P))
+            self._blocks[key] = (Tr, ci, cj, Si, Sj)
+        return self._blocks[key]
+
+    def total(self, a, Lout):
+        """sum_j T_ij a_j for every i to degree Lout, each pair at its degree; ``a``
+        (N, La+1, 2La+1).  Degree 0 is left at zero (no force, moment or energy uses it)."""
+        if a.ndim == 4:
+            return np.stack([self.total(x, Lout) for x in a])
+        N, La = self.N, a.shape[-2] - 1
+        out = np.zeros((N, Lout + 1, 2 * Lout + 1), dtype=complex)
+        # (source, target) degrees at this La: l < La -> (l, l + 1); l >= La and the near
+        # pairs -> one class (La, La + 1) whose rows are cut to Lout
+        groups = {}
+        for c in self.classes:
+            l = c[0]
+            groups.setdefault((l, l + 1) if l is not None and l < La else (La, La + 1), []).append(c)
+        if groups:
+            # sources in the real basis (packed, degree-major: a class of degree ls uses the
+            # prefix), scaled by R^(n+2); targets accumulated there too and mapped back once
+            n_a, m_a = hm.packed_degrees(La)
+            z = (a[:, n_a, La + m_a] @ real_basis(La).T) * self.R[:, None] ** (n_a + 2)
+            Zf = np.stack([z.real, z.imag], axis=-1)                         # (N, nd, 2)
+            Zr = Zf * ((-1.0) ** n_a)[None, :, None]                          # order i -> j
+            Lw = min(La + 1, Lout)
+            Wf = np.zeros((N, (Lw + 1) ** 2 - 1, 2))
+            Wr = np.zeros_like(Wf)
+        for (ls, lt), members in groups.items():
+            Tr, ci, cj, Si, Sj = self._class_blocks(ls, lt, members)
+            nt = (min(lt, Lout) + 1) ** 2 - 1
+            ns = (ls + 1) ** 2 - 1
+            X = np.empty((ci.size, ns, 4))
+            X[:, :, :2] = Zf[cj, :ns]                                         # source j -> target i
+            X[:, :, 2:] = Zr[ci, :ns]                                         # source i -> target j
+            Y = np.matmul(Tr[:, :nt] if nt < Tr.shape[1] else Tr, X).reshape(ci.size, nt * 4)
+            Wf[:, :nt] += (Si @ Y).reshape(N, nt, 4)[:, :, :2]
+            Wr[:, :nt] += (Sj @ Y).reshape(N, nt, 4)[:, :, 2:]
+        if groups:
+            n_t, m_t = hm.packed_degrees(Lw)
+            w = (Wf[..., 0] + 1j * Wf[..., 1]) + (Wr[..., 0] + 1j * Wr[..., 1]) * (-1.0) ** n_t
+            out[:, n_t, Lout + m_t] += (w @ real_basis(Lw).conj()) * self.R[:, None] ** (n_t - 1)
+        if self.n_far:
+            v = _l1_linear(a[:, 1, La - 1:La + 2])                         # (N, 3) complex
+            V = np.concatenate([v.real.reshape(-1, 1), v.imag.reshape(-1, 1)], axis=1)
+            w = self.K1 @ V
+            g = self.K2 @ V
+            w = (w[:, 0] + 1j * w[:, 1]).reshape(N, 3)
+            g = (g[:, 0] + 1j * g[:, 1]).reshape(N, 6)
+            out[:, 1, Lout - 1:Lout + 2] += hm.l1_from_vector(w)
+            if Lout >= 2:
+                out[:, 2, Lout - 2:Lout + 3] += g @ self.Q
+        return out
+
+    def solve(self, B, rhs, tol, x0=None):
+        """(I - B T) a = rhs by restarted GMRES (module docstring).  Returns (a, relative
+        residual, iterations, ok)."""
+        N, L = self.N, rhs.shape[1] - 1
+        if N == 1:
+            return rhs.copy(), 0.0, 0, True
+        n = np.arange(L + 1)[:, None]
+        m = np.arange(-L, L + 1)[None, :]
+        mask = (np.abs(m) <= n) & (n >= 1)
+        nd = int(mask.sum())
+
+        def unpack(v):
+            a = np.zeros((N, L + 1, 2 * L + 1), dtype=complex)
+            a[:, mask] = v.reshape(N, nd)
+            return a
+
+        def matvec(v):
+            a = unpack(v)
+            return (a - B[:, :, None] * self.total(a, L))[:, mask].ravel()
+
+        b = rhs[:, mask].ravel()
+        op = LinearOperator((N * nd, N * nd), matvec=matvec, dtype=complex)
+        it = [0]
+
+        def cb(_):
+            it[0] += 1
+
+        from .multipole import _pad
+        g0 = None if x0 is None else _pad(x0, L)[:, mask].ravel()
+        x, info = gmres(op, b, x0=g0, rtol=tol, atol=0.0, restart=min(GMRES_RESTART, N * nd),
+                        maxiter=GMRES_MAXITER, callback=cb, callback_type="pr_norm")
+        res = np.linalg.norm(matvec(x) - b) / max(np.linalg.norm(b), 1e-300)
+        return unpack(x), res, it[0], info == 0
+
+    def solve_many(self, B, rhs, tol):
+        return np.stack([self.solve(B, r, tol)[0] for r in rhs])
