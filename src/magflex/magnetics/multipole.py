@@ -609,6 +609,8 @@ INTERACTIONS = ("exact", "truncated", "auto")
 #: collinear nor coplanar) of at least this many spheres (measured: the exact operator takes
 #: 18 s at N = 100; the truncated one agrees with it within rtol, see tests)
 AUTO_TRUNCATED_N = 64
+#: GMRES relative residual of the truncated operator, as a fraction of rtol
+TRUNCATED_LINEAR_TOL = 1e-2
 
 
 def _use_truncated(interactions, N, axis, normal):
@@ -678,6 +680,10 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
     else:
         inter = _Interactions(pos_f, R, collinear=axis is not None, planar=normal is not None)
     lin_tol = min(1e-10, rtol * 1e-3)
+    if truncated:
+        # the truncation itself errs by ~PAIR_TOL_FACTOR rtol: a residual of 1e-2 rtol is
+        # below it (measured: the forces move by < 1e-6 relative against 1e-3 rtol)
+        lin_tol = rtol * TRUNCATED_LINEAR_TOL
 
     A0_cache = {}
 
@@ -833,6 +839,8 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
     W = -0.5 * MU0 * Hs ** 2 * float(np.sum(R ** 3 * hm.interaction_sum(a, A0)))
     info = {"collinear": axis is not None, "coplanar": normal is not None,
             "interactions": "truncated" if truncated else "exact",
+            # truncated: ordered pairs per re-expansion degree (1: point dipoles)
+            "pair_degrees": inter.counts(L) if truncated else None,
             "degree_history": history,
             "mu_effective": mu.tolist(), "saturation_iterations": its_sat,
             "time_s": time.perf_counter() - t0,
