@@ -2,42 +2,49 @@
 :func:`magflex.magnetics.multipole.solve`).
 
 The exact operator re-expands every sphere's outgoing field about every other sphere at
-the full degree L (Wigner rotation + axial translation, O(L^3) per pair and as much memory
-for the cached rotations): O(N^2 L^3) in all, 18 s at N = 100 and 190 s at N = 300.  A
-far pair needs far fewer degrees, so each ordered pair p (target i, source j, centre
-distance d) gets its own degree l_p <= L:
+the full degree L (Wigner rotation + axial translation, O(L^3) work per pair and as much
+memory for the cached rotations): O(N^2 L^3) in all.  A far pair needs far fewer degrees,
+so each pair (i, j) at centre distance d gets its own degree l_p <= L:
 
 * the source's outgoing expansion is cut at degree l_p and re-expanded about the target
-  to degree l_p + 1 (the force pairs a_n with A_(n+1), so a dipole source still gives the
+  to degree l_p + 1 (the force pairs a_n with A_(n+1): a dipole source still gives the
   field gradient that pulls on the target's dipole);
-* pairs of equal l_p >= 2 are re-expanded together by the exact rotate-translate-rotate
-  kernels (:class:`magflex.magnetics.multipole._Interactions` on the subset);
-* pairs with l_p = 1 (the far field) are point dipoles: one dense real matrix maps the
-  sources' dipoles to the targets' fields (degree 1) and one to their gradients (degree 2),
-  built once per geometry (O(N^2) memory: 27 N^2 doubles, 216 MB at N = 1000).
+* pairs with l_p = 1 (the far field) are point dipoles: dense real matrices map the
+  sources' dipoles to the targets' fields (degree 1) and field gradients (degree 2), built
+  once per geometry (27 N^2 doubles: 216 MB at N = 1000; an FMM would remove this limit);
+* pairs with l_p >= 2 use the closed form of the re-expansion, whose entries are spherical
+  harmonics of the pair direction, T[(k, m'), (n, m)] = c Y_(n+k)^(m-m')(u) / d^(n+k+1)
+  times radius factors (:func:`m2l_constants`, :func:`pair_blocks`), stored per unordered
+  pair as a real block in the real spherical-harmonic basis (the operator keeps potentials
+  real) and applied to both orders of the pair by one batched product;
+* pairs at least as close as need the solver's initial degree (the near pairs) are
+  re-expanded at the current L, so that the solver's adaptive check on L covers them.
 
-Error estimate (documented, checked against the exact operator in
-``tests/test_multipole_largen.py``).  A sphere's multipole of degree n is induced by its
-nearest neighbour and falls like rho_s^n, rho = e^-xi with cosh xi = d/(R_i + R_j) the
-bispherical parameter of that neighbour pair (the decay of the two-sphere problem); its
-re-expansion about a far target at distance d falls like rho_p^n.  The force a pair
-exerts is at most (d_min/d)^4 of the largest force (d_min the closest centre distance in
-the assembly).  The relative force error of cutting pair p at degree l is estimated as
+Error estimate (checked against the exact operator in tests/test_multipole_largen.py).
+A sphere's multipole of degree n is induced mostly by its nearest neighbour and falls like
+rho_near^n, rho = e^-xi with cosh xi = d/(R_i + R_j) the bispherical parameter of that
+pair (the decay of the two-sphere problem); its re-expansion about a target at distance d
+falls like rho_p^n; and a pair's force is at most (d_min/d)^4 of the largest force (d_min
+the closest centre distance).  Cutting pair p at degree l is estimated to change the
+forces by
 
-    eps_p(l) = (d_min/d)^4 (rho_p rho_near)^l,
+    eps_p(l) = (d_min/d)^4 (rho_p rho_near)^l       (relative to the largest force),
 
-rho_near the larger of the two spheres' nearest-neighbour factors, and l_p is the smallest
+rho_near the larger nearest-neighbour factor of the two spheres, and l_p is the smallest
 l >= 1 with eps_p(l) <= ``PAIR_TOL_FACTOR`` * rtol.  The factor (< 1) pays for the many
-pairs whose errors add up (their number grows like d^3 while each falls like d^-5); it is
-calibrated on random clouds, see the constant.  The adaptive degree loop of the solver
-raises L (the degree of the near pairs) as for the exact operator; l_p does not change with
-L except that it is capped at L.
+pairs whose errors add up (their number grows like d^3).  Measured: the forces of random
+iron clouds (N = 40-100, gaps >= 0.5R) are within 1.2e-5 to 1.9e-5 of the exact operator's
+at rtol 1e-4 (the rest of the error is the solver's own degree L), and the error scales
+about linearly with the factor (0.3: 5.6e-5 at N = 40, 8.3e-5 at N = 100).
 
 The linear system (I - B T) a = B A0 is solved by restarted GMRES on the packed
-coefficients.  Its diagonal blocks are the identity (a sphere's response to its own field
-is the response B itself), so a block-diagonal preconditioner is the identity and none is
-applied; the iteration count is set by the near-pair coupling (measured 10-20 per degree
-for iron spheres at gaps >= 0.5R).
+coefficients to a relative residual of ``TRUNCATED_LINEAR_TOL`` * rtol (see
+:mod:`magflex.magnetics.multipole`).  Its diagonal blocks are the identity (a sphere's
+response to its own field is B itself), so a block-diagonal preconditioner is the identity
+and none is applied; GMRES needs 5-10 operator products per solve on these clouds
+(``result.iterations`` counts them).  The pair
+operator is exactly symmetric in each pair's two orders, so the pair forces cancel
+(Newton's third law to round-off) and the result is covariant under rotations.
 """
 from __future__ import annotations
 
@@ -50,9 +57,9 @@ from scipy.special import sph_harm_y, sph_harm_y_all
 
 from . import harmonics as hm
 
-#: pair degrees: eps_p(l) <= PAIR_TOL_FACTOR * rtol (see the module docstring); 0.05
-#: keeps the forces of random iron clouds (N = 30-100, gaps >= 0.5R) within rtol of the
-#: exact operator (measured in tests/test_multipole_largen.py)
+#: pair degrees: eps_p(l) <= PAIR_TOL_FACTOR * rtol (see the module docstring); 0.1 keeps
+#: the forces of random iron clouds (N = 40-100, gaps >= 0.5R) within 2e-5 of the exact
+#: operator's at rtol 1e-4 (measured; tests/test_multipole_largen.py)
 PAIR_TOL_FACTOR = 0.1
 #: GMRES restart length (memory: restart x unknowns complex numbers)
 GMRES_RESTART = 60
@@ -320,7 +327,7 @@ class TruncatedInteractions:
 
     def solve(self, B, rhs, tol, x0=None):
         """(I - B T) a = rhs by restarted GMRES (module docstring).  Returns (a, relative
-        residual, iterations, ok)."""
+        residual, operator products, ok)."""
         N, L = self.N, rhs.shape[1] - 1
         if N == 1:
             return rhs.copy(), 0.0, 0, True
@@ -334,23 +341,22 @@ class TruncatedInteractions:
             a[:, mask] = v.reshape(N, nd)
             return a
 
+        products = [0]
+
         def matvec(v):
+            products[0] += 1
             a = unpack(v)
             return (a - B[:, :, None] * self.total(a, L))[:, mask].ravel()
 
         b = rhs[:, mask].ravel()
         op = LinearOperator((N * nd, N * nd), matvec=matvec, dtype=complex)
-        it = [0]
-
-        def cb(_):
-            it[0] += 1
-
         from .multipole import _pad
         g0 = None if x0 is None else _pad(x0, L)[:, mask].ravel()
         x, info = gmres(op, b, x0=g0, rtol=tol, atol=0.0, restart=min(GMRES_RESTART, N * nd),
-                        maxiter=GMRES_MAXITER, callback=cb, callback_type="pr_norm")
+                        maxiter=GMRES_MAXITER)
+        its = products[0]          # operator products of GMRES (the iterations, restarts included)
         res = np.linalg.norm(matvec(x) - b) / max(np.linalg.norm(b), 1e-300)
-        return unpack(x), res, it[0], info == 0
+        return unpack(x), res, its, info == 0
 
     def solve_many(self, B, rhs, tol):
         return np.stack([self.solve(B, r, tol)[0] for r in rhs])

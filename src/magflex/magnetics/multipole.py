@@ -17,7 +17,11 @@ B_n = -n (mu - 1)/(n mu + n + 1) (all orders m), so the unknowns solve
   by GMRES with BLAS products for the forces and by one LU for all stiffness columns.  Large
   blocks (high degree) go back to the general path (``PLANAR_MAX_UNKNOWNS``,
   ``PLANAR_GMRES_DEGREE``).
-* General 3D arrangements use GMRES on the full pair operator.
+* General 3D arrangements use GMRES on the full pair operator (``interactions="exact"``),
+  or, for many spheres, on the truncated operator of :mod:`magflex.magnetics.largen`
+  (``interactions="truncated"``): each pair at the degree its distance needs (an error
+  estimate per pair, within rtol), far pairs as point dipoles.  ``"auto"`` (default) takes
+  it for general 3D arrangements of at least ``AUTO_TRUNCATED_N`` spheres.
 * The degree L is raised until the forces change by less than ``rtol`` (relative to
   the largest force) between two degrees; the last change is reported as the error
   estimate.  Convergence is geometric, so the estimate is conservative.
@@ -585,6 +589,15 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     ``mu_guess`` (N,) starts the saturation fixed point from these effective relative
     permeabilities (e.g. those of a nearby state, ``result.info["mu_effective"]``)
     instead of the isolated-sphere estimate; it changes the work, not the answer.
+    ``interactions``: ``"exact"`` re-expands every pair at the full degree L (the
+    reference; O(N^2 L^3)); ``"truncated"`` gives each pair the degree its distance needs
+    for ``rtol`` and treats far pairs as point dipoles (:mod:`magflex.magnetics.largen`:
+    forces within rtol of the exact operator, measured 1.5e-5 to 1.9e-5 at rtol 1e-4 on
+    random clouds of 40-60 iron spheres; no stiffness); ``"auto"`` (default) is
+    ``"truncated"`` for general 3D arrangements (neither collinear nor coplanar) of at least
+    ``AUTO_TRUNCATED_N`` spheres and ``"exact"`` otherwise.  ``result.info["interactions"]``
+    says which served, ``result.info["pair_degrees"]`` (truncated) how many ordered pairs
+    were re-expanded at each degree.
 
     BLAS runs on one thread: the dense blocks are small (<= PLANAR_MAX_UNKNOWNS), where
     threads only add overhead, and on a shared machine they oversubscribe the cores

@@ -1,0 +1,107 @@
+"""Multipole solver speed: the small cases called inside coupled solves, and large clouds
+with the truncated pair operator (interactions="truncated", magflex.magnetics.largen).
+
+Cases
+* two iron spheres (linear mu_r 1000, and the saturating preset "iron") at gap 0.2R,
+  100 mT along the axis, rtol 1e-6 -- target < 1 ms;
+* the Fig. 9 row: four spheres along x, gap 0.2R, 100 mT along x, rtol 1e-6 -- target < 3 ms;
+* random clouds (random sequential addition in a cube, volume fraction 0.1, surface gaps
+  >= 0.5R, saturating iron, 100 mT along (1, 0.3, 0.5)) at rtol 1e-4: N = 100 exact and
+  truncated, N = 300 exact and truncated, N = 1000 truncated -- target < 10 s.
+
+Errors: largest per-sphere force error over the largest force, against
+* small cases: the same solver at rtol 1e-10;
+* N = 100: the exact operator at rtol 1e-6;
+* N = 300: the exact operator at rtol 1e-4 (the exact rtol 1e-6 solve takes too long here);
+* N = 1000: the truncated operator at rtol 1e-6 (no exact solve is feasible).
+
+Times: small cases the median of 5 warm runs (wall) with their CPU time; large cases one
+warm run (tables cached by a previous case).  ``--small`` runs the small cases only (they
+use no new option, so the script also times older versions of the code).  The machine's
+load average is printed: the times are wall clock on 2 shared cores.
+"""
+import os
+import sys
+import time
+import tracemalloc
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).parent))
+import magflex as mf  # noqa: E402
+from _table import table, timed  # noqa: E402
+
+R = 180e-6
+FIELD = mf.UniformField("100 mT", [1, 0.3, 0.5])
+rows = []
+
+
+def cloud(N, phi=0.1, seed=0, gap=0.5):
+    """Random sequential addition of N centres in a cube at volume fraction phi, surface
+    gaps >= gap (units of R)."""
+    rng = np.random.default_rng(seed)
+    side = (N * 4 / 3 * np.pi / phi) ** (1 / 3)
+    pts = np.empty((0, 3))
+    while len(pts) < N:
+        x = rng.uniform(0, side, 3)
+        if len(pts) == 0 or np.min(np.linalg.norm(pts - x, axis=1)) >= 2 + gap:
+            pts = np.vstack([pts, x])
+    return pts * R
+
+
+def force_err(F, ref):
+    return np.linalg.norm(F - ref, axis=1).max() / np.linalg.norm(ref, axis=1).max()
+
+
+def small(name, p, field):
+    ref = mf.solve_magnetics(p, field, rtol=1e-10)
+    t, r, peak = timed(lambda: mf.solve_magnetics(p, field, rtol=1e-6))
+    c = time.process_time()
+    for _ in range(20):
+        mf.solve_magnetics(p, field, rtol=1e-6)
+    cpu = (time.process_time() - c) / 20
+    rows.append({"case": name, "method": "multipole rtol 1e-6", "time": f"{t * 1e3:.2f} ms",
+                 "cpu": f"{cpu * 1e3:.2f} ms", "degree": r.degree,
+                 "force_err": f"{force_err(r.forces, ref.forces):.1e}", "reference": "rtol 1e-10",
+                 "peak_MB": f"{peak:.1f}"})
+
+
+def large(name, p, interactions, rtol, ref, ref_name):
+    tracemalloc.start()
+    w, c = time.perf_counter(), time.process_time()
+    r = mf.solve_magnetics(p, FIELD, rtol=rtol, interactions=interactions)
+    w, c = time.perf_counter() - w, time.process_time() - c
+    peak = tracemalloc.get_traced_memory()[1] / 2 ** 20
+    tracemalloc.stop()
+    err = "-" if ref is None else f"{force_err(r.forces, ref.forces):.1e}"
+    rows.append({"case": name, "method": f"{interactions} rtol {rtol:g}", "time": f"{w:.2f} s",
+                 "cpu": f"{c:.2f} s", "degree": r.degree, "force_err": err, "reference": ref_name,
+                 "peak_MB": f"{peak:.0f}"})
+    return r
+
+
+print(f"load average at start: {os.getloadavg()}")
+lin = {"mu_r": 1000}
+for mat, label in ((lin, "mu_r 1000"), ("iron", "saturating iron")):
+    small(f"2 spheres gap 0.2R, {label}", mf.Particles.row(2, "0.2 R", radius=R, material=mat),
+          mf.UniformField("100 mT"))
+    small(f"Fig. 9 row of 4, gap 0.2R, {label}", mf.Particles.row(4, "0.2 R", radius=R, material=mat),
+          mf.UniformField("100 mT"))
+
+if "--small" not in sys.argv:
+    p = mf.Particles(cloud(100), radius=R, material="iron")
+    ref = mf.solve_magnetics(p, FIELD, rtol=1e-6, interactions="exact")
+    large("cloud N=100", p, "truncated", 1e-4, ref, "exact rtol 1e-6")   # (also warms the tables)
+    large("cloud N=100", p, "exact", 1e-4, ref, "exact rtol 1e-6")
+    large("cloud N=100", p, "truncated", 1e-4, ref, "exact rtol 1e-6")
+    p = mf.Particles(cloud(300), radius=R, material="iron")
+    ref = large("cloud N=300", p, "exact", 1e-4, None, "-")
+    large("cloud N=300", p, "truncated", 1e-4, ref, "exact rtol 1e-4")
+    p = mf.Particles(cloud(1000), radius=R, material="iron")
+    ref = mf.solve_magnetics(p, FIELD, rtol=1e-6, interactions="truncated")
+    large("cloud N=1000", p, "truncated", 1e-4, ref, "truncated rtol 1e-6")
+    del rows[2 * 2]    # the warm-up row
+
+print(f"load average at end: {os.getloadavg()}")
+table(rows, ["case", "method", "time", "cpu", "degree", "force_err", "reference", "peak_MB"])
