@@ -33,7 +33,7 @@ forces by
 rho_near the larger nearest-neighbour factor of the two spheres, and l_p is the smallest
 l >= 1 with eps_p(l) <= ``PAIR_TOL_FACTOR`` * rtol.  The factor (< 1) pays for the many
 pairs whose errors add up (their number grows like d^3).  Measured: the forces of random
-iron clouds (N = 40-100, gaps >= 0.5R) are within 1.2e-5 to 1.9e-5 of the exact operator's
+iron clouds (N = 40-100, gaps >= 0.5R) are within 1.1e-5 to 1.9e-5 of the exact operator's
 at rtol 1e-4 (the rest of the error is the solver's own degree L), and the error scales
 about linearly with the factor (0.3: 5.6e-5 at N = 40, 8.3e-5 at N = 100).
 

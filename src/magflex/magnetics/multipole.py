@@ -592,8 +592,8 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     ``interactions``: ``"exact"`` re-expands every pair at the full degree L (the
     reference; O(N^2 L^3)); ``"truncated"`` gives each pair the degree its distance needs
     for ``rtol`` and treats far pairs as point dipoles (:mod:`magflex.magnetics.largen`:
-    forces within rtol of the exact operator, measured 1.5e-5 to 1.9e-5 at rtol 1e-4 on
-    random clouds of 40-60 iron spheres; no stiffness); ``"auto"`` (default) is
+    forces within rtol of the exact operator, measured 1.1e-5 to 1.9e-5 at rtol 1e-4 on
+    random clouds of 40-100 iron spheres; no stiffness); ``"auto"`` (default) is
     ``"truncated"`` for general 3D arrangements (neither collinear nor coplanar) of at least
     ``AUTO_TRUNCATED_N`` spheres and ``"exact"`` otherwise.  ``result.info["interactions"]``
     says which served, ``result.info["pair_degrees"]`` (truncated) how many ordered pairs
