@@ -75,7 +75,7 @@ def test_closed_form_blocks_equal_rotations(ls, lt):
     # the real-basis blocks are real: the imaginary part dropped is round-off
     T0 = lg.pair_blocks(pos / radii.max(), ii, jj, ls, lt)
     At, As = lg.real_basis(lt), lg.real_basis(ls)
-    full = At[None] @ T0 @ As.conj().T[None]
+    full = np.einsum("ab,bcp,dc->pad", At, T0, As.conj())
     assert np.abs(full.imag).max() < 1e-12 * np.abs(full).max()
 
 

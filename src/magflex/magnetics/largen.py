@@ -170,7 +170,7 @@ def m2l_constants(ls, lt):
 
 
 def pair_blocks(pos, ii, jj, ls, lt):
-    """Radius-free re-expansion blocks T0 (P, nt, ns) of the pairs (ii, jj), source degrees
+    """Radius-free re-expansion blocks T0 (nt, ns, P) of the pairs (ii, jj), source degrees
     1..ls to target degrees 1..lt (packed), from :func:`m2l_constants`:
     T0[(k, m'), (n, m)] = c Y_(n+k)^(m-m')(u_hat) / d^(n+k+1), u = pos[ii] - pos[jj].
     The operator of target i, source j is R_i^(k-1) T0 R_j^(n+2); that of target j,
@@ -184,8 +184,8 @@ def pair_blocks(pos, ii, jj, ls, lt):
     # all Y_q^mu at once, (Jm+1, 2Jm+1, P), order mu at index mu mod (2Jm+1)
     Y = sph_harm_y_all(Jm, Jm, th, ph)
     Y /= d[None, None, :] ** (np.arange(Jm + 1)[:, None, None] + 1)
-    T = np.ascontiguousarray(np.moveaxis(Y[J, mu % (2 * Jm + 1)], -1, 0))    # (P, nt, ns)
-    T *= c[None]
+    T = Y[J, mu % (2 * Jm + 1)]                                              # (nt, ns, P)
+    T *= c[:, :, None]
     return T
 
 
@@ -211,14 +211,16 @@ def real_basis(l):
 
 
 def real_blocks(T0, ls, lt):
-    """The blocks of :func:`pair_blocks` in the real basis of :func:`real_basis`: real
-    (P, nt, ns), A_t T0 A_s^H (the imaginary part is round-off: the operator maps real
-    potentials to real potentials)."""
+    """The blocks of :func:`pair_blocks` (nt, ns, P) in the real basis of
+    :func:`real_basis`: real (P, nt, ns), A_t T0 A_s^H (the imaginary part is round-off:
+    the operator maps real potentials to real potentials)."""
     At, As = real_basis(lt), real_basis(ls)
-    P, nt, ns = T0.shape
-    # two BLAS products over all pairs at once (a broadcast batched matmul is 50x slower)
-    X = (T0.reshape(P * nt, ns) @ As.conj().T).reshape(P, nt, ns).transpose(1, 0, 2).reshape(nt, P * ns)
-    return np.ascontiguousarray((At @ X).real.reshape(nt, P, ns).transpose(1, 0, 2))
+    nt, ns, P = T0.shape
+    # two BLAS products over all pairs at once on contiguous operands (a broadcast batched
+    # matmul of small blocks, or gathering A's two nonzeros a row, is 2-50x slower)
+    X = (At @ T0.reshape(nt, ns * P)).reshape(nt, ns, P)
+    X = np.ascontiguousarray(X.transpose(2, 0, 1)).reshape(P * nt, ns) @ As.conj().T
+    return np.ascontiguousarray(X.real).reshape(P, nt, ns)
 
 
 class TruncatedInteractions:
