@@ -211,7 +211,9 @@ def translate_axial(c, d, Rs, Rt, flip=None):
         s_in = s_in * sgn
     x = c * s_out[:, :, None]
     if L <= 60:  # one batched matmul over orders: F_all (2L+1, L+1, L+1) @ x (2L+1, L+1, P)
-        out = np.matmul(_axial_dense(L), np.transpose(x, (2, 1, 0)))
+        # (x laid out contiguously first: a strided operand takes numpy's slow non-BLAS loop,
+        # 20x slower for many pairs)
+        out = np.matmul(_axial_dense(L), np.ascontiguousarray(np.transpose(x, (2, 1, 0))))
         return np.transpose(out, (2, 1, 0)) * s_in[:, :, None]
     out = np.zeros_like(c)
     for mm in range(L1):
@@ -309,11 +311,18 @@ def forces_and_torques(a, A, torques=True):
     ``A`` may have a higher degree than ``a`` (the force needs A to degree L+1).
     """
     LA, La = A.shape[-2] - 1, a.shape[-2] - 1
-    if La < LA:
-        ap = np.zeros_like(A)
-        ap[..., :La + 1, LA - La:LA + La + 1] = a
-        a = ap
-    Wp, Wm, Wz, Vp, Vm, Vz = _force_weights(LA)
+    # every term pairs a_(n,m) with A at order m or m +- 1: only the orders |m| <= ma + 1
+    # (ma the highest order present in a) contribute -- e.g. 3 of 2L+1 columns for a field
+    # along a row -- so the sums run over that window (the same terms, fewer zeros)
+    a_cols = np.nonzero(np.any(a.reshape(-1, a.shape[-1]) != 0, axis=0))[0]
+    ma = int(np.max(np.abs(a_cols - La))) if a_cols.size else 0
+    k = min(ma + 1, LA)
+    ap = np.zeros(a.shape[:-2] + (LA + 1, 2 * k + 1), dtype=complex)
+    ka = min(k, La)
+    ap[..., :La + 1, k - ka:k + ka + 1] = a[..., :, La - ka:La + ka + 1]
+    a = ap
+    A = A[..., LA - k:LA + k + 1]
+    Wp, Wm, Wz, Vp, Vm, Vz = (w[:, LA - k:LA + k + 1] for w in _force_weights(LA))
     # conj(a) at degree n-1 aligned with A at degree n
     ac = np.zeros_like(a)
     ac[..., 1:, :] = np.conj(a[..., :-1, :])
