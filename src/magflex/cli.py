@@ -344,6 +344,24 @@ def cmd_figures(args):
     raise MagflexInputError(f"unknown figure set {args.which!r}")
 
 
+def cmd_sweep(args):
+    from .study import run_study
+
+    s = run_study(args.study, out=args.out, workers=args.workers, scheduler=args.scheduler,
+                  retry_failed=args.retry_failed, progress=None if not args.json else False)
+    if not _notes_and_json(s, args.json):
+        print(f"study: {args.study}  points: {s['points_total']} ({s['points_computed']} computed, "
+              f"{s['points_reused']} reused, {s['points_failed']} failed or not converged)  "
+              f"({s['time_s']:.1f} s)")
+        for f in s["failed"][:10]:
+            print(f"  point {f['point']} {f['status']}: {f['message']}")
+        print(f"results in {s['store']} (CSV, plots beside it)")
+    if not s["converged"]:
+        print(f"magflex: not converged: {s['points_failed']} of {s['points_total']} points failed or did "
+              f"not converge (status and message in {s['store']})", file=sys.stderr)
+    return 0 if s["converged"] else 3
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="magflex", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -405,6 +423,15 @@ def build_parser():
     fb.add_argument("--min-edge", default="10 um", help="smallest sphere-to-wall clearance")
     fb.add_argument("--json", action="store_true")
     fb.set_defaults(func=cmd_fabricate)
+
+    sw = sub.add_parser("sweep", help="a study: parameters of a design varied, outputs measured (Dask, zarr)")
+    sw.add_argument("study", help="TOML study file (see magflex.study)")
+    sw.add_argument("--out", default="out", help="output folder (results go to OUT/<study name>/)")
+    sw.add_argument("--workers", type=int, help="local Dask worker processes, one thread each (default 2)")
+    sw.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://host:8786")
+    sw.add_argument("--retry-failed", action="store_true", help="compute failed and unconverged points again")
+    sw.add_argument("--json", action="store_true", help="print one JSON object (converged, points_*, store)")
+    sw.set_defaults(func=cmd_sweep)
 
     ft = sub.add_parser("fit", help="fit material laws to measured data")
     ft.add_argument("law", choices=["mooney-rivlin", "ogden", "bh"])
