@@ -63,6 +63,11 @@ def assert_error(raw, key_path, *fragments, **kw):
 def test_examples_load_and_pass_the_schema(path):
     raw = tomllib.loads(path.read_text())
     t = time.perf_counter()
+    if "study" in raw:                    # a study file (`magflex sweep`), not a design
+        from magflex.study import load_study
+
+        assert len(load_study(path).parameters) >= 1
+        return
     if "robot" in raw:                    # a robot design file (`magflex robot`)
         from magflex.robots.designfile import load_robot
 

@@ -23,7 +23,7 @@ from ..errors import MagflexInputError, MissingDependencyError
 from ..io.checkpoint import checkpoint
 from ..io.files import atomic_write_text
 from ..io.progress import progress as progress_bar
-from .points import points
+from .points import points, shape
 from .spec import Study, load_study
 from .store import StudyStore, point_dims
 from .tasks import STATUS, Task, evaluate
@@ -100,7 +100,7 @@ def run_study(study, out="out", workers=None, scheduler=None, client=None, retry
 
 def _compute(client, study, store, todo, progress):
     distributed = _distributed()
-    futures = {client.submit(evaluate, task_of(study, p), pure=False): p for p in todo}
+    futures = {client.submit(evaluate, task_of(study, p), pure=False): p for p in submission_order(study, todo)}
     batch, first = [], None
     committed = 0
     for fut in progress_bar(distributed.as_completed(futures), desc=f"study {study.name}",
@@ -109,10 +109,22 @@ def _compute(client, study, store, todo, progress):
         first = first or time.perf_counter()
         if len(batch) >= FLUSH_POINTS or time.perf_counter() - first >= FLUSH_S:
             store.write(batch)
+            for n in range(committed + 1, committed + len(batch) + 1):
+                checkpoint("study", n)      # (the resume tests' kill: after the n-th commit)
             committed += len(batch)
-            checkpoint("study", committed)
             batch, first = [], None
     store.write(batch)
+
+
+def submission_order(study, todo) -> list:
+    """Grid points with the first parameter varying fastest: workers that start together
+    take different values of it (when it changes the geometry, each computes its own rod
+    calibration and the points after them read it from the calibration cache instead of
+    solving the same 3D FEM side by side)."""
+    if study.sampling == "lhs":
+        return list(todo)
+    shp = shape(study)
+    return sorted(todo, key=lambda p: np.ravel_multi_index(p.position, shp, order="F"))
 
 
 def write_csv(ds, path) -> str:

@@ -370,7 +370,7 @@ def _range(spec, conv, where) -> list:
         if not np.allclose(vals, np.round(vals)):
             raise StudyFileError(where, f"must step by whole numbers (an integer key); instead received {show(spec)}")
         vals = np.round(vals).astype(int)
-    vals = vals.tolist()
+    vals = [float(f"{v:.12g}") for v in vals.tolist()] if conv.form != "int" else vals.tolist()
     if len(set(vals)) != len(vals):
         raise StudyFileError(where, f"must have distinct values (start != stop with num > 1); instead "
                              f"received {show(spec)}")
