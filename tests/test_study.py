@@ -195,7 +195,7 @@ def test_lhs_within_bounds_and_reproducible(tmp_path, client):
     ref = [pt.coords for pt in points(b)]
     assert [pt.coords for pt in points(a)] == ref and [pt.coords for pt in points(c)] != ref
     for k in (0, 5):
-        p = mf.Particles.row(3, gap=f"{gap[k]!r} R", radius="180 um", material="iron")
+        p = mf.Particles.row(3, gap=f"{float(gap[k])!r} R", radius="180 um", material="iron")
         F = mf.solve_magnetics(p, mf.UniformField(B[k], direction=[1, 0, 0])).forces[-1]
         assert float(ds["force"].values[k]) == pytest.approx(np.linalg.norm(F), rel=1e-12)
     assert (tmp_path / "out" / "a" / "plots" / "force_lhs.png").stat().st_size > 5000
