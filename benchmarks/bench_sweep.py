@@ -3,8 +3,9 @@ strip, 10 surface gaps x 100 fields, `deform` length change at each point's fiel
 throughput with 1 and 2 worker processes, and a run killed with SIGKILL half-way and
 resumed (what was recomputed).  `error` is the largest relative difference of the study's
 values from direct `magflex.deform.run` calls at 3 of its points; `memory` the peak RSS of
-the largest process of the run (the CLI or a worker).  The disk calibration cache is off
-(each run computes its 10 rod calibrations, as a first run does).
+the largest process of the run (the CLI or a worker).  Each case starts with an empty
+calibration disk cache of its own (its workers compute the 10 rod calibrations as a first
+run does, and share them through the cache).
 
 Run: .venv/bin/python benchmarks/bench_sweep.py [--quick]   (--quick: 2 gaps x 10 fields)
 """
@@ -44,7 +45,7 @@ output = "length_change"
 
 
 def sweep(study, out, *extra, kill=None):
-    env = dict(os.environ, MPLBACKEND="Agg")
+    env = dict(os.environ, MPLBACKEND="Agg", MAGFLEX_CACHE_DIR=str(Path(out).parent / f"cache-{Path(out).name}"))
     env.pop("MAGFLEX_KILL_AT", None)
     if kill:
         env["MAGFLEX_KILL_AT"] = kill

@@ -32,6 +32,12 @@ def _xvals(ds, dim):
     return np.asarray(ds[dim].values, float) if _numeric(ds, dim) else np.arange(ds.sizes[dim])
 
 
+def _value_label(ds, dim, j):
+    v = ds[dim].values[j]
+    u = ds[dim].attrs.get("units", "")
+    return f"{dim} = {v:.4g} {u if u != '1' else ''}".rstrip() if _numeric(ds, dim) else f"{dim} = {v}"
+
+
 def plot_study(ds, study, folder) -> list[Path]:
     folder = outdir(folder)
     out = []
@@ -59,8 +65,7 @@ def _lines(ds, da, varying, png, note):
     series = [None] if len(varying) == 1 else range(da.sizes[varying[1]])
     for j in series:
         y = da if j is None else da.isel({varying[1]: j})
-        lab = None if j is None else f"{varying[1]} = {ds[varying[1]].values[j]:.4g}" \
-            if _numeric(ds, varying[1]) else f"{varying[1]} = {ds[varying[1]].values[j]}"
+        lab = None if j is None else _value_label(ds, varying[1], j)
         ax.plot(_xvals(ds, x), np.asarray(y.transpose(x).values, float), "-o", ms=3, label=lab)
     if not _numeric(ds, x):
         ax.set_xticks(np.arange(ds.sizes[x]), [str(v) for v in ds[x].values])
