@@ -80,8 +80,17 @@ from ..errors import MagflexInputError
 from ..fields import as_field
 from ..units import MU0
 from ..validate import fail
+from .dipole_fmm import FMM_BYTES_PER_DIPOLE, FMMDipoleOperator, fmm_eps
 from .result import MagneticResult, assembly_torque
 
+OPERATORS = ("auto", "dense", "fmm")
+#: N from which operator="auto" uses the FMM (measured crossover of the wall times of
+#: whole solves, benchmarks/bench_dipole_largen.py)
+AUTO_FMM_N = 20000
+#: default rtol with the FMM operator (the float32 dense path's accuracy level)
+FMM_DEFAULT_RTOL = 1e-6
+#: default memory_limit of the dense operator
+DEFAULT_MEMORY = 2 * 10 ** 9
 FLOAT32_TOL_FLOOR = 2e-6
 #: N above which precision="auto" switches to float32 far-field storage
 AUTO_FLOAT32_N = 4000
@@ -161,6 +170,45 @@ def _check_options(rtol, max_iter, chunk, progress, precision, near_field, satur
     if isinstance(saturation_rtol, bool) or not isinstance(saturation_rtol, (int, float, np.floating)) \
             or not (0.0 < float(saturation_rtol) < 1.0):
         fail("saturation_rtol", "a relative tolerance between 0 and 1", saturation_rtol)
+
+
+def _check_operator(operator, chunk, precision, near_field):
+    if not isinstance(operator, str) or operator not in OPERATORS:
+        raise MagflexInputError(f"Input operator must be one of {', '.join(OPERATORS)}; "
+                                f"instead received {operator!r}")
+    if operator != "fmm":
+        return
+    # options of the dense operator that the FMM cannot honour: refuse, don't ignore
+    if chunk is not None:
+        fail("chunk", "None with operator='fmm' (row blocks belong to the dense operator)", chunk)
+    if precision not in ("auto", "float64"):
+        fail("precision", "'auto' or 'float64' with operator='fmm' (FMM3D works in float64)",
+             precision)
+    if near_field is not None:
+        fail("near_field", "None with operator='fmm' (FMM3D sums neighbouring pairs directly)",
+             near_field)
+
+
+def _dense_settings(N, rtol, chunk, precision, budget):
+    """precision, chunk, float32?, store blocks?, target and Krylov tolerances (dense)."""
+    if precision == "auto":
+        precision = "float64" if N <= AUTO_FLOAT32_N else "float32"
+    f32 = precision == "float32"
+    item = 4 if f32 else 8
+    if chunk is None:
+        chunk = int(np.clip(_BLOCK_BYTES // max(N * item, 1), 16, max(N, 16)))
+    chunk = int(min(chunk, N))
+    # block temporaries (the exact float64 pass holds ~4 blocks) + O(N) arrays
+    work = 4 * chunk * N * 8 + 400 * N * 8
+    if work > budget:
+        raise MagflexInputError(
+            f"Input memory_limit must allow at least the working set of {work / 1e6:.3g} MB "
+            f"for N = {N} with chunk = {chunk}; instead received {budget / 1e6:.3g} MB "
+            f"(lower chunk or raise memory_limit, or use operator='fmm')")
+    store = N * N * item + work <= budget
+    target = rtol if rtol is not None else (FLOAT32_TOL_FLOOR if f32 else 1e-10)
+    krylov_tol = max(target, FLOAT32_TOL_FLOOR) if f32 else target
+    return precision, chunk, f32, store, target, krylov_tol
 
 
 # ---------------------------------------------------------------------------------------
@@ -417,55 +465,67 @@ def _effective_mu(mats, groups, Hloc_mag):
 # entry point
 # ---------------------------------------------------------------------------------------
 def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
-          chunk: int | None = None, memory_limit="2 GB", progress: bool | None = None,
-          precision: str = "auto", near_field: float = 8.0, max_refine: int = 5,
-          saturation_rtol: float = 1e-6, max_saturation_iter: int = 100) -> MagneticResult:
+          chunk: int | None = None, memory_limit=None, progress: bool | None = None,
+          precision: str = "auto", near_field: float | None = None, max_refine: int = 5,
+          saturation_rtol: float = 1e-6, max_saturation_iter: int = 100,
+          operator: str = "auto") -> MagneticResult:
     """Self-consistent mutual point dipoles; see the module docstring.
 
     Parameters
     ----------
     rtol : target relative residual ``|S H_loc - v| / |S H_applied|`` of the symmetrised
         system (equal to ``|m - alpha H_loc| / |alpha H_applied|`` for equal spheres).
-        Default 1e-10 with float64, ``FLOAT32_TOL_FLOOR`` (2e-6) with float32.  Whenever the
-        true (float64) residual after the Krylov solve is above ``rtol`` -- the recurrence
-        residual drifts from it, and a float32 far field limits it -- the solution is refined
-        against the exact residual (iterative refinement, up to ``max_refine`` rounds).
-        ``converged`` means the reported float64 residual is <= ``rtol``.
+        Default 1e-10 with the dense float64 operator, ``FLOAT32_TOL_FLOOR`` (2e-6) with
+        float32, ``FMM_DEFAULT_RTOL`` (1e-6) with the FMM.  Whenever the true residual
+        after the Krylov solve is above ``rtol`` -- the recurrence residual drifts from it,
+        and a float32 far field limits it -- the solution is refined against the true
+        residual (iterative refinement, up to ``max_refine`` rounds).  ``converged`` means
+        the reported residual (float64 dense, or FMM at precision 1e-2 rtol) is <= ``rtol``.
     max_iter : Krylov iteration limit per linear solve.
-    chunk : rows per block of the pair operator (default: blocks of ~8 MB).
-    memory_limit : budget for stored far-field blocks plus temporaries ("2 GB", bytes);
-        blocks that do not fit are recomputed in every product (memory O(chunk N)).
+    operator : how the pair sums are evaluated: "dense" (O(N^2) matrix-free blocks, the
+        reference), "fmm" (fast multipole method, O(N) time and memory, see
+        :mod:`magflex.magnetics.dipole_fmm`) or "auto" (FMM from N = ``AUTO_FMM_N``).
+    chunk : dense only: rows per block of the pair operator (default: blocks of ~8 MB).
+    memory_limit : dense: budget for stored far-field blocks plus temporaries (default
+        "2 GB"; blocks that do not fit are recomputed in every product, memory
+        O(chunk N)).  FMM: when given, an upper bound checked against the FMM's estimated
+        working set (``FMM_BYTES_PER_DIPOLE`` per sphere); by default unchecked.
     progress : tqdm bar over Krylov iterations; None = only when stderr is a terminal
         and N >= 2000.
-    precision : "auto" (float64 up to N = 4000, float32 above), "float64", "float32".
-    near_field : centre distance, in units of the largest radius, below which pairs are
-        applied exactly in float64 (sparse) instead of through the expanded far field.
+    precision : "auto" (dense: float64 up to N = 4000, float32 above), "float64",
+        "float32" (dense only; the FMM works in float64).
+    near_field : dense only: centre distance, in units of the largest radius, below which
+        pairs are applied exactly in float64 (sparse) instead of through the expanded far
+        field (default 8).  The FMM sums neighbouring pairs directly by itself.
     saturation_rtol, max_saturation_iter : effective-permeability fixed point.
     """
     t0 = time.perf_counter()
     pos, R, mats = _check_particles(particles)
     field = as_field(field)
     _check_options(1e-10 if rtol is None else rtol, max_iter, chunk, progress, precision,
-                   near_field, saturation_rtol, max_saturation_iter)
+                   8.0 if near_field is None else near_field, saturation_rtol,
+                   max_saturation_iter)
+    _check_operator(operator, chunk, precision, near_field)
     if isinstance(max_refine, bool) or not isinstance(max_refine, (int, np.integer)) \
             or max_refine < 0:
         fail("max_refine", "a non-negative integer", max_refine)
-    budget = parse_memory(memory_limit)
+    budget = None if memory_limit is None else parse_memory(memory_limit)
     own_trace = not tracemalloc.is_tracing()
     if own_trace:
         tracemalloc.start()
     mem0 = tracemalloc.get_traced_memory()[0]
     try:
         return _solve(pos, R, mats, field, None if rtol is None else float(rtol), int(max_iter),
-                      chunk, budget, progress, precision, float(near_field), int(max_refine),
-                      float(saturation_rtol), int(max_saturation_iter), t0, mem0)
+                      chunk, budget, progress, precision,
+                      8.0 if near_field is None else float(near_field), int(max_refine),
+                      float(saturation_rtol), int(max_saturation_iter), operator, t0, mem0)
     finally:
         if own_trace:
             tracemalloc.stop()
 
 
 def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precision, near_field,
-           max_refine, saturation_rtol, max_saturation_iter, t0, mem0):
+           max_refine, saturation_rtol, max_saturation_iter, operator, t0, mem0):
     N = pos.shape[0]
     H0 = np.asarray(field.H(pos), dtype=float).reshape(N, 3)
     G0 = np.asarray(field.grad_H(pos), dtype=float).reshape(N, 3, 3)
@@ -479,25 +539,21 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
                                     "peak_memory_bytes": 0})
     R0 = float(R.max())
 
-    # -- precision, storage, block size ---------------------------------------------------
-    if precision == "auto":
-        precision = "float64" if N <= AUTO_FLOAT32_N else "float32"
-    f32 = precision == "float32"
-    dtype = np.float32 if f32 else np.float64
-    item = np.dtype(dtype).itemsize
-    if chunk is None:
-        chunk = int(np.clip(_BLOCK_BYTES // max(N * item, 1), 16, max(N, 16)))
-    chunk = int(min(chunk, N))
-    # block temporaries (the exact float64 pass holds ~4 blocks) + O(N) arrays
-    work = 4 * chunk * N * 8 + 400 * N * 8
-    if work > budget:
-        raise MagflexInputError(
-            f"Input memory_limit must allow at least the working set of {work / 1e6:.3g} MB "
-            f"for N = {N} with chunk = {chunk}; instead received {budget / 1e6:.3g} MB "
-            f"(lower chunk or raise memory_limit)")
-    store = N * N * item + work <= budget
-    target = rtol if rtol is not None else (FLOAT32_TOL_FLOOR if f32 else 1e-10)
-    krylov_tol = max(target, FLOAT32_TOL_FLOOR) if f32 else target
+    if operator == "auto":
+        operator = "fmm" if N >= AUTO_FMM_N else "dense"
+    if operator == "fmm":
+        precision, chunk, f32 = "float64", None, False
+        target = rtol if rtol is not None else FMM_DEFAULT_RTOL
+        krylov_tol = target
+        eps = fmm_eps(target)
+        work = FMM_BYTES_PER_DIPOLE * N
+        if budget is not None and work > budget:
+            raise MagflexInputError(
+                f"Input memory_limit must allow the FMM working set of ~{work / 1e6:.3g} MB "
+                f"for N = {N}; instead received {budget / 1e6:.3g} MB")
+    else:
+        precision, chunk, f32, store, target, krylov_tol = _dense_settings(
+            N, rtol, chunk, precision, DEFAULT_MEMORY if budget is None else budget)
 
     # -- geometry in k-d-tree order, scaled units -------------------------------------------
     y_unsorted = (pos - centroid) / R0
@@ -516,7 +572,10 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
     linear = all(mat.linear for mat, _ in groups)
 
     t_setup = time.perf_counter()
-    op = DipoleOperator(y, dtype, chunk, near_field, store)
+    if operator == "fmm":
+        op = FMMDipoleOperator(y, eps)
+    else:
+        op = DipoleOperator(y, np.float32 if f32 else np.float64, chunk, near_field, store)
     t_setup = time.perf_counter() - t_setup
 
     show = progress if progress is not None else (sys.stderr.isatty() and N >= 2000)
@@ -594,12 +653,16 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
                                           f" > saturation_rtol {saturation_rtol:g} (not converged)"))
     if f32:
         parts.append("float32 far field in the Krylov iterations, float64 observables")
+    if operator == "fmm":
+        parts.append(f"FMM operator (FMM3D, relative precision {eps:.1e})")
     cur, peak = tracemalloc.get_traced_memory()
     info = {"time_s": time.perf_counter() - t0, "peak_memory_bytes": int(max(peak - mem0, 0)),
             "setup_s": t_setup, "solve_s": t_solve, "observables_s": t_force,
             "precision": precision, "stored_blocks": op.blocks is not None,
             "stored_bytes": op.stored_bytes, "chunk": chunk, "near_pairs": op.n_near_pairs,
-            "near_field": near_field, "products": op.matvecs, "solver": solver_used,
+            "near_field": None if operator == "fmm" else near_field,
+            "operator": operator, "fmm_eps": eps if operator == "fmm" else None,
+            "products": op.matvecs, "solver": solver_used,
             "refinements": refinements, "saturation_iterations": sat_its, "target_tol": target}
     if not linear:
         info["mu_effective"] = mu[inv]
