@@ -86,7 +86,7 @@ from .result import MagneticResult, assembly_torque
 OPERATORS = ("auto", "dense", "fmm")
 #: N from which operator="auto" uses the FMM (measured crossover of the wall times of
 #: whole solves, benchmarks/bench_dipole_largen.py)
-AUTO_FMM_N = 20000
+AUTO_FMM_N = 5000
 #: default rtol with the FMM operator (the float32 dense path's accuracy level)
 FMM_DEFAULT_RTOL = 1e-6
 #: default memory_limit of the dense operator
