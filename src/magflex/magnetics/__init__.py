@@ -1,6 +1,6 @@
 """Magnetic solvers: one entry point, :func:`solve`, with ``method=`` one of
 ``"multipole"`` (exact for spheres, default), ``"dipole"`` (mutual point dipoles,
-fast for many particles) and ``"fem"`` (NGSolve magnetostatics, for validation and
+fast for many particles; a fast multipole operator for large N) and ``"fem"`` (NGSolve magnetostatics, for validation and
 nonlinear B-H)."""
 from __future__ import annotations
 

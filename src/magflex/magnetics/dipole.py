@@ -40,8 +40,21 @@ solves (warm-started) with this per-sphere update until the largest relative cha
 of ``mu_eff`` is below ``saturation_rtol``.  Like the multipole solver it ignores
 saturation concentrated at the poles of close pairs.
 
-Numerics and performance
-------------------------
+Operators: dense or fast multipole
+----------------------------------
+``operator="dense"`` evaluates the pair sums in O(N^2) blocks (below): the reference for
+small N.  ``operator="fmm"`` evaluates the same sums -- the field of all dipoles at all
+centres inside the Krylov iterations, and its Hessian (for the forces) in the final
+pass -- with the fast multipole method of FMM3D (``fmm3dpy``; Greengard & Rokhlin) in
+O(N) time and memory; see :mod:`magflex.magnetics.dipole_fmm`.  Its relative precision
+is ``eps = 1e-2 rtol`` and its default ``rtol`` ``FMM_DEFAULT_RTOL`` (1e-6), so the
+reported residual, evaluated with the FMM, is within 1 % of the exact-operator residual.
+Saturation, refinement, forces, torques and co-energy are the same code for both.
+``operator="auto"`` (default) uses the FMM from N = ``AUTO_FMM_N``, where it becomes the
+faster of the two (benchmarks/bench_dipole_largen.py).
+
+Numerics and performance of the dense operator
+----------------------------------------------
 The dense pair interaction is applied matrix-free in row blocks.  Within a block of
 target spheres i the coordinates are shifted to the block centroid c, and
 ``(x_i - x_j)`` terms are expanded so that the whole block needs ONE matrix product
