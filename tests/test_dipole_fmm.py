@@ -182,3 +182,11 @@ def test_bad_options(kw):
     p = Particles.row(3, "1 R", material="iron-linear")
     with pytest.raises(MagflexInputError, match="Input"):
         solve(p, UniformField("100 mT"), method="dipole", **kw)
+
+
+def test_auto_keeps_dense_when_dense_options_given(monkeypatch):
+    p = Particles(cloud(300, seed=8), radius=R, material="iron-linear")
+    monkeypatch.setattr(dipole, "AUTO_FMM_N", 300)
+    for kw in (dict(chunk=64), dict(precision="float32"), dict(near_field=4.0)):
+        assert solve(p, UniformField("100 mT"), method="dipole", **kw).info["operator"] == "dense"
+    assert solve(p, UniformField(0.0), method="dipole").info["operator"] == "fmm"

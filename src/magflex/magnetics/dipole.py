@@ -48,10 +48,12 @@ centres inside the Krylov iterations, and its Hessian (for the forces) in the fi
 pass -- with the fast multipole method of FMM3D (``fmm3dpy``; Greengard & Rokhlin) in
 O(N) time and memory; see :mod:`magflex.magnetics.dipole_fmm`.  Its relative precision
 is ``eps = 1e-2 rtol`` and its default ``rtol`` ``FMM_DEFAULT_RTOL`` (1e-6), so the
-reported residual, evaluated with the FMM, is within 1 % of the exact-operator residual.
+reported residual, evaluated with the FMM, differs from the exact-operator residual by
+about 1e-2 rtol.
 Saturation, refinement, forces, torques and co-energy are the same code for both.
 ``operator="auto"`` (default) uses the FMM from N = ``AUTO_FMM_N``, where it becomes the
-faster of the two (benchmarks/bench_dipole_largen.py).
+faster of the two (benchmarks/bench_dipole_largen.py), unless a dense-only option
+(``chunk``, ``precision="float32"``, ``near_field``) is given.
 
 Numerics and performance of the dense operator
 ----------------------------------------------
@@ -497,7 +499,8 @@ def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
     max_iter : Krylov iteration limit per linear solve.
     operator : how the pair sums are evaluated: "dense" (O(N^2) matrix-free blocks, the
         reference), "fmm" (fast multipole method, O(N) time and memory, see
-        :mod:`magflex.magnetics.dipole_fmm`) or "auto" (FMM from N = ``AUTO_FMM_N``).
+        :mod:`magflex.magnetics.dipole_fmm`) or "auto" (FMM from N = ``AUTO_FMM_N`` unless
+        ``chunk``, ``precision="float32"`` or ``near_field`` is given).
     chunk : dense only: rows per block of the pair operator (default: blocks of ~8 MB).
     memory_limit : dense: budget for stored far-field blocks plus temporaries (default
         "2 GB"; blocks that do not fit are recomputed in every product, memory
@@ -519,6 +522,9 @@ def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
                    8.0 if near_field is None else near_field, saturation_rtol,
                    max_saturation_iter)
     _check_operator(operator, chunk, precision, near_field)
+    if operator == "auto" and (chunk is not None or precision == "float32"
+                               or near_field is not None):
+        operator = "dense"  # the caller tuned the dense operator
     if isinstance(max_refine, bool) or not isinstance(max_refine, (int, np.integer)) \
             or max_refine < 0:
         fail("max_refine", "a non-negative integer", max_refine)
@@ -540,6 +546,8 @@ def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
 def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precision, near_field,
            max_refine, saturation_rtol, max_saturation_iter, operator, t0, mem0):
     N = pos.shape[0]
+    if operator == "auto":
+        operator = "fmm" if N >= AUTO_FMM_N else "dense"
     H0 = np.asarray(field.H(pos), dtype=float).reshape(N, 3)
     G0 = np.asarray(field.grad_H(pos), dtype=float).reshape(N, 3, 3)
     Hs = float(np.max(np.linalg.norm(H0, axis=1)))
@@ -548,12 +556,10 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
         z = np.zeros((N, 3))
         return MagneticResult("dipole", z, z.copy(), z.copy(), np.zeros(3), centroid, 0.0,
                               True, "zero applied field at the particle centres", degree=None,
-                              info={"time_s": time.perf_counter() - t0,
+                              info={"time_s": time.perf_counter() - t0, "operator": operator,
                                     "peak_memory_bytes": 0})
     R0 = float(R.max())
 
-    if operator == "auto":
-        operator = "fmm" if N >= AUTO_FMM_N else "dense"
     if operator == "fmm":
         precision, chunk, f32 = "float64", None, False
         target = rtol if rtol is not None else FMM_DEFAULT_RTOL
