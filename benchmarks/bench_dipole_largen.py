@@ -10,6 +10,9 @@ so that its peak RSS is its own.
 
 Columns:
   time     wall time of solve(), s (setup + Krylov + field/force pass)
+  cpu      CPU time (user + system) of solve(), s: on a shared machine the wall time
+           depends on the other jobs; FMM3D's PyPI wheel runs on one thread, so its CPU
+           time is close to the wall time of a quiet core
   its      Krylov iterations
   err m/F  max |x - x_ref| / max |x_ref|.  Reference "dense": a dense-operator float64
            solve at rtol 1e-10 (N <= 1e4).  Reference "direct": for 200 sampled spheres, the
@@ -25,6 +28,7 @@ Usage: python benchmarks/bench_dipole_largen.py [--full]   (--full adds N = 1e6 
 from __future__ import annotations
 
 import json
+import resource
 import subprocess
 import sys
 import time
@@ -73,6 +77,11 @@ def direct_check(pos, m, F, H0, alpha, sample):
     return float(err_m), float(err_F)
 
 
+def _cpu_s():
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
 def run_case(n, operator):
     from magflex.design.particles import Particles
     from magflex.fields import UniformField
@@ -83,10 +92,10 @@ def run_case(n, operator):
     p = Particles(pos, radius=R, material="iron-linear")
     solve(Particles(pos[:50], radius=R, material="iron-linear"), f, method="dipole",
           operator=operator)  # warm-up (imports, FMM3D's library)
-    t = time.perf_counter()
+    t, c = time.perf_counter(), _cpu_s()
     res = solve(p, f, method="dipole", operator=operator)
-    wall = time.perf_counter() - t
-    out = dict(N=n, operator=res.info["operator"], precision=res.info["precision"], time=wall,
+    wall, cpu = time.perf_counter() - t, _cpu_s() - c
+    out = dict(N=n, operator=res.info["operator"], precision=res.info["precision"], time=wall, cpu=cpu,
                its=res.iterations, converged=res.converged, residual=res.residual,
                rtol=res.info["target_tol"], rss=rss_mb(),
                traced=res.info["peak_memory_bytes"] / 2 ** 20)
@@ -131,14 +140,14 @@ def main(full):
             continue
         o = json.loads(cp.stdout.strip().splitlines()[-1])
         rows.append({"case": f"N={n:.0e}", "method": f"{o['operator']} ({o['precision']})",
-                     "rtol": f"{o['rtol']:.0e}", "time s": f"{o['time']:.2f}",
+                     "rtol": f"{o['rtol']:.0e}", "time s": f"{o['time']:.2f}", "cpu s": f"{o['cpu']:.2f}",
                      "its": str(o["its"]), "err m": f"{o['err_m']:.1e}",
                      "err F": f"{o['err_F']:.1e}", "reference": o["reference"],
                      "RSS MB": f"{o['rss']:.0f}", "traced MB": f"{o['traced']:.0f}",
                      "ok": "yes" if o["converged"] else "NOT CONVERGED"})
         print(json.dumps(o), flush=True)
     load = os.getloadavg()
-    table(rows, ["case", "method", "rtol", "time s", "its", "err m", "err F", "reference",
+    table(rows, ["case", "method", "rtol", "time s", "cpu s", "its", "err m", "err F", "reference",
                  "RSS MB", "traced MB", "ok"])
     print(f"load average after: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
 

@@ -99,8 +99,9 @@ from .dipole_fmm import FMM_BYTES_PER_DIPOLE, FMMDipoleOperator, fmm_eps
 from .result import MagneticResult, assembly_torque
 
 OPERATORS = ("auto", "dense", "fmm")
-#: N from which operator="auto" uses the FMM (measured crossover of the wall times of
-#: whole solves, benchmarks/bench_dipole_largen.py)
+#: N from which operator="auto" uses the FMM.  Whole solves at 10 % volume fraction
+#: (benchmarks/bench_dipole_largen.py): at N = 2000 the two take the same time, at 5000
+#: the FMM is 1.3x faster, at 1e4 3-5x; below 5000 the dense default is also 1e4x tighter
 AUTO_FMM_N = 5000
 #: default rtol with the FMM operator (the float32 dense path's accuracy level)
 FMM_DEFAULT_RTOL = 1e-6

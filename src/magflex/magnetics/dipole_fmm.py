@@ -47,8 +47,10 @@ import numpy as np
 FMM_EPS_RATIO = 1e-2
 #: smallest eps requested from FMM3D (float64 round-off of the sums sits just below)
 FMM_EPS_MIN = 1e-14
-#: peak resident memory of one lfmm3d call with Hessians, bytes per dipole (measured with
-#: the PyPI wheel fmm3dpy 2.1.0 at N = 1e5 and 1e6, eps 1e-8; FMM3D's tree and expansions)
+#: working memory of a whole FMM solve per dipole, bytes, with a margin: FMM3D's tree and
+#: expansions plus the solver's O(N) arrays (fmm3dpy 2.1.0, eps 1e-8, 10 % volume fraction:
+#: peak RSS of the whole process 311 MB at N = 1e5, 1.9 GB at N = 1e6 during the Krylov
+#: iterations, benchmarks/bench_dipole_largen.py)
 FMM_BYTES_PER_DIPOLE = 3000
 
 
