@@ -99,10 +99,11 @@ from .dipole_fmm import FMM_BYTES_PER_DIPOLE, FMMDipoleOperator, fmm_eps
 from .result import MagneticResult, assembly_torque
 
 OPERATORS = ("auto", "dense", "fmm")
-#: N from which operator="auto" uses the FMM.  Whole solves at 10 % volume fraction
-#: (benchmarks/bench_dipole_largen.py): at N = 2000 the two take the same time, at 5000
-#: the FMM is 1.3x faster, at 1e4 3-5x; below 5000 the dense default is also 1e4x tighter
-AUTO_FMM_N = 5000
+#: N from which operator="auto" uses the FMM.  Whole default solves at 10 % volume
+#: fraction, 100 mT (benchmarks/bench_dipole_largen.py, load ~2.5 on 2 cores): N = 1e4
+#: dense (float32, stored blocks) 2.2 s, FMM 4.6 s; N = 2e4 dense (blocks no longer fit
+#: the 2 GB default and are recomputed) 15.0 s, FMM 10.7 s
+AUTO_FMM_N = 15000
 #: default rtol with the FMM operator (the float32 dense path's accuracy level)
 FMM_DEFAULT_RTOL = 1e-6
 #: default memory_limit of the dense operator
