@@ -192,3 +192,28 @@ def test_grip_summary_counts_contacts_and_their_forces():
     assert g["contacts"] == 1 and not g["held_at_end"] and g["normal_force_end_N"] == 0.0
     assert grip_summary(rows[:2])["closing_time_s"] is None
     assert grip_summary([{"t": 0.0, "objects": [], "events": []}]) is None
+
+
+def test_magnetic_newton_matrix_is_the_derivative_of_the_generalized_force(tmp_path):
+    """dQ/dz of the linearised magnetics against central differences at a deformed, turned,
+    shifted state of the free swimmer: the rod's and the base turn's geometric terms included
+    (without the turn's, its column was 120% off and Newton diverged in Stokes flow)."""
+    from magflex.robots.simulate import build_system
+
+    sysm, _ = build_system(RobotDesign(tomllib.loads(design(fluid="stokes"))))
+    rng = np.random.default_rng(0)
+    z = np.zeros(sysm.n)
+    z[:sysm.nq] = 2e-6 * rng.standard_normal(sysm.nq)
+    z[sysm.nq:sysm.nq + 3] = [1e-5, -2e-5, 0.3]
+    sysm.begin_step(0.01, z)
+    _, dQ = sysm.magnetic_generalized(z)
+    cols = list(np.nonzero(np.abs(dQ[:, :sysm.nq]).max(axis=0))[0][::7]) + [sysm.nq + 2]
+    assert len(cols) > 3
+    for j in cols:
+        e = np.zeros(sysm.n)
+        e[j] = 1e-9 if j < sysm.nq else 1e-7
+        Qp, _ = sysm.magnetic_generalized(z + e, jacobian=False)
+        Qm, _ = sysm.magnetic_generalized(z - e, jacobian=False)
+        fd = (Qp - Qm) / (2 * e[j])
+        assert np.abs(fd).max() > 0
+        assert np.abs(fd - dQ[:, j]).max() <= 1e-5 * np.abs(fd).max(), j

@@ -371,7 +371,7 @@ class RobotDynamics:
     def magnetic_generalized(self, z, jacobian=True):
         """(Q (n,), dQ/dz (n, n)): the generalized magnetic force of the step's linearised
         magnetics (:meth:`begin_step`) at z, and its Newton matrix (exact stiffness mapped by
-        the Jacobian, the rod's geometric term; the base's rotation's geometric term left out)."""
+        the Jacobian, the geometric terms of the rod and of the base's turn)."""
         q, c, th = self.split(z)
         n, nq = self.n, self.nq
         Q = np.zeros(n)
@@ -393,6 +393,17 @@ class RobotDynamics:
             Q[nq:nq + 2] += F[:, :2].sum(axis=0)
             rel = Xw[:, :2] - (self.Xc + c)
             Q[nq + 2] += float(np.sum(rel[:, 0] * F[:, 1] - rel[:, 1] * F[:, 0]) + T[:, 2].sum())
+            if jacobian:
+                # the base turn's geometric terms (the forces held, the map turning): with
+                # X = X_c + c + R(th)(X_b(q) - X_c), d(R^T F)/dth maps by the world Jacobian as
+                # the force turned by -90 deg, and d(rel x F)/dth = -rel . F.  Without them the
+                # rigid turn carries a spurious stiffness of the internal forces' virial, which
+                # no inertia hides in Stokes flow (Newton diverged in the turn).
+                Fp = np.stack([F[:, 1], -F[:, 0]], axis=1)      # R'^T R applied to F
+                v = np.einsum("pdn,pd->n", Jp[:, :, :nq], Fp)
+                dQ[:nq, nq + 2] += v
+                dQ[nq + 2, :nq] += v
+                dQ[nq + 2, nq + 2] -= float(np.sum(rel * F[:, :2]))
         return Q, dQ
 
     def powers(self, t, z, V, zdot):
