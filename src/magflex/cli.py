@@ -375,6 +375,22 @@ def cmd_sweep(args):
     return 0 if s["converged"] else 3
 
 
+def cmd_optimize(args):
+    from .study.optimize import optimize
+
+    s = optimize(args.goal, out=args.out, workers=args.workers)
+    if not _notes_and_json(s, args.json):
+        print(f"goal: {args.goal}  {s['output']} target {s['target']:g} +- {s['tolerance']:g} {s['units']}: "
+              f"achieved {s['achieved']:.6g} at {s['field_T'] * 1e3:.6g} mT with {s['particles']} particles "
+              f"({s['candidates']} candidates, {s['evaluations']} evaluations, {s['time_s']:.1f} s)")
+        print(f"best design: {s['design_file']}")
+    if not s["converged"]:
+        print(f"magflex: not converged: no design within the bounds reaches the target within the "
+              f"tolerance; the best found: {s['output']} = {s['achieved']:.6g} {s['units']} "
+              f"({s['reason'] or 'feasible'}), in {s['design_file']}", file=sys.stderr)
+    return 0 if s["converged"] else 3
+
+
 def build_parser():
     ap = argparse.ArgumentParser(prog="magflex", description=__doc__)
     sub = ap.add_subparsers(dest="command", required=True)
@@ -445,6 +461,15 @@ def build_parser():
     sw.add_argument("--retry-failed", action="store_true", help="compute failed and unconverged points again")
     sw.add_argument("--json", action="store_true", help="print one JSON object (converged, points_*, store)")
     sw.set_defaults(func=cmd_sweep)
+
+    op = sub.add_parser("optimize", help="inverse design: parameters that reach a deform target with the "
+                                         "least field or the fewest particles (scipy, Dask)")
+    op.add_argument("goal", help="TOML goal file (see magflex.study.goal)")
+    op.add_argument("--out", default="out", help="output folder (results go to OUT/<goal name>/)")
+    op.add_argument("--workers", type=int, help="local Dask worker processes, one thread each (default 2)")
+    op.add_argument("--json", action="store_true", help="print one JSON object (converged, target, achieved, "
+                                                        "design_file, ...)")
+    op.set_defaults(func=cmd_optimize)
 
     ft = sub.add_parser("fit", help="fit material laws to measured data")
     ft.add_argument("law", choices=["mooney-rivlin", "ogden", "bh"])
