@@ -251,8 +251,9 @@ def _bound(key, spec, design_raw) -> Bound:
         lo, hi = (conv.coord(v, f"{where}.bounds[{i}]") for i, v in enumerate(b))
     except StudyFileError as exc:
         raise GoalFileError(exc.key_path, str(exc).split(": ", 1)[1]) from None
-    if not lo < hi:
-        raise GoalFileError(f"{where}.bounds", f"must have lo < hi; instead received {show(b)}")
+    if not (lo <= hi if integer else lo < hi):
+        raise GoalFileError(f"{where}.bounds", f"must have lo {'<=' if integer else '<'} hi; instead "
+                            f"received {show(b)}")
     return Bound(key, float(lo), float(hi), conv.units, conv.form, integer)
 
 
