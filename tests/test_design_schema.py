@@ -68,6 +68,11 @@ def test_examples_load_and_pass_the_schema(path):
 
         assert len(load_study(path).parameters) >= 1
         return
+    if "goal" in raw:                     # a goal file (`magflex optimize`), not a design
+        from magflex.study.goal import load_goal
+
+        assert len(load_goal(path).bounds) >= 1
+        return
     if "robot" in raw:                    # a robot design file (`magflex robot`)
         from magflex.robots.designfile import load_robot
 

@@ -108,11 +108,14 @@ def test_differential_evolution_agrees_with_a_brute_force_scan(tmp_path, client)
                   minimize="particles", extra="[optimizer]\nmaxiter = 2\npopsize = 3\n")
     s = optimize(f, out=tmp_path / "out", client=client, plots=False)
     goal = load_goal(f)
-    grid = [evaluate_candidate(goal, {"particles.layout.count": 3, "particles.material.mu_r": m})
-            for m in np.linspace(3, 30, 10)]
-    best_scan = min(grid, key=lambda r: r["error"])
-    assert best_scan["error"] <= 0.3, "the scan must reach the target for the check to mean anything"
-    assert s["converged"] and s["error"] <= 0.3
+    mus = np.linspace(3, 30, 10)
+    ang = [evaluate_candidate(goal, {"particles.layout.count": 3, "particles.material.mu_r": m})["achieved"]
+           for m in mus]
+    assert np.all(np.diff(ang) > 0) and ang[0] < 2.7 and ang[-1] > 3.3   # the scan brackets the target
+    lo, hi = np.interp([2.7, 3.3], ang, mus)         # where the scan says the target is reached
+    mu = s["parameters"]["particles.material.mu_r"]
+    assert s["converged"] and s["error"] <= 0.3 and s["particles"] == 3
+    assert lo - 0.5 <= mu <= hi + 0.5, (mu, lo, hi)   # (0.5: the scan's linear interpolation)
     again = rerun(s["design_file"], 0.06, tmp_path / "re")
     assert again == pytest.approx(s["achieved"], abs=1e-6)
 

@@ -22,6 +22,7 @@ The goal file::
     maxiter = 3
     popsize = 4
     field_points = 8                   # minimize = "field": the coarse sweep bracketing the root
+    polish = 12                        # evaluations of the local (Powell) polish after DE; 0: none
 
 :func:`load_goal` returns a :class:`Goal`; every error is a :class:`GoalFileError` (exit 2)
 naming the entry.  Targets other than deform outputs (``grip_force`` of ``robot``,
@@ -97,6 +98,7 @@ class Goal:
     maxiter: int = 3
     popsize: int = 4
     field_points: int = 8
+    polish: int = 12
 
 
 def load_goal(path) -> Goal:
@@ -137,9 +139,10 @@ def goal_from_dict(raw: dict, path: Path) -> Goal:
     _known(fab, "fabrication", ("min_gap",))
     min_gap = _min_gap(fab["min_gap"]) if "min_gap" in fab else None
     opt = _table(raw, "optimizer")
-    _known(opt, "optimizer", ("seed", "maxiter", "popsize", "field_points"))
+    _known(opt, "optimizer", ("seed", "maxiter", "popsize", "field_points", "polish"))
     ints = {k: _int(opt, k, d, lo) for k, d, lo in
-            (("seed", 0, 0), ("maxiter", 3, 1), ("popsize", 4, 1), ("field_points", 8, 2))}
+            (("seed", 0, 0), ("maxiter", 3, 1), ("popsize", 4, 1), ("field_points", 8, 2),
+             ("polish", 12, 0))}
     return Goal(path, head.get("name", path.stem), design_path, design_raw, output, units, target,
                 tol, at, minimize, bounds, min_gap, **ints)
 

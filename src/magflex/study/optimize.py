@@ -7,7 +7,10 @@ Method (scipy.optimize, no new dependency):
 * Integer parameters (``particles.layout.count``) are enumerated; the continuous ones are
   optimised per integer combination by :func:`scipy.optimize.differential_evolution`
   (derivative-free, bounded, ``seed`` fixed: reproducible; ``vectorized`` so that each
-  generation is one batch of candidates evaluated side by side on Dask).  Each candidate
+  generation is one batch of candidates evaluated side by side on Dask), then polished
+  from its best by :func:`scipy.optimize.minimize` (Powell, bounded, at most
+  ``optimizer.polish`` evaluations, one at a time): a small population alone misses narrow
+  target windows (measured: 15 candidates missed a window of 11 % of a 1D range).  Each candidate
   is a new geometry and so a new 3D calibration of the rod (10-20 s cold, cached on disk),
   which dominates the cost: keep ``optimizer.popsize`` x ``maxiter`` small.
 * ``minimize = "field"``: for each candidate, the field at which the target is reached is
@@ -190,7 +193,7 @@ def search(goal, client) -> list[dict]:
     if not cont:
         batch(combos)
         return results
-    from scipy.optimize import differential_evolution
+    from scipy.optimize import differential_evolution, minimize
 
     for combo in combos:
         def fun(X, combo=combo):
@@ -198,9 +201,12 @@ def search(goal, client) -> list[dict]:
             xs = [{**combo, **{b.key: float(X[i, j]) for i, b in enumerate(cont)}} for j in range(X.shape[1])]
             return np.array([r["objective"] for r in batch(xs)])
 
-        differential_evolution(fun, [(b.lo, b.hi) for b in cont], seed=goal.seed, maxiter=goal.maxiter,
-                               popsize=goal.popsize, polish=False, vectorized=True, updating="deferred",
-                               tol=0.0)
+        box = [(b.lo, b.hi) for b in cont]
+        res = differential_evolution(fun, box, seed=goal.seed, maxiter=goal.maxiter, popsize=goal.popsize,
+                                     polish=False, vectorized=True, updating="deferred", tol=0.0)
+        if goal.polish:
+            minimize(lambda x, fun=fun: float(fun(np.asarray(x).reshape(-1, 1))[0]), res.x,
+                     method="Powell", bounds=box, options={"maxfev": goal.polish})
     return results
 
 
