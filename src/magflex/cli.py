@@ -381,12 +381,12 @@ def cmd_optimize(args):
     s = optimize(args.goal, out=args.out, workers=args.workers)
     if not _notes_and_json(s, args.json):
         print(f"goal: {args.goal}  {s['output']} target {s['target']:g} +- {s['tolerance']:g} {s['units']}: "
-              f"achieved {s['achieved']:.6g} at {s['field_T'] * 1e3:.6g} mT with {s['particles']} particles "
+              f"achieved {_num(s['achieved'])} at {_num(s['field_T'])} T with {s['particles']} particles "
               f"({s['candidates']} candidates, {s['evaluations']} evaluations, {s['time_s']:.1f} s)")
         print(f"best design: {s['design_file']}")
     if not s["converged"]:
         print(f"magflex: not converged: no design within the bounds reaches the target within the "
-              f"tolerance; the best found: {s['output']} = {s['achieved']:.6g} {s['units']} "
+              f"tolerance; the best found: {s['output']} = {_num(s['achieved'])} {s['units']} "
               f"({s['reason'] or 'feasible'}), in {s['design_file']}", file=sys.stderr)
     return 0 if s["converged"] else 3
 

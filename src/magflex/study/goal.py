@@ -40,7 +40,7 @@ from ..units import QUANTITY_PARSE_ERRORS, Q_
 from . import keypaths
 from .spec import StudyFileError, _converter, _load_base, _read_toml, resolve_design, schema_of
 
-#: target outputs supported now: deform output -> (units the study reads it in, SI units, factor)
+#: target outputs supported now: deform output -> (units of target/tolerance/achieved, SI units)
 TARGETS = {"bending_angle": ("deg", "rad"), "length_change": ("m", "m")}
 #: outputs a later version may target (other commands)
 LATER = {"grip_force": "robot", "contact_force": "robot", "speed": "simulate",

@@ -127,16 +127,27 @@ def _least_field(goal, assignments, base, t0):
             v, m = deform_values(goal, assignments, (B,))
             cache[B] = math.nan if v is None else v[0]
             rows.append((B, cache[B], m))
+            if not np.isfinite(cache[B]):
+                raise _Unconverged(B, m)
         return cache[B] - goal.target
 
     lo = 0.0 if k == 0 else float(coarse[k - 1])
     hi = float(coarse[k])
-    if abs(g(hi)) == 0 or not np.isfinite(g(hi)):
-        B = hi
-    else:
-        B = brentq(g, lo, hi, xtol=goal.at * 1e-5, rtol=1e-8, maxiter=30)
-    g(B)
+    try:
+        B = hi if g(hi) == 0 else brentq(g, lo, hi, xtol=goal.at * 1e-5, rtol=1e-8, maxiter=30)
+        g(B)
+    except _Unconverged as exc:
+        return _result(base, exc.B, math.nan, True, f"the root find stopped at {exc.B * 1e3:.6g} mT: "
+                       f"{exc.message or 'the state did not converge'}", rows, t0, goal)
     return _result(base, B, cache[B], True, "", rows, t0, goal)
+
+
+class _Unconverged(Exception):
+    """A deform state of the root find did not converge (internal: ends that root find)."""
+
+    def __init__(self, B, message):
+        super().__init__(message)
+        self.B, self.message = B, message
 
 
 def first_crossing(values, target) -> int | None:
@@ -359,5 +370,11 @@ def optimize(goal, out="out", workers=None, scheduler=None, client=None, plots=T
                "candidates": len(results), "evaluations": sum(len(r["rows"]) for r in results),
                "infeasible": sum(not r["feasible"] for r in results),
                "goal": goal.name, "files": files, "time_s": time.perf_counter() - t0}
+    summary = {k: _finite_or_none(v) for k, v in summary.items()}
     write_json(folder / "summary.json", summary)
     return summary
+
+
+def _finite_or_none(v):
+    """NaN -> None (the summary is strict JSON)."""
+    return None if isinstance(v, float) and not math.isfinite(v) else v
