@@ -322,12 +322,20 @@ def plot_pareto(goal, rows, png) -> str:
     fig, ax = plt.subplots(figsize=(5, 3.6))
     col = "field_T" if goal.minimize == "field" else f"error_{goal.units}"
     scale = 1e3 if goal.minimize == "field" else 1.0
-    pts = [(r["particles"], r[col] * scale, r["pareto"]) for r in rows if r["feasible"] and np.isfinite(r[col])]
-    if pts:
-        ax.scatter([p[0] for p in pts], [p[1] for p in pts], c="0.6", s=14, label="candidates")
-        front = sorted((p[0], p[1]) for p in pts if p[2])
+    shown = [r for r in rows if r["feasible"] and np.isfinite(r[col])
+             and (r["reached"] or goal.minimize == "particles")]
+    missed = [r for r in rows if r["feasible"] and not r["reached"] and goal.minimize == "field"]
+    if shown:
+        ax.scatter([r["particles"] for r in shown], [r[col] * scale for r in shown], c="0.6", s=14,
+                   label="candidates")
+        front = sorted((r["particles"], r[col] * scale) for r in shown if r["pareto"])
         ax.plot([p[0] for p in front], [p[1] for p in front], "o-", c="C3", label="Pareto front")
+    if missed:
+        ax.scatter([r["particles"] for r in missed], [goal.at * 1e3] * len(missed), marker="x", c="k",
+                   label=f"not reached up to {goal.at * 1e3:g} mT")
+    if shown or missed:
         ax.legend()
+    ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_xlabel("particles")
     ax.set_ylabel("field reaching the target (mT)" if goal.minimize == "field"
                   else f"|achieved - target| ({goal.units})")
