@@ -34,8 +34,8 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from ..design.schema.kinds import show
-from ..errors import MagflexInputError
+from ..design.schema.kinds import Ctx, Text, show
+from ..errors import DesignFileError, MagflexInputError
 from ..units import QUANTITY_PARSE_ERRORS, Q_
 from . import keypaths
 from .spec import StudyFileError, _converter, _load_base, _read_toml, resolve_design, schema_of
@@ -143,7 +143,12 @@ def goal_from_dict(raw: dict, path: Path) -> Goal:
     ints = {k: _int(opt, k, d, lo) for k, d, lo in
             (("seed", 0, 0), ("maxiter", 3, 1), ("popsize", 4, 1), ("field_points", 8, 2),
              ("polish", 12, 0))}
-    return Goal(path, head.get("name", path.stem), design_path, design_raw, output, units, target,
+    name = head.get("name", path.stem)
+    try:
+        Text(folder_name=True).check(name, "goal.name", Ctx(None))
+    except DesignFileError as exc:
+        raise GoalFileError("goal.name", str(exc).split(": ", 1)[1]) from None
+    return Goal(path, name, design_path, design_raw, output, units, target,
                 tol, at, minimize, bounds, min_gap, **ints)
 
 
