@@ -1,15 +1,14 @@
 """What moves the swimmer: examples/swimmer_motion.toml (2 Hz square wave, 150 mT, water,
 floor mu 0.5/0.4, free base) and its variants, 2 cycles each: frequency (1, 2, 4 Hz), field
 (100, 150, 180 mT), duty (0.25, 0.5, 0.75), fluid (water = quasi-steady, stokes) with and
-without the floor (mu_k = mu_s = 0.5 where compared with Stokes).  Stokes runs of the
-example's calibrated body take microsecond steps (not understood yet: see the README), so
-water and Stokes are compared on the tests' simple body (analytic local compliance, rigid
-roots, dipole magnetics, 100 mT at 5 Hz, 0.02 s edges).  For each: the net displacement of the mass centroid over the second
-cycle (the first carries the start), in um and body lengths per cycle, and the speed.
+without the floor (mu_k = mu_s = 0.5 where compared with Stokes), on the example's body and
+on the tests' simple body (analytic local compliance, rigid roots, dipole magnetics, 100 mT
+at 5 Hz, 0.02 s edges).  For each: the net displacement of the mass centroid over the
+second cycle (the first carries the start), in um and body lengths per cycle, and the speed.
 
 Writes out/swimmer_study/study.csv and study.png (the runs in out/swimmer_study/runs/).
 
-Run: .venv/bin/python benchmarks/study_swimmer.py [--out out]
+Run: .venv/bin/python benchmarks/study_swimmer.py [--out out] [--only case,case]
 """
 import argparse
 import copy
@@ -28,6 +27,7 @@ from magflex.robots.simulate import run
 
 ap = argparse.ArgumentParser()
 ap.add_argument("--out", default="out")
+ap.add_argument("--only", help="comma-separated case names (default: all)")
 args = ap.parse_args()
 folder = Path(args.out) / "swimmer_study"
 base = load_robot(example("swimmer_motion"))
@@ -97,10 +97,17 @@ cases = [("water_floor_2Hz", {}), ("water_floor_1Hz", {"period": 1.0}), ("water_
          ("water_floor_100mT", {"B": 0.10}), ("water_floor_180mT", {"B": 0.18}),
          ("water_floor_duty25", {"duty": 0.25}), ("water_floor_duty75", {"duty": 0.75}),
          ("water_nofloor_2Hz", {"floor": False}), ("water_floor_mu_k05", {"same_mu": True}),
+         ("stokes_floor_2Hz", {"fluid": "stokes"}), ("stokes_nofloor_2Hz", {"fluid": "stokes", "floor": False}),
          ("simple_water_floor", {"simple": ("quasi-steady", True)}),
          ("simple_water_nofloor", {"simple": ("quasi-steady", False)}),
          ("simple_stokes_floor", {"simple": ("stokes", True)}),
          ("simple_stokes_nofloor", {"simple": ("stokes", False)})]
+if args.only:
+    wanted = {c.strip() for c in args.only.split(",")}
+    unknown = wanted - {c for c, _ in cases}
+    if unknown:
+        ap.error(f"--only: unknown case(s) {sorted(unknown)}; the cases are {[c for c, _ in cases]}")
+    cases = [(c, kw) for c, kw in cases if c in wanted]
 rows = []
 for name, kw in cases:
     d = simple(name, *kw["simple"]) if "simple" in kw else variant(name, **kw)
