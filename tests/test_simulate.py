@@ -217,3 +217,32 @@ def test_magnetic_newton_matrix_is_the_derivative_of_the_generalized_force(tmp_p
         fd = (Qp - Qm) / (2 * e[j])
         assert np.abs(fd).max() > 0
         assert np.abs(fd - dQ[:, j]).max() <= 1e-5 * np.abs(fd).max(), j
+
+
+def test_point_force_geometric_term_is_the_derivative_of_the_mapped_forces():
+    """sum_k J_k(z)^T G_k with the point forces G held (on the nodes and the base): its
+    z-derivative against the integrator's hook (the turning base's terms) by central
+    differences."""
+    from magflex.robots.simulate import build_system
+
+    sysm, _ = build_system(RobotDesign(tomllib.loads(design(fluid="stokes"))))
+    rng = np.random.default_rng(1)
+    z = np.zeros(sysm.n)
+    z[:sysm.nq] = 2e-6 * rng.standard_normal(sysm.nq)
+    z[sysm.nq:sysm.nq + 3] = [1e-5, -2e-5, 0.3]
+    G = 1e-6 * rng.standard_normal((sysm.P, 2))
+    G[sysm.n_nodes:sysm.n_nodes + sysm.N] = 0.0    # the particles' q-q term is left out (docstring)
+    K = sysm.point_geometric_stiffness(z, G)
+
+    def mapped(zz):
+        _, J = sysm.kinematics(zz)
+        nb = sysm.n_body
+        return np.einsum("pdn,pd->n", J[:nb], G[:nb])
+
+    for j in [0, 3, sysm.nq - 1, sysm.nq, sysm.nq + 2]:
+        e = np.zeros(sysm.n)
+        e[j] = 1e-9 if j < sysm.nq else 1e-7
+        fd = (mapped(z + e) - mapped(z - e)) / (2 * e[j])
+        scale = max(np.abs(fd).max(), np.abs(K[:, j]).max())
+        assert np.abs(fd - K[:, j]).max() <= 1e-5 * scale + 1e-18, j
+    assert np.abs(K[:, sysm.nq + 2]).max() > 0

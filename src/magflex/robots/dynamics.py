@@ -394,17 +394,36 @@ class RobotDynamics:
             rel = Xw[:, :2] - (self.Xc + c)
             Q[nq + 2] += float(np.sum(rel[:, 0] * F[:, 1] - rel[:, 1] * F[:, 0]) + T[:, 2].sum())
             if jacobian:
-                # the base turn's geometric terms (the forces held, the map turning): with
-                # X = X_c + c + R(th)(X_b(q) - X_c), d(R^T F)/dth maps by the world Jacobian as
-                # the force turned by -90 deg, and d(rel x F)/dth = -rel . F.  Without them the
-                # rigid turn carries a spurious stiffness of the internal forces' virial, which
-                # no inertia hides in Stokes flow (Newton diverged in the turn).
-                Fp = np.stack([F[:, 1], -F[:, 0]], axis=1)      # R'^T R applied to F
-                v = np.einsum("pdn,pd->n", Jp[:, :, :nq], Fp)
-                dQ[:nq, nq + 2] += v
-                dQ[nq + 2, :nq] += v
-                dQ[nq + 2, nq + 2] -= float(np.sum(rel * F[:, :2]))
+                # the base turn's geometric terms (the forces held, the map turning): without
+                # them the rigid turn carries a spurious stiffness of the internal forces'
+                # virial, which no inertia hides in Stokes flow (Newton diverged in the turn)
+                dQ += self._turn_geometric(Jp, rel, F[:, :2])
         return Q, dQ
+
+    def _turn_geometric(self, Jw, rel, F):
+        """sum_k (dJ_k/dz)^T F_k over points whose world position is X = X_c + c +
+        R(th)(X_b(q) - X_c) (Jw their world Jacobians (K, 2, n), rel = X - X_c - c, F (K, 2)
+        world forces held fixed): d(R^T F)/dth maps by the world Jacobian as the force turned
+        by -90 deg (the q-th and th-q terms), and d(rel x F)/dth = -rel . F."""
+        nq = self.nq
+        out = np.zeros((self.n, self.n))
+        v = np.einsum("pdn,pd->n", Jw[:, :, :nq], np.stack([F[:, 1], -F[:, 0]], axis=1))
+        out[:nq, nq + 2] = v
+        out[nq + 2, :nq] = v
+        out[nq + 2, nq + 2] = -float(np.sum(rel * F))
+        return out
+
+    def point_geometric_stiffness(self, z, G):
+        """The integrator's hook: sum_k (dJ_k/dz)^T G_k of the point forces G (P, 2) = M A - f
+        for the body's points of a free base (the turn's terms, :meth:`_turn_geometric`;
+        the particles' own second derivatives in q are left out: their excess masses and
+        drag are small beside the magnetic forces, whose term the rod includes)."""
+        if not self.free:
+            return np.zeros((self.n, self.n))
+        X, J = self.kinematics(z)
+        nb = self.n_body
+        c = self.split(z)[1]
+        return self._turn_geometric(J[:nb], X[:nb] - (self.Xc + c), G[:nb])
 
     def powers(self, t, z, V, zdot):
         """Power balance terms at an accepted state (W): ``magnetic`` (the field's work rate

@@ -50,6 +50,9 @@ The system interface (duck typed):
 * ``partial_jacobian = True`` (optional): ``forces`` takes ``jacobian=False`` for the
   iterations that reuse the Newton matrix (then ``dQdz`` and ``Cg`` may be left out: the
   residual alone);
+* ``point_geometric_stiffness(z, G) -> (n, n)`` (optional): sum_k (dJ_k/dz)^T G_k, the
+  geometric term of the point forces G_k = M_k A_k - f_k in the Newton matrix (points whose
+  Jacobian depends on z: a turning base);
 * ``newton_limit(z, V, dV) -> alpha`` (optional): the fraction in (0, 1] of a Newton update
   (dV the update of the points' velocities) to take, e.g. a friction law's
   transition-aware limit (a limited step is never the last one).
@@ -255,6 +258,7 @@ def _attempt(system, hist, h, atol, rtol, cnt):
     z = z_n + h * zd_n
     limit = getattr(system, "newton_limit", None)
     partial = getattr(system, "partial_jacobian", False)
+    geometric = getattr(system, "point_geometric_stiffness", None)
     A = None
     lu = None
     prev = np.inf
@@ -267,7 +271,8 @@ def _attempt(system, hist, h, atol, rtol, cnt):
               else system.forces(t, z, V, zdot))
         Cg = fr.get("Cg")
         Jf = J.reshape(-1, J.shape[2])                      # (P d, n)
-        inert = Jf.T @ (np.matmul(Mt, Acc[:, :, None])[:, :, 0] - fr["f"]).ravel()
+        G = np.matmul(Mt, Acc[:, :, None])[:, :, 0] - fr["f"]      # (P, d): M A - f per point
+        inert = Jf.T @ G.ravel()
         r = inert - fr["Q"] - fr.get("Qv", 0.0) + (Cg @ zdot if Cg is not None else 0.0)
         if lu is None:
             W = g * g * Mt - g * fr["dfdV"]                 # (P, d, d): inertia and drag
@@ -276,6 +281,8 @@ def _attempt(system, hist, h, atol, rtol, cnt):
                 A = A + g * Cg
             if "dQdzdot" in fr:
                 A = A - g * fr["dQdzdot"]
+            if geometric is not None:
+                A = A + geometric(z, G)
             lu = _factor(A)
             cnt["factorizations"] += 1
         dz = -_solve(lu, r)
