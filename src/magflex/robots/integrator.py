@@ -71,7 +71,9 @@ MAX_NEWTON = 12
 NEWTON_TOL = 1e-3        # Newton's step, in units of the error tolerance
 # after a breakpoint (order 1 again, the forcing's kink ahead) the step restarts at this
 # fraction of the controller's proposal: local, so a run's steps do not depend on its length
-RESTART = 0.25
+# (ten swimmer cycles: 1e-3 49.9 s; 0.25 75.6 s, its first steps fail Newton; the former
+# 1e-6 x the run's span 51.5 s)
+RESTART = 1e-3
 
 
 def bdf_weights(h, h_prev):
