@@ -43,7 +43,7 @@ field = "0:100 mT:6"
 @pytest.fixture(scope="module")
 def client():
     with distributed.Client(processes=False, n_workers=1, threads_per_worker=1,
-                            dashboard_address=None) as c:
+                            dashboard_address=":0") as c:   # a free port: no clash with -n 2
         yield c
 
 

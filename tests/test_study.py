@@ -30,7 +30,7 @@ EXAMPLES = Path(__file__).resolve().parents[1] / "src" / "magflex" / "examples"
 def client():
     """An in-process Dask client (one worker, one thread): no process start-up per test."""
     with distributed.Client(processes=False, n_workers=1, threads_per_worker=1,
-                            dashboard_address=None) as c:
+                            dashboard_address=":0") as c:   # a free port: no clash with -n 2
         yield c
 
 

@@ -61,7 +61,7 @@ def dask_client(workers=None, scheduler=None):
     if n < 1:
         raise MagflexInputError(f"Input --workers must be a positive integer; instead received {workers!r}")
     with distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                  dashboard_address=None, silence_logs=logging.ERROR) as cluster, \
+                                  dashboard_address=":0", silence_logs=logging.ERROR) as cluster, \
             distributed.Client(cluster) as client:
         yield client
 
