@@ -35,7 +35,6 @@ Minimal form::
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -98,13 +97,9 @@ def _wrap(where):
 
 def load_design(path) -> Design:
     """Read and validate a TOML design file."""
-    path = Path(path)
-    if not path.is_file():
-        raise MagflexInputError(f"Input design file must be an existing file; instead received {str(path)!r}")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise DesignFileError("<file>", f"{path} is not valid TOML: {exc}") from None
+    from ..io.files import read_toml
+
+    path, raw = read_toml(path, "design", DesignFileError)
     return design_from_dict(raw, base=path.parent, path=path)
 
 

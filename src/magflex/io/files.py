@@ -20,6 +20,7 @@ import json
 import math
 import os
 import tempfile
+import tomllib
 import warnings
 from pathlib import Path
 
@@ -70,6 +71,18 @@ def _jsonable(v):
 def to_json(obj, indent=None) -> str:
     """Strict JSON text of ``obj`` (numpy types converted, NaN/inf as null)."""
     return json.dumps(_jsonable(obj), indent=indent, allow_nan=False)
+
+
+def read_toml(path, what: str, file_error):
+    """(Path, dict) of the TOML file at ``path``: a missing file is a MagflexInputError naming
+    the ``what`` file, invalid TOML ``file_error("<file>", message)``."""
+    path = Path(path)
+    if not path.is_file():
+        raise MagflexInputError(f"Input {what} file must be an existing file; instead received {str(path)!r}")
+    try:
+        return path, tomllib.loads(path.read_text())
+    except tomllib.TOMLDecodeError as exc:
+        raise file_error("<file>", f"{path} is not valid TOML: {exc}") from None
 
 
 def atomic_write_text(path, text: str) -> Path:

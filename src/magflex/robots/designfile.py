@@ -44,7 +44,6 @@ A general body replaces ``template`` by arms (arm frame: s from the root, y acro
 from __future__ import annotations
 
 import inspect
-import tomllib
 from pathlib import Path
 
 import numpy as np
@@ -338,11 +337,7 @@ def _len(v):
 
 def load_robot(path) -> RobotDesign:
     """Read and check a robot design file."""
-    path = Path(path)
-    if not path.is_file():
-        raise MagflexInputError(f"Input design file must be an existing file; instead received {str(path)!r}")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise DesignFileError("<file>", f"{path} is not valid TOML: {exc}") from None
+    from ..io.files import read_toml
+
+    path, raw = read_toml(path, "design", DesignFileError)
     return RobotDesign(raw, path)

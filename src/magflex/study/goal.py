@@ -30,7 +30,6 @@ naming the entry.  Targets other than deform outputs (``grip_force`` of ``robot`
 """
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -103,13 +102,9 @@ class Goal:
 
 def load_goal(path) -> Goal:
     """Read and check a goal file (module docstring)."""
-    path = Path(path)
-    if not path.is_file():
-        raise MagflexInputError(f"Input goal file must be an existing file; instead received {str(path)!r}")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise GoalFileError("<file>", f"{path} is not valid TOML: {exc}") from None
+    from ..io.files import read_toml
+
+    path, raw = read_toml(path, "goal", GoalFileError)
     return goal_from_dict(raw, path)
 
 

@@ -131,13 +131,9 @@ def _union(ats) -> tuple:
 # ---------------------------------------------------------------------------------------
 def load_study(path) -> Study:
     """Read and check a study file (see :mod:`magflex.study`)."""
-    path = Path(path)
-    if not path.is_file():
-        raise MagflexInputError(f"Input study file must be an existing file; instead received {str(path)!r}")
-    try:
-        raw = tomllib.loads(path.read_text())
-    except tomllib.TOMLDecodeError as exc:
-        raise StudyFileError("<file>", f"{path} is not valid TOML: {exc}") from None
+    from ..io.files import read_toml
+
+    path, raw = read_toml(path, "study", StudyFileError)
     return study_from_dict(raw, path)
 
 
