@@ -10,6 +10,18 @@ from ...validate import fail
 from .local import perp as _perp
 
 
+_ROT = np.array([[0.0, -1.0], [1.0, 0.0]])   # +90 degrees: n = _ROT t
+
+
+def _chord_hessian(v, c, lc):
+    """(N, 2, 2) c-Hessians of v . c/|c| per row (v, c (N, 2); lc = |c|)."""
+    ve = np.einsum("pa,pa->p", v, c)
+    outer = v[:, :, None] * c[:, None, :]
+    return (-(outer + outer.transpose(0, 2, 1)) / lc[:, None, None] ** 3
+            - (ve / lc ** 3)[:, None, None] * np.eye(2)
+            + (3.0 * ve / lc ** 5)[:, None, None] * (c[:, :, None] * c[:, None, :]))
+
+
 class KinematicsMixin:
     """Rod kinematics; see the module docstring."""
 
@@ -56,38 +68,56 @@ class KinematicsMixin:
         nodes k, k + 1, and the frame terms through the chord c = r_b - r_a, with
         dt/dc = (I - t t^T)/|c|, dn/dc = J dt/dc."""
         r = self.nodes(q)
-        N = len(self.k_p)
+        N, nn = len(self.k_p), r.shape[0]
         u = self._offsets(q)
-        J = np.zeros((3 * N, 2 * r.shape[0]))
-        Jl = np.zeros((3 * N, self.n - self.nr))
-        rot = np.array([[0.0, -1.0], [1.0, 0.0]])
-        for p, (k, xi, ep, ka, kb) in enumerate(zip(self.k_p, self.xi_p, self.e_p, self.fa_p, self.fb_p)):
-            c = r[kb] - r[ka]
-            lc = np.linalg.norm(c)
-            ch = c / lc
-            dt = (np.eye(2) - np.outer(ch, ch)) / lc
-            dX = (ep + u[p, 1]) * (rot @ dt) + u[p, 0] * dt      # d(frame terms)/dc
-            rows = slice(3 * p, 3 * p + 2)
-            J[rows, 2 * k:2 * k + 2] += (1 - xi) * np.eye(2)
-            J[rows, 2 * k + 2:2 * k + 4] += xi * np.eye(2)
-            J[rows, 2 * ka:2 * ka + 2] -= dX
-            J[rows, 2 * kb:2 * kb + 2] += dX
-            if Jl.shape[1]:
-                Jl[rows, 2 * p] = ch
-                Jl[rows, 2 * p + 1] = rot @ ch
-        return np.hstack([J[:, self.free], Jl])
+        ch, lc, dt = self._chord_frames(r)
+        dX = (self.e_p + u[:, 1])[:, None, None] * (_ROT @ dt) + u[:, 0, None, None] * dt
+        # J4[p, node, :2, :] = dX_p / dr_node (the z row stays zero); each (p, node) pair
+        # appears once per term, so plain fancy-index updates accumulate correctly
+        J4 = self._attachment_jacobian(nn).copy()
+        P = np.arange(N)
+        J4[P, self.fa_p, :2] -= dX
+        J4[P, self.fb_p, :2] += dX
+        J = J4.transpose(0, 2, 1, 3).reshape(3 * N, 2 * nn)[:, self.free]
+        if self.n == self.nr:
+            return J
+        Jl = np.zeros((N, 3, N, 2))
+        Jl[P, :2, P, 0] = ch
+        Jl[P, :2, P, 1] = _perp(ch)
+        return np.hstack([J, Jl.reshape(3 * N, 2 * N)])
+
+    def _attachment_jacobian(self, nn):
+        """(N, nn, 3, 2) constant part of the particle Jacobian: the attachment point
+        A_p = (1 - xi) r_k + xi r_(k+1) (cached)."""
+        J4 = getattr(self, "_J_attach", None)
+        if J4 is None or J4.shape[1] != nn:
+            N = len(self.k_p)
+            J4 = np.zeros((N, nn, 3, 2))
+            P = np.arange(N)
+            J4[P, self.k_p, :2] += (1 - self.xi_p)[:, None, None] * np.eye(2)
+            J4[P, self.k_p + 1, :2] += self.xi_p[:, None, None] * np.eye(2)
+            self._J_attach = J4
+        return J4
+
+    def _chord_frames(self, r):
+        """(t (N, 2), |c| (N,), dt/dc (N, 2, 2)) of the particles' section chords c = r_b - r_a."""
+        c = r[self.fb_p] - r[self.fa_p]
+        lc = np.linalg.norm(c, axis=1)
+        ch = c / lc[:, None]
+        dt = (np.eye(2) - ch[:, :, None] * ch[:, None, :]) / lc[:, None, None]
+        return ch, lc, dt
 
     def _angle_jacobian(self, q):
         """d theta_p / dq of each particle's section chord (the particle turns with it)."""
         r = self.nodes(q)
         N = len(self.k_p)
-        J = np.zeros((N, 2 * r.shape[0]))
-        for p, (ka, kb) in enumerate(zip(self.fa_p, self.fb_p)):
-            c = r[kb] - r[ka]
-            g = _perp(c) / (c @ c)
-            J[p, 2 * ka:2 * ka + 2] -= g
-            J[p, 2 * kb:2 * kb + 2] += g
-        return np.hstack([J[:, self.free], np.zeros((N, self.n - self.nr))])
+        J = np.zeros((N, r.shape[0], 2))
+        c = r[self.fb_p] - r[self.fa_p]
+        g = _perp(c) / np.einsum("pa,pa->p", c, c)[:, None]
+        P = np.arange(N)
+        J[P, self.fa_p] -= g
+        J[P, self.fb_p] += g
+        return np.hstack([J.reshape(N, -1)[:, self.free], np.zeros((N, self.n - self.nr))])
 
     def generalized_load(self, q, F, T):
         return self.particle_jacobian(q).T @ F.ravel() + self._angle_jacobian(q).T @ T[:, 2]
@@ -100,38 +130,37 @@ class KinematicsMixin:
         (The attachment point is linear in the nodes: no second derivative.)"""
         r = self.nodes(q)
         u = self._offsets(q)
-        nfull = r.size
-        Kf = np.zeros((nfull + self.n - self.nr,) * 2)
-        Jt = np.array([[0.0, 1.0], [-1.0, 0.0]])  # J^T
-
-        def hess(v, e, le):
-            ve = float(v @ e)
-            return (-(np.outer(v, e) + np.outer(e, v)) / le ** 3 - ve / le ** 3 * np.eye(2)
-                    + 3.0 * ve * np.outer(e, e) / le ** 5)
-
-        for p, (ep, ka, kb) in enumerate(zip(self.e_p, self.fa_p, self.fb_p)):
-            a, b = float(u[p, 0]), float(ep + u[p, 1])
-            if a == 0.0 and b == 0.0 and self.n == self.nr:
-                continue
-            c = r[kb] - r[ka]
-            lc = float(np.linalg.norm(c))
-            Fp = F[p, :2]
-            H = a * hess(Fp, c, lc) + b * hess(Jt @ Fp, c, lc)
-            ia, ib = slice(2 * ka, 2 * ka + 2), slice(2 * kb, 2 * kb + 2)
-            Kf[ia, ia] += H
-            Kf[ib, ib] += H
-            Kf[ia, ib] -= H
-            Kf[ib, ia] -= H
-            if self.n > self.nr:
-                ch = c / lc
-                dt = (np.eye(2) - np.outer(ch, ch)) / lc
-                # d/dc of (F.t) and (F.n): columns for u_t, u_n
-                g = np.column_stack([dt.T @ Fp, (np.array([[0.0, -1.0], [1.0, 0.0]]) @ dt).T @ Fp])
-                iu = slice(nfull + 2 * p, nfull + 2 * p + 2)
-                Kf[ib, iu] += g
-                Kf[ia, iu] -= g
-                Kf[iu, ib] += g.T
-                Kf[iu, ia] -= g.T
+        nfull, N = r.size, len(self.k_p)
+        nl = self.n - self.nr
+        a, b = u[:, 0], self.e_p + u[:, 1]
+        c = r[self.fb_p] - r[self.fa_p]
+        lc = np.linalg.norm(c, axis=1)
+        Fp = np.asarray(F, float)[:, :2]
+        H = (a[:, None, None] * _chord_hessian(Fp, c, lc)
+             + b[:, None, None] * _chord_hessian(-_perp(Fp), c, lc))       # J^T F = -perp(F)
+        # H_p enters the blocks (a, a), (b, b) with +, (a, b), (b, a) with - of the chord's
+        # nodes a, b: scattered with one bincount (pairs may repeat between particles)
+        i = np.concatenate([self.fa_p, self.fb_p, self.fa_p, self.fb_p])
+        j = np.concatenate([self.fa_p, self.fb_p, self.fb_p, self.fa_p])
+        w = np.concatenate([H, H, -H, -H])                          # (4N, 2, 2)
+        ab = np.arange(2)
+        flat = ((2 * i[:, None, None] + ab[None, :, None]) * nfull
+                + 2 * j[:, None, None] + ab[None, None, :])
+        K4 = np.bincount(flat.ravel(), w.ravel(), minlength=nfull * nfull)
+        Kf = np.zeros((nfull + nl,) * 2)
+        Kf[:nfull, :nfull] = K4.reshape(nfull, nfull)
+        if nl:
+            _, _, dt = self._chord_frames(r)
+            # d/dc of (F.t) and (F.n): columns for u_t, u_n
+            g = np.stack([np.einsum("pba,pb->pa", dt, Fp),
+                          np.einsum("pba,pb->pa", _ROT @ dt, Fp)], axis=2)     # (N, 2, 2)
+            G4 = np.zeros((nfull // 2, 2, N, 2))
+            P = np.arange(N)
+            G4[self.fb_p, :, P] += g          # (node, particle) pairs are unique per term
+            G4[self.fa_p, :, P] -= g
+            G = G4.reshape(nfull, nl)
+            Kf[:nfull, nfull:] = G
+            Kf[nfull:, :nfull] = G.T
         keep = np.concatenate([self.free, np.arange(nfull, Kf.shape[0])])
         return Kf[np.ix_(keep, keep)]
 
