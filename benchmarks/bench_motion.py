@@ -5,7 +5,7 @@ solve inside the loop).
 Cases (examples/swimmer_motion.toml: rod network, quasi-steady water, floor on, free base;
 examples/transporter_motion.toml): the network build with its 3D calibrations, timed apart
 (one per process with the disk cache off, as a first run; in-process reuse after);
-10 swimmer cycles; 20 periods 0.1..2 s (2 cycles each); the transporter from its static
+10 swimmer cycles; 20 periods 0.1..2 s (2 cycles each, two Dask workers); the transporter from its static
 grip until its centroid has moved 10 mm (its gradient: --gradient, default 0.1 T/m).
 Errors: the swimmer's net displacement after 2 cycles against a run at rtol / 10, relative
 to the tails' stroke (the change of the opening); the sweep and transporter rows: the energy
@@ -76,8 +76,8 @@ print(f"10 cycles: net {s10['net_displacement'][0] * 1e6:.3f} um, {s10['speed'][
 if not args.quick:
     periods = np.geomspace(0.1, 2.0, 20)
     t0 = time.perf_counter()
-    sp = sweep_periods(sw, periods, out=out, progress=False)
-    row("swimmer: 20 periods 0.1-2 s, 2 cycles each", "rod + BDF2", time.perf_counter() - t0, "-")
+    sp = sweep_periods(sw, periods, out=out, progress=False, workers=2)
+    row("swimmer: 20 periods 0.1-2 s, 2 cycles each", "rod + BDF2, 2 Dask workers", time.perf_counter() - t0, "-")
     print("frequency sweep converged:", sp["converged"])
 
 tp = load_robot(example("transporter_motion"))

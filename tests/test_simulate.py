@@ -171,7 +171,15 @@ def test_speed_against_frequency(tmp_path, capsys):
         assert r["speed_m_per_s"] == pytest.approx(run_["net_displacement"][0] / r["period_s"], rel=1e-9)
     assert (tmp_path / "s_periods" / "speed_vs_frequency.png").exists()
     assert (tmp_path / "s_P0.4s" / "trajectory.csv").exists()
+    # the default runs the points on two Dask workers; in this process (--workers 1, from
+    # scratch) the same numbers
+    assert main(["simulate", str(f), "--out", str(tmp_path / "serial"), "--periods", "0.2 s, 0.4 s",
+                 "--no-animation", "--json", "--workers", "1"]) == 0
+    s1 = json.loads(capsys.readouterr().out)
+    assert [r["speed_m_per_s"] for r in s1["rows"]] == pytest.approx([r["speed_m_per_s"] for r in s["rows"]],
+                                                                    rel=1e-9, abs=0)
     assert main(["simulate", str(f), "--out", str(tmp_path), "--periods", "0.2 s, -1 s"]) == 2
+    assert main(["simulate", str(f), "--out", str(tmp_path), "--periods", "0.2 s", "--workers", "0"]) == 2
 
 
 def test_grip_summary_counts_contacts_and_their_forces():

@@ -176,8 +176,13 @@ def _values(text, unit, quantity, name):
 
 
 def _sweep_kwargs(args):
+    import os
+
+    from .study.run import DEFAULT_WORKERS
+
+    workers = args.workers if args.workers is not None else min(DEFAULT_WORKERS, os.cpu_count() or 1)
     return {"out": args.out, "resume": not args.restart, "progress": None if not args.json else False,
-            "animate": not args.no_animation}
+            "animate": not args.no_animation, "workers": workers}
 
 
 def _sweep_json(s, as_json):
@@ -439,6 +444,8 @@ def build_parser():
                                       "time scaled with it): speed against frequency (CSV, PNG)")
     sm.add_argument("--gradients", help="run at each gradient along the robot's axis, e.g. '0.1, 0.2, 0.5 T/m' "
                                         "(the program's gradient scaled): transport against gradient (CSV, PNG)")
+    sm.add_argument("--workers", type=int, help="with --periods / --gradients: local Dask worker processes, "
+                                                "one point each at a time (default 2; 1: in this process)")
     sm.add_argument("--out", default="out", help="output folder (results go to OUT/<design name>/)")
     sm.add_argument("--restart", action="store_true", help="ignore a previous partial run")
     sm.add_argument("--no-animation", action="store_true", help="skip the GIF / MP4")

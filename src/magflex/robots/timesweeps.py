@@ -2,7 +2,13 @@
 frequency, ``--periods``) and at each gradient along the robot's axis (transport against
 gradient, ``--gradients``).  Each point is a :func:`magflex.robots.simulate.run` in its own
 resumable folder; the tables and plots go to ``out/<name>_periods/`` and
-``out/<name>_gradients/``."""
+``out/<name>_gradients/``.
+
+``workers``: 1 runs the points one after the other in this process; N > 1 runs them on a
+Dask LocalCluster of N single-threaded processes (:func:`magflex.study.run.dask_client`),
+one point per task -- the points are independent runs, so two workers on two cores take
+about half the time (each point's folder is its own, so a killed sweep resumes point by
+point either way)."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -29,7 +35,29 @@ def _variant(design, name, **program):
     return d
 
 
-def sweep_periods(design, periods, out="out", progress=None, resume=True, animate=False):
+def _run_all(designs, out, progress, resume, animate, workers):
+    """The summaries of :func:`~magflex.robots.simulate.run` for each design, in order (in
+    this process for ``workers`` <= 1, else on a local Dask cluster)."""
+    if not (isinstance(workers, (int, np.integer)) and not isinstance(workers, bool) and workers >= 1):
+        raise MagflexInputError(f"Input --workers must be a positive integer; instead received {workers!r}")
+    if workers == 1 or len(designs) <= 1:
+        return [run(d, out=out, progress=progress, resume=resume, animate=animate) for d in designs]
+    from ..io.progress import progress as pbar
+    from ..study.run import dask_client
+
+    with dask_client(workers=min(int(workers), len(designs))) as client:
+        futures = client.map(run, designs, out=str(Path(out).resolve()), progress=False, resume=resume,
+                             animate=animate, pure=False)
+        bar = pbar(None, "simulate sweep", total=len(futures), enable=progress)
+        from distributed import as_completed
+
+        for _ in as_completed(futures):
+            bar.update(1)
+        bar.close()
+        return client.gather(futures)
+
+
+def sweep_periods(design, periods, out="out", progress=None, resume=True, animate=False, workers=1):
     """Run the design at each program period (s; the rise time scaled with it, the field and
     duty kept) and tabulate the swimming speed against the frequency: ``out/<name>_periods/``
     gets ``speed_vs_frequency.csv`` and ``.png``; each run keeps its own folder
@@ -38,14 +66,14 @@ def sweep_periods(design, periods, out="out", progress=None, resume=True, animat
     if not prog0.period:
         raise MagflexInputError(f"Input --periods needs a program with a period; instead the program's "
                                 f"waveform is {prog0.waveform!r}")
-    rows, runs = [], []
     for P in periods:
         if not (np.isfinite(P) and P > 0):
             raise MagflexInputError(f"Input --periods must be positive times; instead received {P!r} s")
-        d = _variant(design, f"{design.name}_P{P:g}s", period=float(P),
-                     rise_time=prog0.rise_time * P / prog0.period)
-        sm = run(d, out=out, progress=progress, resume=resume, animate=animate)
-        runs.append(sm)
+    designs = [_variant(design, f"{design.name}_P{P:g}s", period=float(P),
+                        rise_time=prog0.rise_time * P / prog0.period) for P in periods]
+    runs = _run_all(designs, out, progress, resume, animate, workers)
+    rows = []
+    for P, sm in zip(periods, runs):
         rows.append({"period_s": P, "frequency_Hz": 1.0 / P, "converged": sm["converged"],
                      "speed_m_per_s": sm["speed"]["along_axis_m_per_s"],
                      "body_lengths_per_cycle": sm["speed"]["body_lengths_per_cycle"],
@@ -70,7 +98,7 @@ def sweep_periods(design, periods, out="out", progress=None, resume=True, animat
             "units": {"period_s": "s", "frequency_Hz": "Hz", "speed_m_per_s": "m/s"}}
 
 
-def sweep_gradients(design, gradients, out="out", progress=None, resume=True, animate=False):
+def sweep_gradients(design, gradients, out="out", progress=None, resume=True, animate=False, workers=1):
     """Run the design at each gradient g (T/m along the robot's axis: the program's gradient
     tensor scaled to a^T G a = g) and tabulate the transport against it: ``out/<name>_gradients/
     transport_vs_gradient.csv`` and ``.png``; each run in ``out/<name>_G<g>/``.  Returns
@@ -81,13 +109,13 @@ def sweep_gradients(design, gradients, out="out", progress=None, resume=True, an
     if g0 == 0.0:
         raise MagflexInputError("Input --gradients needs a program with a gradient along the robot's "
                                 "axis ([program] gradient); instead the program has none")
-    rows, runs = [], []
     for g in gradients:
         if not np.isfinite(g):
             raise MagflexInputError(f"Input --gradients must be finite gradients; instead received {g!r} T/m")
-        d = _variant(design, f"{design.name}_G{g:g}", G=prog0.G * (g / g0))
-        sm = run(d, out=out, progress=progress, resume=resume, animate=animate)
-        runs.append(sm)
+    designs = [_variant(design, f"{design.name}_G{g:g}", G=prog0.G * (g / g0)) for g in gradients]
+    runs = _run_all(designs, out, progress, resume, animate, workers)
+    rows = []
+    for g, sm in zip(gradients, runs):
         tr = sm["transport"] or {}
         rows.append({"gradient_T_per_m": g, "converged": sm["converged"], "speed_m_per_s": tr.get("speed_m_per_s"),
                      "net_displacement_x_m": sm["net_displacement"][0],
