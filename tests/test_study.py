@@ -204,3 +204,84 @@ def test_lhs_within_bounds_and_reproducible(tmp_path, client):
 def test_example_study_loads_with_twenty_points():
     s = load_study(EXAMPLES / "study.toml")
     assert len(points(s)) >= 20 and s.design_path.name == "bending.toml"
+
+
+# -- robot and simulate measures --------------------------------------------------------
+GRIPPER = """name = "g"
+[robot]
+template = "gripper"
+field = "0:60 mT:4"
+local_compliance = "stokes"
+joints = "rigid"
+[robot.parameters]
+n_elements = 24
+jaw_length = "3 mm"
+[program]
+B = "60 mT"
+direction = [1, 0, 0]
+"""
+
+
+def test_robot_sweep_equals_direct_robot_runs(tmp_path, client):
+    """A `robot` study over the gripper's arm length: the opening at two fields equals the
+    direct `magflex robot` sweep's (the study runs one traced sweep through the fields)."""
+    from magflex.robots.designfile import load_robot
+    from magflex.robots.sweep import run as robot_run
+
+    write(tmp_path, "g.toml", GRIPPER)
+    f = write(tmp_path, "rs.toml", '[study]\nname = "rs"\ndesign = "g.toml"\n[parameters]\n'
+              '"robot.parameters.jaw_length" = ["2.5 mm", "3 mm"]\n'
+              '[[measure]]\ncommand = "robot"\noutput = "opening"\nat = ["30 mT", "60 mT"]\n')
+    s = run_study(f, out=tmp_path / "out", client=client, plots=False)
+    assert s["converged"] and s["points_computed"] == 2
+    st = load_study(f)
+    ds = StudyStore(tmp_path / "out" / "rs", st, points(st)).dataset()
+    assert ds["opening"].attrs["units"] == "m"
+    for L in (2.5e-3, 3e-3):
+        text = GRIPPER.replace('jaw_length = "3 mm"', f'jaw_length = "{L * 1e3:g} mm"')
+        d = load_robot(write(tmp_path, f"g{L * 1e3:g}.toml", text))
+        _, ref = robot_run(d, np.array([0.03, 0.06]), out=tmp_path / f"direct{L}", progress=False,
+                           vtu=False, plot=False)
+        for B, step in zip((0.03, 0.06), ref["steps"]):
+            assert step["converged"]
+            got = float(ds["opening"].sel(jaw_length=L, B=B))
+            assert got == pytest.approx(step["opening"], rel=1e-10)
+    # the jaws close more with the field, and a longer arm opens wider at rest and closes more
+    op = ds["opening"]
+    assert float(op.sel(jaw_length=3e-3, B=0.06)) < float(op.sel(jaw_length=3e-3, B=0.03))
+
+
+def test_simulate_sweep_equals_direct_simulate_runs(tmp_path, client):
+    """A `simulate` study over the program's period: the net displacement, the speed and the
+    opening at a time equal the direct runs', and speed = net displacement / duration."""
+    from conftest import simple_swimmer_toml
+    from magflex.robots.designfile import load_robot
+    from magflex.robots.simulate import run as sim_run
+
+    text = simple_swimmer_toml("sw", program='waveform = "square"\nB = "100 mT"\ndirection = [1, 0, 0]\n'
+                               'period = "0.2 s"\nrise_time = "0.02 s"',
+                               fluid='model = "stokes"', environment="floor = true",
+                               simulation="cycles = 1\nframes_per_cycle = 6")
+    write(tmp_path, "sw.toml", text)
+    f = write(tmp_path, "ss.toml", '[study]\nname = "ss"\ndesign = "sw.toml"\n'
+              '[parameters]\n"program.period" = ["0.2 s", "0.3 s"]\n'
+              '[[measure]]\ncommand = "simulate"\noutput = "net_displacement_x"\n'
+              '[[measure]]\ncommand = "simulate"\noutput = "speed"\n'
+              '[[measure]]\ncommand = "simulate"\noutput = "opening"\nat = ["0.05 s", "0.1 s"]\n')
+    s = run_study(f, out=tmp_path / "out", client=client, plots=False)
+    assert s["converged"] and s["points_computed"] == 2, s
+    st = load_study(f)
+    ds = StudyStore(tmp_path / "out" / "ss", st, points(st)).dataset()
+    assert ds["speed"].attrs["units"] == "m/s" and ds["net_displacement_x"].attrs["units"] == "m"
+    for P in (0.2, 0.3):
+        d = load_robot(write(tmp_path, f"sw{P:g}.toml", text.replace('period = "0.2 s"', f'period = "{P} s"')))
+        ref = sim_run(d, out=tmp_path / f"direct{P:g}", progress=False, resume=False, animate=False,
+                      vtu=False, plot=False)
+        assert ref["converged"]
+        dx = float(ds["net_displacement_x"].sel(period=P))
+        assert dx == pytest.approx(ref["net_displacement"][0], rel=1e-9, abs=1e-15)
+        assert float(ds["speed"].sel(period=P)) == pytest.approx(dx / P, rel=1e-9, abs=1e-15)
+        t = np.array([r["t"] for r in ref["trajectory"]])
+        o = np.array([r["opening"] for r in ref["trajectory"]])
+        for tt in (0.05, 0.1):
+            assert float(ds["opening"].sel(period=P, t=tt)) == pytest.approx(np.interp(tt, t, o), rel=1e-9)
