@@ -153,12 +153,18 @@ def test_bad_goal_is_exit_2_naming_the_entry(tmp_path, capsys, target, parameter
     assert not (tmp_path / "out").exists()
 
 
-def test_unsupported_target_output_is_exit_2(tmp_path, capsys):
+@pytest.mark.parametrize("output, fragments", [
+    ("speed", ["not supported yet", "simulate"]),
+    ("grip_force", ["an output of `robot`", "design file with [matrix]", "bending_angle"]),
+])
+def test_unsupported_target_output_is_exit_2(tmp_path, capsys, output, fragments):
     f = goal_file(tmp_path)
-    f.write_text(f.read_text().replace('output = "bending_angle"', 'output = "grip_force"'))
+    f.write_text(f.read_text().replace('output = "bending_angle"', f'output = "{output}"'))
     assert main(["optimize", str(f)]) == 2
     err = capsys.readouterr().err
-    assert "goal.target.output" in err and "not supported yet" in err and "robot" in err
+    assert "goal.target.output" in err, err
+    for frag in fragments:
+        assert frag in err, (frag, err)
 
 
 def test_example_goal_loads():

@@ -376,14 +376,16 @@ def cmd_sweep(args):
 
 
 def cmd_optimize(args):
-    from .study.optimize import optimize
+    from .study.optimize import REACH_SIGN, optimize
 
-    s = optimize(args.goal, out=args.out, workers=args.workers)
+    s = optimize(args.goal, out=args.out, workers=args.workers, scheduler=args.scheduler)
     if not _notes_and_json(s, args.json):
-        print(f"goal: {args.goal}  {s['output']} target {s['target']:g} +- {s['tolerance']:g} {s['units']}: "
+        sign = REACH_SIGN[s["reach"]]
+        print(f"goal: {args.goal}  {s['command']} {s['output']} {sign} {s['target']:g} {s['units']} "
+              f"(tolerance {s['tolerance']:g}): "
               f"achieved {_num(s['achieved'])} at {_num(s['field_T'])} T with {s['particles']} particles "
               f"({s['candidates']} candidates, {s['evaluations']} evaluations, {s['time_s']:.1f} s)")
-        print(f"best design: {s['design_file']}")
+        print(f"best design: {s['design_file']} (run it with magflex {s['command']})")
     if not s["converged"]:
         print(f"magflex: not converged: no design within the bounds reaches the target within the "
               f"tolerance; the best found: {s['output']} = {_num(s['achieved'])} {s['units']} "
@@ -462,11 +464,12 @@ def build_parser():
     sw.add_argument("--json", action="store_true", help="print one JSON object (converged, points_*, store)")
     sw.set_defaults(func=cmd_sweep)
 
-    op = sub.add_parser("optimize", help="inverse design: parameters that reach a deform target with the "
-                                         "least field or the fewest particles (scipy, Dask)")
+    op = sub.add_parser("optimize", help="inverse design: parameters that reach a deform or robot target "
+                                         "with the least field or the fewest particles (scipy, Dask)")
     op.add_argument("goal", help="TOML goal file (see magflex.study.goal)")
     op.add_argument("--out", default="out", help="output folder (results go to OUT/<goal name>/)")
     op.add_argument("--workers", type=int, help="local Dask worker processes, one thread each (default 2)")
+    op.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://host:8786")
     op.add_argument("--json", action="store_true", help="print one JSON object (converged, target, achieved, "
                                                         "design_file, ...)")
     op.set_defaults(func=cmd_optimize)

@@ -234,12 +234,7 @@ class RobotDesign:
         material = r.get("material", "silicone")
         if "template" in r:
             params = dict(r.get("parameters", {}))
-            from . import templates as tp
-
-            builder = getattr(tp, r["template"])
-            allowed = set(inspect.signature(builder).parameters) - {"obj", "name", "kw"}
-            if r["template"] == "transporter":
-                allowed |= set(inspect.signature(tp.swimmer).parameters) - {"obj", "name"}
+            allowed = set(template_keywords(r["template"]))
             bad = sorted(set(params) - allowed)
             if bad:
                 raise DesignFileError(f"robot.parameters.{bad[0]}", f"unknown parameter of template "
@@ -264,6 +259,22 @@ class RobotDesign:
         self.rod_options = {"local_compliance": r.get("local_compliance", "fem"),
                             "joints": r.get("joints", "calibrated")}
         self.contact_stiffness = si["robot"].get("contact_stiffness")
+
+
+def template_keywords(template: str) -> dict:
+    """The keywords a template's ``[robot.parameters]`` may set, with their defaults (None
+    when a keyword has none): the transporter's include the swimmer's."""
+    from . import templates as tp
+
+    def kw(f):
+        return {k: (None if p.default is inspect.Parameter.empty else p.default)
+                for k, p in inspect.signature(f).parameters.items()
+                if k not in ("obj", "name", "kw") and p.kind is not p.VAR_KEYWORD}
+
+    out = kw(getattr(tp, template))
+    if template == "transporter":
+        out = {**kw(tp.swimmer), **out}
+    return out
 
 
 def _fluid_and_floor(si):

@@ -8,15 +8,18 @@ The goal file::
     design = "bending"                 # base design: a built-in example or a path
     minimize = "field"                 # "field" (least field reaching the target) or "particles"
     [goal.target]
-    output = "bending_angle"           # a deform output: bending_angle, length_change
-    value = "20 deg"                   # SI number (rad, m) or a quantity with units
-    tolerance = "0.5 deg"              # reached when |achieved - value| <= tolerance
+    output = "bending_angle"           # deform: bending_angle, length_change;
+                                       # robot: grip_force, contact_force, opening, opening_change
+    value = "20 deg"                   # SI number (rad, m, N) or a quantity with units
+    tolerance = "0.5 deg"              # see "reached" below
     at = "100 mT"                      # minimize = "particles": the field; "field": the largest allowed
+    # reach = "within"                 # within | at_least | at_most (default: per output, below)
     [parameters]                       # key paths of the design file, with bounds
     "particles.layout.count" = { bounds = [2, 5], integer = true }
     "particles.layout.gap" = { bounds = ["0.6 R", "1.5 R"] }
     [fabrication]
     min_gap = "0.3 R"                  # smallest surface gap between neighbouring spheres
+    # min_edge = "20 um"               # robot designs: smallest sphere-to-mould-wall clearance
     [optimizer]
     seed = 0                           # differential evolution (several continuous parameters)
     maxiter = 3
@@ -24,9 +27,40 @@ The goal file::
     field_points = 8                   # minimize = "field": the coarse sweep bracketing the root
     polish = 12                        # evaluations of the local (Powell) polish after DE; 0: none
 
+**The command** is chosen by the target output (:data:`TARGETS`): ``bending_angle`` and
+``length_change`` are read from ``deform`` runs of a design file with a ``[matrix]``;
+``grip_force`` (N, the total normal force on the objects), ``contact_force`` (N, all
+contacts), ``opening`` and ``opening_change`` (m, between the first two arm tips) from
+``robot`` runs of a robot design file (``gripper``, ``transporter``, or any ``[robot]``
+file).  A robot template's keywords are key paths ``robot.parameters.<keyword>``
+(``robot.parameters.count``: spheres per arm; ``robot.parameters.gap``,
+``robot.parameters.radius``, ``robot.parameters.half_angle``, ...), checked like the
+keyword's value in the base file or, when the file does not set it, its template default.
+
+**Reached** (decision; ``reach`` overrides the default of the output):
+
+* ``within`` (default of the deform outputs): ``|achieved - value| <= tolerance``;
+* ``at_least`` (default of ``grip_force``, ``contact_force``: a force target is a threshold,
+  "grips with at least 0.15 mN"): ``achieved >= value - tolerance``;
+* ``at_most`` (default of ``opening``, ``opening_change``: closing, "the tips come to
+  within 4.5 mm" or "close by at least 300 um", value = "-300 um"):
+  ``achieved <= value + tolerance``.
+
+The tolerance is thus the accepted miss (two-sided for ``within``, the shortfall for a
+threshold).  With ``minimize = "field"`` the least field is the root where the output
+equals ``value`` (not the edge of the tolerance band); the error reported is
+``|achieved - value|`` for ``within`` and the shortfall (0 once past the threshold) otherwise.
+
+**Fabrication limits**: the design schema's own checks always apply (spheres that overlap,
+or lie outside the strip / arm); ``min_gap`` is the surface gap between any two spheres
+(of the whole robot: both arms); ``min_edge`` (robot designs only) the clearance of every
+sphere to the mould's wall, the outline of ``magflex fabricate`` (arms and base united,
+:func:`magflex.robots.fabricate.check_fabrication`; needs the ``fem`` extra).  The number
+of particles minimised is the whole design's (a gripper with ``count = 3`` has 6).
+
 :func:`load_goal` returns a :class:`Goal`; every error is a :class:`GoalFileError` (exit 2)
-naming the entry.  Targets other than deform outputs (``grip_force`` of ``robot``,
-``speed`` of ``simulate``) are named in :data:`LATER` and refused with that reason.
+naming the entry.  Targets of ``simulate`` (``speed``) and the per-run robot outputs
+(``hold_force``) are named in :data:`LATER` and refused with that reason.
 """
 from __future__ import annotations
 
@@ -34,19 +68,47 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from ..design.schema.kinds import Ctx, Text, show
-from ..errors import DesignFileError, MagflexInputError
+from ..errors import DesignFileError, MagflexInputError, MissingDependencyError
 from ..units import QUANTITY_PARSE_ERRORS, Q_
 from . import keypaths
 from .spec import StudyFileError, _converter, _load_base, _read_toml, resolve_design, schema_of
 
-#: target outputs supported now: deform output -> (units of target/tolerance/achieved, SI units)
-TARGETS = {"bending_angle": ("deg", "rad"), "length_change": ("m", "m")}
-#: outputs a later version may target (other commands)
-LATER = {"grip_force": "robot", "contact_force": "robot", "speed": "simulate",
-         "body_lengths_per_cycle": "simulate"}
+
+
+@dataclass(frozen=True)
+class Target:
+    """A target output: the command it is read from, the units of target / tolerance /
+    achieved (the command's step values), the SI units of a plain number, the default
+    ``reach``, what a value must be (for messages) and whether it must be positive."""
+
+    command: str
+    units: str
+    si: str
+    reach: str
+    what: str
+    positive: bool = False
+
+
+_FORCE = 'a force (e.g. "0.15 mN" or a number in N)'
+_LENGTH = 'a length (e.g. "-50 um" or a number in m)'
+#: target outputs -> Target (the command run for them: magflex.study.tasks.RUNNERS)
+TARGETS = {
+    "bending_angle": Target("deform", "deg", "rad", "within", 'an angle (e.g. "20 deg" or a number in rad)'),
+    "length_change": Target("deform", "m", "m", "within", _LENGTH),
+    "grip_force": Target("robot", "N", "N", "at_least", _FORCE, positive=True),
+    "contact_force": Target("robot", "N", "N", "at_least", _FORCE, positive=True),
+    "opening": Target("robot", "m", "m", "at_most", 'a length (e.g. "4.5 mm" or a number in m)', positive=True),
+    "opening_change": Target("robot", "m", "m", "at_most", _LENGTH),
+}
+#: outputs a later version may target (other commands, or one value per run)
+LATER = {"speed": "simulate", "body_lengths_per_cycle": "simulate",
+         "hold_force": "robot (one value per run, not at a field)",
+         "threshold_gradient": "robot (one value per run, not at a field)"}
+REACH = ("within", "at_least", "at_most")
 MINIMIZE = ("field", "particles")
 TOP = ("goal", "parameters", "fabrication", "optimizer")
-COUNT_KEY = "particles.layout.count"
+#: key paths that hold the field itself (what minimize = "field" finds, or goal.target.at)
+FIELD_KEYS = {"design": ("field.B", "deform.field"), "robot": ("robot.field", "program.B")}
 
 
 class GoalFileError(StudyFileError):
@@ -93,6 +155,10 @@ class Goal:
     minimize: str
     bounds: tuple         # of Bound
     min_gap: tuple | None  # ("R", x) or ("m", x)
+    command: str = "deform"     # the command the output is read from (TARGETS)
+    design_kind: str = "design"  # "design" (deform) or "robot"
+    reach: str = "within"       # REACH (module docstring)
+    min_edge: float | None = None  # m, robot designs
     seed: int = 0
     maxiter: int = 3
     popsize: int = 4
@@ -121,18 +187,31 @@ def goal_from_dict(raw: dict, path: Path) -> Goal:
     except StudyFileError as exc:
         raise GoalFileError("goal.design", str(exc).split(": ", 1)[1]) from None
     design_raw = _read_toml(design_path)
-    if "robot" in design_raw or "matrix" not in design_raw:
+    kind = "robot" if "robot" in design_raw else "design"
+    if kind == "design" and "matrix" not in design_raw:
         raise GoalFileError("goal.design", "must be a design file with a [matrix] section (`deform` "
-                            f"targets); instead received {show(head['design'])}")
-    _load_base(design_raw, design_path, "design")
+                            f"targets) or a robot design file with [robot]; instead received {show(head['design'])}")
+    _load_base(design_raw, design_path, kind)
     minimize = head.get("minimize", "field")
     if minimize not in MINIMIZE:
         raise GoalFileError("goal.minimize", f"must be one of {list(MINIMIZE)}; instead received {show(minimize)}")
-    output, units, target, tol, at = _target(head.get("target"))
-    bounds = _bounds(raw.get("parameters"), design_raw)
+    output, spec, target, tol, at, reach = _target(head.get("target"), kind, head["design"])
+    bounds = _bounds(raw.get("parameters"), design_raw, kind)
     fab = _table(raw, "fabrication")
-    _known(fab, "fabrication", ("min_gap",))
+    _known(fab, "fabrication", ("min_gap", "min_edge"))
     min_gap = _min_gap(fab["min_gap"]) if "min_gap" in fab else None
+    min_edge = None
+    if "min_edge" in fab:
+        if kind != "robot":
+            raise GoalFileError("fabrication.min_edge", "applies to robot designs (the mould's wall); a "
+                                "design file's schema keeps its spheres inside the strip itself")
+        min_edge = _quantity(fab["min_edge"], ("m",), "fabrication.min_edge", 'a length (e.g. "20 um")')
+        if not min_edge >= 0:
+            raise GoalFileError("fabrication.min_edge", f"must be a length >= 0; instead received {show(fab['min_edge'])}")
+        try:
+            import netgen.occ  # noqa: F401  (the mould outline of magflex fabricate)
+        except ImportError:
+            raise MissingDependencyError("ngsolve", "fem", "fabrication.min_edge (the mould outline)") from None
     opt = _table(raw, "optimizer")
     _known(opt, "optimizer", ("seed", "maxiter", "popsize", "field_points", "polish"))
     ints = {k: _int(opt, k, d, lo) for k, d, lo in
@@ -143,8 +222,9 @@ def goal_from_dict(raw: dict, path: Path) -> Goal:
         Text(folder_name=True).check(name, "goal.name", Ctx(None))
     except DesignFileError as exc:
         raise GoalFileError("goal.name", str(exc).split(": ", 1)[1]) from None
-    return Goal(path, name, design_path, design_raw, output, units, target,
-                tol, at, minimize, bounds, min_gap, **ints)
+    return Goal(path, name, design_path, design_raw, output, spec.units, target,
+                tol, at, minimize, bounds, min_gap, command=spec.command, design_kind=kind,
+                reach=reach, min_edge=min_edge, **ints)
 
 
 def _table(raw, key, required=False) -> dict:
@@ -183,57 +263,89 @@ def _quantity(v, dims, where, what) -> float:
     raise GoalFileError(where, f"must be {what}; instead received {show(v)}")
 
 
-def _target(t):
+def _target(t, kind, design):
     if not isinstance(t, dict):
         raise GoalFileError("goal.target", "missing table [goal.target] (output, value, tolerance, at)")
-    _known(t, "goal.target", ("output", "value", "tolerance", "at"))
+    _known(t, "goal.target", ("output", "value", "tolerance", "at", "reach"))
     out = t.get("output")
     if out in LATER:
         raise GoalFileError("goal.target.output", f"is not supported yet: {show(out)} is an output of "
-                            f"`{LATER[out]}`; this version targets outputs of `deform`: {', '.join(TARGETS)}")
+                            f"`{LATER[out]}`; this version targets {', '.join(TARGETS)}")
     if out not in TARGETS:
         raise GoalFileError("goal.target.output", f"must be one of {', '.join(TARGETS)}; instead received {show(out)}")
+    spec = TARGETS[out]
+    if (spec.command == "robot") != (kind == "robot"):
+        own = "robot" if kind == "robot" else "deform"
+        raise GoalFileError("goal.target.output", f"must be an output of the command the base design runs "
+                            f"(`{own}`: {', '.join(k for k, v in TARGETS.items() if v.command == own)}); "
+                            f"instead received {show(out)}, an output of `{spec.command}`, and goal.design "
+                            f"{show(design)} is a {'robot design' if kind == 'robot' else 'design file with [matrix]'}")
     for k in ("value", "tolerance", "at"):
         if k not in t:
             raise GoalFileError(f"goal.target.{k}", "missing")
-    units, si = TARGETS[out]
-    what = ('an angle (e.g. "20 deg" or a number in rad)' if out == "bending_angle"
-            else 'a length (e.g. "-50 um" or a number in m)')
-    scale = 1.0 if units == si else float(Q_(1, si).to(units).magnitude)
+    reach = t.get("reach", spec.reach)
+    if reach not in REACH:
+        raise GoalFileError("goal.target.reach", f"must be one of {list(REACH)}; instead received {show(reach)}")
+    scale = 1.0 if spec.units == spec.si else float(Q_(1, spec.si).to(spec.units).magnitude)
 
     def read(k):
         v = t[k]
-        x = _quantity(v, (units,), f"goal.target.{k}", what)
+        x = _quantity(v, (spec.units,), f"goal.target.{k}", spec.what)
         return x * scale if isinstance(v, (int, float)) else x
 
     value, tol = read("value"), read("tolerance")
+    if spec.positive and not value > 0:
+        raise GoalFileError("goal.target.value", f"must be positive ({spec.what}); instead received {show(t['value'])}")
     if not tol > 0:
         raise GoalFileError("goal.target.tolerance", f"must be positive; instead received {show(t['tolerance'])}")
     at = _quantity(t["at"], ("T",), "goal.target.at", 'a magnetic flux density (e.g. "100 mT" or a number in T)')
     if not at > 0:
         raise GoalFileError("goal.target.at", f"must be a positive field; instead received {show(t['at'])}")
-    return out, units, value, tol, at
+    return out, spec, value, tol, at, reach
 
 
-def _bounds(table, design_raw) -> tuple:
+def _bounds(table, design_raw, kind) -> tuple:
     if not isinstance(table, dict) or not table:
         raise GoalFileError("parameters", 'must be a table of design key paths with bounds (e.g. '
                             '"particles.layout.gap" = { bounds = ["0.5 R", "1.5 R"] })')
-    return tuple(_bound(k, v, design_raw) for k, v in table.items())
+    return tuple(_bound(k, v, design_raw, kind) for k, v in table.items())
 
 
-def _bound(key, spec, design_raw) -> Bound:
+def _template_default(design_raw, key):
+    """The template's default of ``robot.parameters.<keyword>`` (None if none or not a template)."""
+    template = (design_raw.get("robot") or {}).get("template")
+    parts = key.split(".")
+    if template is None or len(parts) != 3 or parts[:2] != ["robot", "parameters"]:
+        return None
+    from ..robots.designfile import template_keywords
+
+    return template_keywords(template).get(parts[2])
+
+
+def _template_paths(design_raw) -> list[str]:
+    template = (design_raw.get("robot") or {}).get("template")
+    if template is None:
+        return []
+    from ..robots.designfile import template_keywords
+
+    return [f"robot.parameters.{k}" for k in template_keywords(template)]
+
+
+def _bound(key, spec, design_raw, kind) -> Bound:
     where = f'parameters."{key}"'
-    schema = schema_of("design")
+    schema = schema_of(kind)
     sk = keypaths.kind_at(schema, key)
     base = keypaths.get(design_raw, key, None)
+    if base is None and sk is None:
+        base = _template_default(design_raw, key)
     in_base = base is not None and not isinstance(base, dict)
     if keypaths.is_missing(sk) or (sk is None and not in_base):
-        valid = keypaths.leaf_paths(design_raw) + keypaths.schema_paths(schema)
-        raise GoalFileError(where, f"must be a key path of the base design file (or of its schema); "
+        valid = keypaths.leaf_paths(design_raw) + keypaths.schema_paths(schema) + _template_paths(design_raw)
+        raise GoalFileError(where, f"must be a key path of the base design file (or of its schema"
+                            f"{' or template' if kind == 'robot' else ''}); "
                             f"instead received {show(key)}; nearest valid keys: "
                             f"{', '.join(keypaths.nearest(key, valid))}")
-    if key == "field.B":
+    if key in FIELD_KEYS[kind]:
         raise GoalFileError(where, "must not be the field: the field is what minimize = \"field\" finds, "
                             "and goal.target.at gives it otherwise")
     if not isinstance(spec, dict) or "bounds" not in spec or set(spec) - {"bounds", "integer"}:

@@ -1,35 +1,37 @@
 """Inverse design (``magflex optimize GOAL.toml``): the design parameters, within their
-bounds and the fabrication limits, that make a ``deform`` output reach a target with the
-least field or the fewest particles.  The goal file: :mod:`magflex.study.goal`.
+bounds and the fabrication limits, that make a ``deform`` or ``robot`` output reach a
+target with the least field or the fewest particles.  The goal file (targets, what
+"reached" means for each, fabrication limits): :mod:`magflex.study.goal`; one candidate
+(the command run for the target, the root find): :mod:`magflex.study.candidate`.
 
 Method (scipy.optimize, no new dependency):
 
-* Integer parameters (``particles.layout.count``) are enumerated; the continuous ones are
-  optimised per integer combination by :func:`scipy.optimize.differential_evolution`
-  (derivative-free, bounded, ``seed`` fixed: reproducible; ``vectorized`` so that each
-  generation is one batch of candidates evaluated side by side on Dask), then polished
-  from its best by :func:`scipy.optimize.minimize` (Powell, bounded, at most
-  ``optimizer.polish`` evaluations, one at a time): a small population alone misses narrow
-  target windows (measured: 15 candidates missed a window of 11 % of a 1D range).  Each candidate
-  is a new geometry and so a new 3D calibration of the rod (10-20 s cold, cached on disk),
-  which dominates the cost: keep ``optimizer.popsize`` x ``maxiter`` small.
-* ``minimize = "field"``: for each candidate, the field at which the target is reached is
-  a 1D root (the output grows with the field from 0 at B = 0): one traced sweep over
-  ``field_points`` fields up to ``at`` brackets it, :func:`scipy.optimize.brentq` refines
-  it (each step one deform run at that field).  The candidate's objective is that field.
-  ``minimize = "particles"``: the output at ``at``; the objective is |achieved - target|,
-  and the best design is the one with the fewest particles that reaches it.
-* A candidate that violates the design schema (spheres touching, outside the strip) or
-  the fabrication limits (``fabrication.min_gap``) is an infeasible point with its
-  reason, not an error.
+* Integer parameters (``particles.layout.count``, ``robot.parameters.count``) are
+  enumerated; the continuous ones are optimised per integer combination by
+  :func:`scipy.optimize.differential_evolution` (derivative-free, bounded, ``seed`` fixed:
+  reproducible; ``vectorized`` so that each generation is one batch of candidates
+  evaluated side by side on Dask), then polished from its best by
+  :func:`scipy.optimize.minimize` (Powell, bounded, at most ``optimizer.polish``
+  evaluations, one at a time): a small population alone misses narrow target windows
+  (measured: 15 candidates missed a window of 11 % of a 1D range).  Each candidate is a
+  new geometry and so new 3D calibrations (a strip's rod 10-20 s cold; a robot's arms and
+  roots 10-25 s; cached on disk), which dominates the cost: keep ``optimizer.popsize`` x
+  ``maxiter`` small.
+* ``minimize = "field"``: per candidate the least field reaching the target (a bracketed
+  root, :mod:`magflex.study.candidate`); the objective is that field.  ``minimize =
+  "particles"``: the output at ``at``; the objective is the error, and the best design is
+  the one with the fewest particles that reaches the target.
+* A candidate that violates the design schema (spheres touching, outside the strip or the
+  arm) or the fabrication limits (``fabrication.min_gap``, ``min_edge``) is an infeasible
+  point with its reason, not an error.
 
-Outputs in ``OUT/<name>/``: ``best_design.toml`` (a design file ``magflex deform``
-accepts: the base design with the best parameters and ``field.B`` = the reported field),
-``evaluations.csv`` (every deform evaluation: parameters, field, achieved, feasible,
-reason), ``pareto.csv`` / ``pareto.png`` (per candidate: particles vs field, or vs
-|error|; the non-dominated ones flagged).  :func:`optimize` returns the summary (the
-``--json`` object): ``converged`` is True only when the best design reaches the target
-within the tolerance (the CLI exits 3 otherwise, with the best found).
+Outputs in ``OUT/<name>/``: ``best_design.toml`` (a design file the goal's command,
+``magflex deform`` or ``magflex robot``, accepts: the base design with the best parameters,
+its sweep ending on the reported field), ``evaluations.csv`` (every run: parameters,
+field, achieved, error, feasible, reason), ``pareto.csv`` / ``pareto.png`` (per candidate:
+particles vs field, or vs error; the non-dominated ones flagged).  :func:`optimize`
+returns the summary (the ``--json`` object): ``converged`` is True only when the best
+design reaches the target (the CLI exits 3 otherwise, with the best found).
 """
 from __future__ import annotations
 
@@ -43,141 +45,11 @@ import numpy as np
 from ..errors import MagflexInputError
 from ..io.files import atomic_write_text, outdir, write_csv, write_json
 from . import keypaths
+from .candidate import PENALTY, evaluate_candidate, first_crossing, miss  # noqa: F401 (re-exported)
 from .goal import Goal, load_goal
-from .spec import Measure
-from .tasks import Task, evaluate
 
-PENALTY = 1e6          # objective of an infeasible candidate
-
-
-# ---------------------------------------------------------------------------------------
-# one candidate (runs on a Dask worker; a pure function of its arguments)
-def deform_values(goal: Goal, assignments: dict, fields) -> tuple[list, str]:
-    """The goal's output at ``fields`` (T, one traced deform sweep) for the base design
-    with ``assignments``; (values (NaN where not converged), message ("" when all
-    converged; the failure's reason for an invalid design: then ``values`` is None))."""
-    fields = tuple(sorted(float(B) for B in fields))
-    m = Measure("deform", goal.output, "y", goal.units, "field", fields)
-    r = evaluate(Task(goal.design_raw, "design", str(goal.design_path), assignments, (m,), fields, ()))
-    if r["status"] == "failed":
-        return None, r["message"]
-    return [float(v) for v in r["values"]["y"]], r["message"]
-
-
-def fabrication_reason(goal: Goal, assignments: dict) -> tuple[str, int]:
-    """(why the candidate cannot be built, "" if it can; its number of particles, 0 if
-    unknown): the design schema's own checks (overlap, particles inside the strip), then
-    ``fabrication.min_gap``."""
-    from ..design.designfile import design_from_dict
-
-    raw = keypaths.with_values(goal.design_raw, assignments)
-    try:
-        d = design_from_dict(raw, base=goal.design_path.parent, path=goal.design_path)
-    except MagflexInputError as exc:
-        return f"{type(exc).__name__}: {exc}", 0
-    n = len(d.particles)
-    if goal.min_gap is not None and n > 1:
-        unit, x = goal.min_gap
-        limit = x * float(np.min(d.particles.radii)) if unit == "R" else x
-        g = float(d.particles.min_gap())
-        if g < limit * (1 - 1e-9):
-            return (f"fabrication.min_gap: the smallest surface gap is {g * 1e6:.4g} um, below the "
-                    f"limit {limit * 1e6:.4g} um"), n
-    return "", n
-
-
-def evaluate_candidate(goal: Goal, x: dict) -> dict:
-    """One candidate ``x`` ({key path: coordinate}): its result (``field`` T, ``achieved``,
-    ``error``, ``reached``, ``feasible``, ``reason``, ``particles``, ``objective``) and
-    ``rows``, one per deform evaluation."""
-    t0 = time.perf_counter()
-    assignments = {b.key: b.design_value(x[b.key]) for b in goal.bounds}
-    reason, n = fabrication_reason(goal, assignments)
-    base = {"x": dict(x), "particles": n}
-    if reason:
-        return _result(base, math.nan, math.nan, False, reason, [], t0, goal)
-    if goal.minimize == "particles":
-        vals, msg = deform_values(goal, assignments, (goal.at,))
-        if vals is None:
-            return _result(base, math.nan, math.nan, False, msg, [], t0, goal)
-        rows = [(goal.at, vals[0], msg)]
-        return _result(base, goal.at, vals[0], True, msg, rows, t0, goal)
-    return _least_field(goal, assignments, base, t0)
-
-
-def _least_field(goal, assignments, base, t0):
-    from scipy.optimize import brentq
-
-    coarse = np.linspace(goal.at / goal.field_points, goal.at, goal.field_points)
-    vals, msg = deform_values(goal, assignments, coarse)
-    if vals is None:
-        return _result(base, math.nan, math.nan, False, msg, [], t0, goal)
-    rows = [(float(B), v, msg) for B, v in zip(coarse, vals)]
-    k = first_crossing(vals, goal.target)
-    if k is None:
-        last = next((r for r in reversed(rows) if np.isfinite(r[1])), (math.nan, math.nan, msg))
-        why = (msg or f"the target is not reached up to goal.target.at = {goal.at * 1e3:g} mT")
-        return _result(base, last[0], last[1], True, why, rows, t0, goal)
-    cache = {float(B): v for B, v, _ in rows}
-
-    def g(B):
-        if B <= 0:
-            return -goal.target
-        if B not in cache:
-            v, m = deform_values(goal, assignments, (B,))
-            cache[B] = math.nan if v is None else v[0]
-            rows.append((B, cache[B], m))
-            if not np.isfinite(cache[B]):
-                raise _Unconverged(B, m)
-        return cache[B] - goal.target
-
-    lo = 0.0 if k == 0 else float(coarse[k - 1])
-    hi = float(coarse[k])
-    try:
-        B = hi if g(hi) == 0 else brentq(g, lo, hi, xtol=goal.at * 1e-5, rtol=1e-8, maxiter=30)
-        g(B)
-    except _Unconverged as exc:
-        return _result(base, exc.B, math.nan, True, f"the root find stopped at {exc.B * 1e3:.6g} mT: "
-                       f"{exc.message or 'the state did not converge'}", rows, t0, goal)
-    return _result(base, B, cache[B], True, "", rows, t0, goal)
-
-
-class _Unconverged(Exception):
-    """A deform state of the root find did not converge (internal: ends that root find)."""
-
-    def __init__(self, B, message):
-        super().__init__(message)
-        self.B, self.message = B, message
-
-
-def first_crossing(values, target) -> int | None:
-    """The index of the first value at or past ``target`` (from 0 at B = 0); None if none
-    (or a NaN, a state that did not converge, comes first)."""
-    for k, v in enumerate(values):
-        if not np.isfinite(v):
-            return None
-        if (v - target) * np.sign(target) >= 0:
-            return k
-    return None
-
-
-def _result(base, B, achieved, feasible, reason, rows, t0, goal) -> dict:
-    err = abs(achieved - goal.target) if np.isfinite(achieved) else math.nan
-    reached = bool(feasible and np.isfinite(err) and err <= goal.tolerance)
-    return {**base, "field": B, "achieved": achieved, "error": err, "reached": reached,
-            "feasible": feasible, "reason": reason, "objective": objective(goal, B, err, feasible, reached),
-            "rows": rows, "time_s": time.perf_counter() - t0}
-
-
-def objective(goal, B, err, feasible, reached) -> float:
-    """The scalar the optimiser minimises: ``field``: the field reaching the target / at
-    (<= 1), else 1 + the relative error at ``at``; ``particles`` (per count): the error
-    relative to the tolerance; infeasible: PENALTY."""
-    if not feasible or not np.isfinite(err):
-        return PENALTY
-    if goal.minimize == "field":
-        return B / goal.at if reached else 1.0 + err / max(abs(goal.target), goal.tolerance)
-    return err / goal.tolerance
+#: how a target reads in messages and titles (magflex.study.goal: "reached")
+REACH_SIGN = {"within": "=", "at_least": ">=", "at_most": "<="}
 
 
 # ---------------------------------------------------------------------------------------
@@ -280,12 +152,20 @@ def _toml_value(v) -> str:
 
 
 def best_design_raw(goal, best) -> dict:
-    """The base design with the best parameters, ``field.B`` = the reported field, the
-    deform sweep 0 .. that field and the name ``<goal name>_best``."""
+    """The base design with the best parameters and the name ``<goal name>_best``, its
+    sweep 0 .. the reported field in 11 fields (ending on it): a design file's
+    ``deform.field`` (and ``field.B`` = that field), a robot file's ``robot.field`` (and
+    ``program.B`` when it has a [program]; the sweep scales the program anyway)."""
     assignments = {b.key: b.design_value(best["x"][b.key]) for b in goal.bounds}
-    B = best["field"] if np.isfinite(best["field"]) else goal.at
-    assignments.update({"field.B": f"{B * 1e3!r} mT", "name": f"{goal.name}_best",
-                        "deform.field": f"0:{B * 1e3!r} mT:11"})
+    B = best["field"] if np.isfinite(best["field"]) and best["field"] > 0 else goal.at
+    sweep = f"0:{B * 1e3!r} mT:11"
+    assignments["name"] = f"{goal.name}_best"
+    if goal.design_kind == "robot":
+        assignments["robot.field"] = sweep
+        if "program" in goal.design_raw:
+            assignments["program.B"] = f"{B * 1e3!r} mT"
+    else:
+        assignments.update({"field.B": f"{B * 1e3!r} mT", "deform.field": sweep})
     return keypaths.with_values(goal.design_raw, assignments)
 
 
@@ -296,7 +176,7 @@ def _rows_csv(goal, results) -> list[dict]:
         base = {"candidate": c, **xs, "particles": r["particles"]}
         rows = r["rows"] or [(math.nan, math.nan, "")]
         for B, v, msg in rows:
-            err = abs(v - goal.target) if np.isfinite(v) else math.nan
+            err = miss(goal, v)
             out.append({**base, "field_T": B, f"achieved_{goal.units}": v, f"error_{goal.units}": err,
                         "feasible": r["feasible"], "reason": r["reason"] if not r["rows"] else msg})
     return out
@@ -339,7 +219,7 @@ def plot_pareto(goal, rows, png) -> str:
     ax.set_xlabel("particles")
     ax.set_ylabel("field reaching the target (mT)" if goal.minimize == "field"
                   else f"|achieved - target| ({goal.units})")
-    ax.set_title(f"{goal.name}: {goal.output} = {goal.target:g} {goal.units}")
+    ax.set_title(f"{goal.name}: {goal.output} {REACH_SIGN[goal.reach]} {goal.target:g} {goal.units}")
     return str(save_figure(fig, png))
 
 
@@ -371,7 +251,8 @@ def optimize(goal, out="out", workers=None, scheduler=None, client=None, plots=T
         files.append(plot_pareto(goal, prow, folder / "pareto.png"))
     summary = {"converged": bool(best["reached"]), "target": goal.target, "tolerance": goal.tolerance,
                "achieved": best["achieved"], "error": best["error"], "units": goal.units,
-               "output": goal.output, "minimize": goal.minimize,
+               "output": goal.output, "reach": goal.reach, "command": goal.command,
+               "minimize": goal.minimize,
                "field_T": best["field"], "particles": best["particles"],
                "parameters": {b.key: best["x"][b.key] for b in goal.bounds},
                "design_file": str(design_file), "feasible": best["feasible"], "reason": best["reason"],

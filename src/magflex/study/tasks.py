@@ -60,8 +60,13 @@ def evaluate(task: Task) -> dict:
 
 
 def _load(raw, task):
-    path = Path(task.design_path)
-    if task.design_kind == "robot":
+    return load_design(raw, task.design_kind, task.design_path)
+
+
+def load_design(raw: dict, kind: str, path):
+    """The checked design of a parsed file: a RobotDesign (``kind == "robot"``) or a Design."""
+    path = Path(path)
+    if kind == "robot":
         from ..robots.designfile import RobotDesign
 
         return RobotDesign(raw, path)
