@@ -193,3 +193,15 @@ def test_unreachable_scheduler_is_exit_2(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "Input --scheduler must be the address of a running Dask scheduler" in err
     assert "tcp://127.0.0.1:1" in err and math.isfinite(time.perf_counter())
+
+
+def test_example_gripper_goal_loads_and_six_spheres_do_not_fit():
+    from magflex import examples
+
+    g = load_goal(examples.path("optimize_gripper"))
+    assert (g.command, g.design_kind, g.reach, g.minimize) == ("robot", "robot", "at_least", "field")
+    assert g.target == pytest.approx(1.5e-4) and g.tolerance == pytest.approx(5e-6)
+    assert g.at == pytest.approx(0.12) and g.min_edge == pytest.approx(50e-6) and g.min_gap == ("R", 0.5)
+    assert fabrication_reason(g, {"robot.parameters.count": 5}) == ("", 10)
+    why, _ = fabrication_reason(g, {"robot.parameters.count": 6})
+    assert "upper.particles[5]" in why and "inside the arm" in why
