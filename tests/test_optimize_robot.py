@@ -121,9 +121,13 @@ def test_fewest_particles_agrees_with_direct_runs_of_every_count(tmp_path, clien
 
 
 def test_unreachable_grip_is_exit_3_with_the_best_found(tmp_path, capsys):
+    # (on a running scheduler given by --scheduler)
     f = goal_file(tmp_path, target='value = "0.1 mN"\ntolerance = "0.005 mN"\nat = "60 mT"',
                   parameters='"robot.parameters.count" = { bounds = [2, 2], integer = true }')
-    assert main(["optimize", str(f), "--out", str(tmp_path / "out"), "--workers", "1", "--json"]) == 3
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp",
+                                  dashboard_address=":0") as cluster:
+        assert main(["optimize", str(f), "--out", str(tmp_path / "out"), "--scheduler",
+                     cluster.scheduler_address, "--json"]) == 3
     cap = capsys.readouterr()
     s = json.loads(cap.out)
     assert s["converged"] is False and s["achieved"] == 0.0 and s["error"] == pytest.approx(1e-4)

@@ -64,6 +64,7 @@ naming the entry.  Targets of ``simulate`` (``speed``) and the per-run robot out
 """
 from __future__ import annotations
 
+import importlib.util
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -207,11 +208,10 @@ def goal_from_dict(raw: dict, path: Path) -> Goal:
                                 "design file's schema keeps its spheres inside the strip itself")
         min_edge = _quantity(fab["min_edge"], ("m",), "fabrication.min_edge", 'a length (e.g. "20 um")')
         if not min_edge >= 0:
-            raise GoalFileError("fabrication.min_edge", f"must be a length >= 0; instead received {show(fab['min_edge'])}")
-        try:
-            import netgen.occ  # noqa: F401  (the mould outline of magflex fabricate)
-        except ImportError:
-            raise MissingDependencyError("ngsolve", "fem", "fabrication.min_edge (the mould outline)") from None
+            raise GoalFileError("fabrication.min_edge", f"must be a length >= 0; instead received "
+                                f"{show(fab['min_edge'])}")
+        if importlib.util.find_spec("netgen") is None:      # the mould outline of magflex fabricate
+            raise MissingDependencyError("ngsolve", "fem", "fabrication.min_edge (the mould outline)")
     opt = _table(raw, "optimizer")
     _known(opt, "optimizer", ("seed", "maxiter", "popsize", "field_points", "polish"))
     ints = {k: _int(opt, k, d, lo) for k, d, lo in

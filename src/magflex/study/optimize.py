@@ -45,7 +45,7 @@ import numpy as np
 from ..errors import MagflexInputError
 from ..io.files import atomic_write_text, outdir, write_csv, write_json
 from . import keypaths
-from .candidate import PENALTY, evaluate_candidate, first_crossing, miss  # noqa: F401 (re-exported)
+from .candidate import evaluate_candidate, miss
 from .goal import Goal, load_goal
 
 #: how a target reads in messages and titles (magflex.study.goal: "reached")
