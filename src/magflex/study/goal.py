@@ -75,7 +75,6 @@ from . import keypaths
 from .spec import StudyFileError, _converter, _load_base, _read_toml, resolve_design, schema_of
 
 
-
 @dataclass(frozen=True)
 class Target:
     """A target output: the command it is read from, the units of target / tolerance /

@@ -155,7 +155,8 @@ def best_design_raw(goal, best) -> dict:
     """The base design with the best parameters and the name ``<goal name>_best``, its
     sweep 0 .. the reported field in 11 fields (ending on it): a design file's
     ``deform.field`` (and ``field.B`` = that field), a robot file's ``robot.field`` (and
-    ``program.B`` when it has a [program]; the sweep scales the program anyway)."""
+    ``program.B`` when it has a [program]; the sweep scales the program anyway).  A target
+    reached without a field (least field 0) gets the sweep 0 .. ``at``: its first state."""
     assignments = {b.key: b.design_value(best["x"][b.key]) for b in goal.bounds}
     B = best["field"] if np.isfinite(best["field"]) and best["field"] > 0 else goal.at
     sweep = f"0:{B * 1e3!r} mT:11"
