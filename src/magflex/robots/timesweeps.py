@@ -8,7 +8,11 @@ resumable folder; the tables and plots go to ``out/<name>_periods/`` and
 Dask LocalCluster of N single-threaded processes (:func:`magflex.study.run.dask_client`),
 one point per task -- the points are independent runs, so two workers on two cores take
 about half the time (each point's folder is its own, so a killed sweep resumes point by
-point either way)."""
+point either way).  Dask starts its worker processes by *spawning* them: a script that
+calls these functions with workers > 1 must do so under ``if __name__ == "__main__":``
+(the workers import the script; the CLI is such an entry point already).  Measured: the
+example swimmer's 20 periods of 0.1-2 s, 2 cycles each, take 194 s on two workers on two
+cores (about 300 s of CPU in one process)."""
 from __future__ import annotations
 
 from pathlib import Path
