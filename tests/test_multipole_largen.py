@@ -112,28 +112,36 @@ def test_truncated_matches_exact_on_random_clouds(case, dilute):
     assert np.linalg.norm(rt.torque - re.torque) < 1e-4 * scale
 
 
-def test_newton_third_law_uniform_field():
+# rtol 1e-4: the blocks are stored in float32 (largen.FLOAT32_MIN_TOL), so the symmetries
+# hold to its rounding; rtol 1e-5: float64 storage, round-off
+SYMMETRY = [(1e-4, 1e-6, 2e-6, 2e-7), (1e-5, 1e-12, 1e-10, 1e-10)]
+
+
+@pytest.mark.parametrize("rtol, third_law, rot_F, rot_m", SYMMETRY)
+def test_newton_third_law_uniform_field(rtol, third_law, rot_F, rot_m):
     # each pair is truncated the same way in both orders (symmetric degrees, symmetric far
-    # field), so the pair forces still cancel: round-off (measured 1.4e-15 of the largest)
+    # field), so the pair forces still cancel: round-off (measured 1.1e-15 of the largest in
+    # float64, 7.3e-8 with float32 blocks)
     p = mf.Particles(cloud(40, 0.03, 7), radius=R, material="iron")
-    r = mf.solve_magnetics(p, FIELD, rtol=1e-4, interactions="truncated")
-    assert np.abs(r.forces.sum(axis=0)).max() < 1e-12 * np.abs(r.forces).max()
+    r = mf.solve_magnetics(p, FIELD, rtol=rtol, interactions="truncated")
+    assert np.abs(r.forces.sum(axis=0)).max() < third_law * np.abs(r.forces).max()
 
 
-def test_rotational_covariance():
+@pytest.mark.parametrize("rtol, third_law, rot_F, rot_m", SYMMETRY)
+def test_rotational_covariance(rtol, third_law, rot_F, rot_m):
     # pair degrees depend on distances only and every piece is covariant: the rotated
-    # problem is the same one up to round-off (measured 4.6e-15 forces, 6e-16 moments; the
-    # GMRES iterates rotate with it)
+    # problem is the same one up to round-off (measured in float64 4.8e-15 forces, 1e-15
+    # moments; with float32 blocks 1.9e-7 and 1.6e-8; the GMRES iterates rotate with it)
     pos = cloud(40, 0.03, 8)
     Q = Rotation.from_rotvec([0.3, -1.1, 0.7]).as_matrix()
-    r0 = mf.solve_magnetics(mf.Particles(pos, radius=R, material="iron"), FIELD, rtol=1e-4,
+    r0 = mf.solve_magnetics(mf.Particles(pos, radius=R, material="iron"), FIELD, rtol=rtol,
                             interactions="truncated")
     r1 = mf.solve_magnetics(mf.Particles(pos @ Q.T, radius=R, material="iron"),
-                            mf.UniformField("100 mT", Q @ np.array([1, 0.3, 0.5])), rtol=1e-4,
+                            mf.UniformField("100 mT", Q @ np.array([1, 0.3, 0.5])), rtol=rtol,
                             interactions="truncated")
     assert r0.degree == r1.degree
-    assert rel_err(r1.forces, r0.forces @ Q.T) < 1e-10
-    assert rel_err(r1.moments, r0.moments @ Q.T) < 1e-10
+    assert rel_err(r1.forces, r0.forces @ Q.T) < rot_F
+    assert rel_err(r1.moments, r0.moments @ Q.T) < rot_m
 
 
 def test_error_falls_with_rtol(dilute):

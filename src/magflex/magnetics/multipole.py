@@ -689,14 +689,15 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
         from .largen import TruncatedInteractions
 
         # pairs at least as close as needing the initial degree are re-expanded at the full L
-        inter = TruncatedInteractions(pos_f, R, rtol, full_degree=initial_degree(pos, R, 0.0, rtol))
-    else:
-        inter = _Interactions(pos_f, R, collinear=axis is not None, planar=normal is not None)
     lin_tol = min(1e-10, rtol * 1e-3)
     if truncated:
         # the truncation itself errs by ~PAIR_TOL_FACTOR rtol: a residual of 1e-2 rtol is
         # below it (measured: the forces move by < 1e-6 relative against 1e-3 rtol)
         lin_tol = rtol * TRUNCATED_LINEAR_TOL
+        inter = TruncatedInteractions(pos_f, R, rtol, full_degree=initial_degree(pos, R, 0.0, rtol),
+                                      linear_tol=lin_tol)
+    else:
+        inter = _Interactions(pos_f, R, collinear=axis is not None, planar=normal is not None)
 
     A0_cache = {}
 
