@@ -558,7 +558,8 @@ def initial_degree(pos, R, mu_max, rtol):
 
     For spheres at centre distance d the re-expansion error falls like exp(-xi n),
     cosh xi = d/(Ri + Rj) (Kelvin images); high permeability slows the decay, so we
-    start at the estimate for the requested tolerance and let the loop verify.
+    start at the estimate for the requested tolerance and let the loop verify (see
+    ``HIGH_MU`` for where the loop starts one step on).
     """
     N = pos.shape[0]
     if N == 1:
@@ -568,6 +569,22 @@ def initial_degree(pos, R, mu_max, rtol):
     xi = np.arccosh(max(float(s.min()), 1.0 + 1e-12))
     L = int(np.ceil(0.5 * np.log(1.0 / rtol) / max(xi, 1e-3)))
     return int(np.clip(L, 4, 120))
+
+
+#: linear spheres of at least this permeability start the adaptive loop at the degree after
+#: :func:`initial_degree`'s estimate: measured on pairs at gaps 0.05-1 R and rtol 1e-4 to
+#: 1e-8, mu_r 30 and 1000 took three degrees from the estimate (16, 21, 28 at gap 0.2 R and
+#: rtol 1e-6), the first never within rtol of the second, so one step on gives the same final
+#: degree with one solve less (two-sphere force 1.5 -> 1.2 ms; mu_r 3 converges from the
+#: estimate in the minimum of two).  Saturating spheres keep the estimate: their first degree
+#: also carries the first permeability iterate (starting on made the Fig. 9 row of saturating
+#: iron take degree 37 instead of 28)
+HIGH_MU = 10.0
+
+
+def next_degree(L):
+    """The adaptive loop's next degree after L."""
+    return max(L + 2, int(np.ceil(L * 1.3)))
 
 
 # ---------------------------------------------------------------------------------------
@@ -777,7 +794,10 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
         if not 0 < rtol < 1:
             raise MagflexInputError(f"Input rtol must be in (0, 1); instead received {rtol!r}")
         # start below the limit so that at least two degrees are compared
-        L = min(initial_degree(pos, R, mu.max(), rtol), max(1, int(max_degree) - 4))
+        L = initial_degree(pos, R, mu.max(), rtol)
+        if linear and mu.max() >= HIGH_MU:
+            L = next_degree(L)
+        L = min(L, max(1, int(max_degree) - 4))
     history = []
     prev = None
     a_prev = None
@@ -831,7 +851,7 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
             break
         prev = (F, T, m)
         a_prev = a
-        L = min(max_degree, max(L + 2, int(np.ceil(L * 1.3))))
+        L = min(max_degree, next_degree(L))
 
     sphere_T = T
     torque, c = assembly_torque(pos, F, sphere_T)
