@@ -67,7 +67,13 @@ from ..errors import MechanicsConvergenceError
 
 ERR_FACTOR = 4.0 / 7.0   # LTE ~ (4/7)(corrector - predictor), constant-step BDF2 + Taylor predictor
 SAFETY = 0.9
-MAX_NEWTON = 12
+# Newton iterations per attempt before the step is halved.  Friction-limited updates
+# (``newton_limit``) make some iterations short on purpose; 12 was too few for them:
+# the calibrated swimmer in Stokes flow on the floor (mu_k = mu_s) failed at a release, where
+# nearly every point leaves the stick band at once, its steps halving to 1e-12 s; with 20-40
+# it runs through (no Newton failure, 7.5 s for 2 cycles), and in water Newton failures
+# fall from 28 to 5 per 2 cycles (ten cycles 47.3 -> 41.4 s)
+MAX_NEWTON = 30
 NEWTON_TOL = 1e-3        # Newton's step, in units of the error tolerance
 # after a breakpoint (order 1 again, the forcing's kink ahead) the step restarts at this
 # fraction of the controller's proposal: local, so a run's steps do not depend on its length

@@ -11,7 +11,7 @@ about half the time (each point's folder is its own, so a killed sweep resumes p
 point either way).  Dask starts its worker processes by *spawning* them: a script that
 calls these functions with workers > 1 must do so under ``if __name__ == "__main__":``
 (the workers import the script; the CLI is such an entry point already).  Measured: the
-example swimmer's 20 periods of 0.1-2 s, 2 cycles each, take 194 s on two workers on two
+example swimmer's 20 periods of 0.1-2 s, 2 cycles each, take 194-216 s on two workers on two
 cores (about 300 s of CPU in one process)."""
 from __future__ import annotations
 
