@@ -188,7 +188,11 @@ def make_all(out, quick=False, progress_bar=None):
         for ax, t in zip(axes, (f"{fig}(a): {name}", f"{fig}(b): variants")):
             ax.set(xlabel="B (mT)", ylabel=ylabel, title=t)
             ax.grid(alpha=0.3)
-            ax.legend(fontsize=7)
+            if ax.get_legend_handles_labels()[0]:
+                ax.legend(fontsize=7)
+            else:                       # the quick mode runs no variants
+                ax.text(0.5, 0.5, "no variants in this run\n(the full figure set has them)",
+                        ha="center", va="center", transform=ax.transAxes, color="0.4")
         f.tight_layout()
         save_figure(f, out / f"{fig}_{name}.png")
         write_csv(out / f"{fig}_{name}.csv", rows)
