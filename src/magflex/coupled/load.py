@@ -4,8 +4,9 @@ dF/dX on the particles at centres X in a uniform field B * direction.
 Inputs: the particles (reference state), the field direction, the magnetic ``method`` and
 its ``options`` (see :func:`magflex.magnetics.solve`).  A call ``load(X, B)`` with centres
 X (N, 3) m and field B (T) returns (F (N, 3) N, T (N, 3) N m, K (3N, 3N) N/m): the exact
-magnetic stiffness for the multipole solver (it differentiates its own solution), central
-differences of the forces otherwise.  ``load.last`` records how that solve converged:
+magnetic stiffness for the multipole solver (it differentiates its own solution) and for
+the dipole solver (:mod:`magflex.magnetics.dipole_stiffness`, up to its ``MAX_N`` spheres),
+central differences of the forces otherwise (FEM).  ``load.last`` records how that solve converged:
 ``converged``, ``error_estimate`` (relative force error), ``degree``, ``message``; the
 coupled solver turns a magnetic solve that did not converge into an event.
 
@@ -26,6 +27,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..fields import UniformField
+from ..magnetics.dipole_stiffness import MAX_N as DIPOLE_STIFFNESS_MAX_N
 from ..geometry import min_gap
 from ..validate import fail, unit_vector
 
@@ -57,7 +59,7 @@ class MagneticLoad:
 
     ``force_law`` replaces the solver by a callable ``(X, B) -> (F, T, K)`` (for model
     problems and tests; it is taken as exact).  ``fd_step``: relative step (in units of the
-    smallest radius) of the finite-difference stiffness of the non-multipole methods.
+    smallest radius) of the finite-difference stiffness (FEM; dipoles beyond the dense limit).
     """
 
     def __init__(self, particles, direction=(1.0, 0.0, 0.0), method="multipole",
@@ -181,11 +183,13 @@ class MagneticLoad:
             self.last = {"converged": bool(r.converged), "error_estimate": err,
                          "degree": int(r.degree), "message": r.message}
             return r.forces, r.sphere_torques, r.stiffness
-        r = solve(p, f, method=self.method, **self.options)
+        stiff = (True if columns is None else list(columns)) if need_stiffness else False
+        analytic = self.method == "dipole" and X.shape[0] <= DIPOLE_STIFFNESS_MAX_N
+        r = solve(p, f, method=self.method, **self.options, **({"stiffness": stiff} if analytic else {}))
         self.last = {"converged": bool(r.converged), "error_estimate": r.error_estimate,
                      "degree": None, "message": r.message}
-        K = None
-        if need_stiffness:
+        K = r.stiffness if analytic else None
+        if need_stiffness and not analytic:
             K = np.zeros((3 * N, 3 * N))
             h = self.fd_step
             for col in (range(3 * N) if columns is None else columns):

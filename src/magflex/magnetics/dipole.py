@@ -485,7 +485,7 @@ def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
           chunk: int | None = None, memory_limit=None, progress: bool | None = None,
           precision: str = "auto", near_field: float | None = None, max_refine: int = 5,
           saturation_rtol: float = 1e-6, max_saturation_iter: int = 100,
-          operator: str = "auto") -> MagneticResult:
+          operator: str = "auto", stiffness=False) -> MagneticResult:
     """Self-consistent mutual point dipoles; see the module docstring.
 
     Parameters
@@ -516,6 +516,10 @@ def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
         pairs are applied exactly in float64 (sparse) instead of through the expanded far
         field (default 8).  The FMM sums neighbouring pairs directly by itself.
     saturation_rtol, max_saturation_iter : effective-permeability fixed point.
+    stiffness : True adds the exact magnetic stiffness dF_i/dx_k of the model (3N x 3N,
+        N/m, saturation included) as ``result.stiffness``; a sequence of flat indices
+        3k + c keeps only those columns (the others are zero).  Dense: up to
+        ``dipole_stiffness.MAX_N`` spheres (:mod:`magflex.magnetics.dipole_stiffness`).
     """
     t0 = time.perf_counter()
     pos, R, mats = _check_particles(particles)
@@ -536,13 +540,23 @@ def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
         tracemalloc.start()
     mem0 = tracemalloc.get_traced_memory()[0]
     try:
-        return _solve(pos, R, mats, field, None if rtol is None else float(rtol), int(max_iter),
-                      chunk, budget, progress, precision,
-                      8.0 if near_field is None else float(near_field), int(max_refine),
-                      float(saturation_rtol), int(max_saturation_iter), operator, t0, mem0)
+        res = _solve(pos, R, mats, field, None if rtol is None else float(rtol), int(max_iter),
+                     chunk, budget, progress, precision,
+                     8.0 if near_field is None else float(near_field), int(max_refine),
+                     float(saturation_rtol), int(max_saturation_iter), operator, t0, mem0)
     finally:
         if own_trace:
             tracemalloc.stop()
+    if stiffness is not False and stiffness is not None:
+        from .dipole_stiffness import stiffness as dipole_stiffness
+
+        K = dipole_stiffness(pos, R, mats, field, res.moments)
+        if stiffness is not True:
+            want = np.zeros(K.shape[1], bool)
+            want[np.asarray(stiffness, int)] = True
+            K[:, ~want] = 0.0
+        res.stiffness = K
+    return res
 
 
 def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precision, near_field,

@@ -622,19 +622,10 @@ def staggered(model, load, B_values, rtol=1e-3, atol="1e-6 R", max_iter=40, rela
 
             f = UniformField(B=B, direction=load.direction)
             cols = np.nonzero(np.any(P != 0, axis=1))[0]
-            if coupling_stiffness == "multipole":
-                return solve(load.particles.moved(X), f, method="multipole", rtol=1e-6,
-                             stiffness=[int(c) for c in cols]).stiffness
-            Kd = np.zeros((3 * N, 3 * N))     # "dipole": central differences
-            h = 1e-4 * Rmin
-            for col in cols:
-                k, c = divmod(int(col), 3)
-                e = np.zeros_like(X)
-                e[k, c] = h
-                Fp = solve(load.particles.moved(X + e), f, method="dipole").forces
-                Fm = solve(load.particles.moved(X - e), f, method="dipole").forces
-                Kd[:, col] = ((Fp - Fm) / (2 * h)).ravel()
-            return Kd
+            # the solver's exact stiffness (multipole: of its own solution; dipole: of the model)
+            opts = {"rtol": 1e-6} if coupling_stiffness == "multipole" else {}
+            return solve(load.particles.moved(X), f, method=coupling_stiffness,
+                         stiffness=[int(c) for c in cols], **opts).stiffness
         finally:
             stats["coupling_stiffness_time_s"] += time.perf_counter() - t
 
