@@ -253,10 +253,25 @@ def test_gradient_field_single_sphere():
     np.testing.assert_allclose(res.forces[0], F, rtol=0, atol=1e-14 * np.abs(F).max())
 
 
+def test_small_clusters_are_solved_directly_and_agree_with_the_iterative_path():
+    from magflex.magnetics.dipole import DIRECT_N
+
+    for mat in ("iron-linear", "iron"):
+        p = Particles(cloud(40, phi=0.2, seed=3), radius=R, material=mat)
+        d = solve(p, UniformField("300 mT", [1, 0.2, 0.1]), method="dipole")
+        it = solve(p, UniformField("300 mT", [1, 0.2, 0.1]), method="dipole", near_field=8.0)
+        assert d.info["solver"] == "direct" and it.info["solver"] == "cg" and 40 <= DIRECT_N
+        assert d.converged and d.residual < 1e-13
+        scale = np.abs(it.forces).max()
+        assert np.abs(d.forces - it.forces).max() < 1e-8 * scale         # CG at rtol 1e-10
+        np.testing.assert_allclose(d.moments, it.moments, rtol=1e-8, atol=1e-8 * np.abs(it.moments).max())
+
+
 def test_non_convergence_is_reported_not_raised():
     pos = cloud(200, phi=0.2, seed=7)
     p = Particles(pos, radius=R, material="iron-linear")
-    res = solve(p, UniformField("100 mT"), method="dipole", max_iter=2)
+    # (near_field given: the iterative path; with the defaults N <= DIRECT_N is solved by LU)
+    res = solve(p, UniformField("100 mT"), method="dipole", max_iter=2, near_field=8.0)
     assert not res.converged and "not converged" in res.message
     assert np.all(np.isfinite(res.forces))
 

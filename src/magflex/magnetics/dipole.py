@@ -104,6 +104,13 @@ OPERATORS = ("auto", "dense", "fmm")
 #: dense (float32, stored blocks) 2.2 s, FMM 4.6 s; N = 2e4 dense (blocks no longer fit
 #: the 2 GB default and are recomputed) 15.0 s, FMM 10.7 s
 AUTO_FMM_N = 15000
+#: up to this many spheres the default dense operator sums every pair exactly (no far-field
+#: expansion) and solves the 3N x 3N system directly (LU) instead of by CG: for the robots'
+#: 4-20 spheres the Krylov and expansion overhead (and the memory tracing, skipped here) was
+#: most of the solve: 8 spheres 8.1 -> 0.9 ms linear, 17.5 -> 2.0 ms saturating iron; the
+#: answer moves by round-off (1e-15 linear, 3e-11 iron: the CG residual).  Tuning the dense
+#: operator (chunk, precision, near_field) keeps the iterative path
+DIRECT_N = 200
 #: default rtol with the FMM operator (the float32 dense path's accuracy level)
 FMM_DEFAULT_RTOL = 1e-6
 #: default memory_limit of the dense operator
@@ -254,6 +261,8 @@ class DipoleOperator:
         order = np.argsort(ii * N + jj, kind="stable")
         self.ii, self.jj = ii[order], jj[order]
         self.indptr = np.concatenate([[0], np.cumsum(np.bincount(self.ii, minlength=N))])
+        self.all_near = self.ii.size == N * (N - 1)   # no far field left
+        self.T_dense = None
         r = self.y[self.ii] - self.y[self.jj]
         d2 = np.einsum("pa,pa->p", r, r)
         self.near_r = r
@@ -273,7 +282,7 @@ class DipoleOperator:
         self.shifts = [self.y[k * g:(k + 1) * g].mean(axis=0)
                        for k in range(self.group_of[-1] + 1)]
         self.blocks = None
-        if store and N > 1:
+        if store and N > 1 and not self.all_near:
             self.blocks = [self._w5_block(s, self.y - self.shifts[self.group_of[b]], self.dtype)
                            for b, s in enumerate(self.starts)]
         self.matvecs = 0
@@ -358,7 +367,7 @@ class DipoleOperator:
         storage precision (float32 BLAS for float32 operators)."""
         self.matvecs += 1
         H = (self.T_near @ m.ravel()).reshape(self.N, 3)
-        if self.N == 1:
+        if self.N == 1 or self.all_near:
             return H
         C, grp = None, -1
         for b, s in enumerate(self.starts):
@@ -380,7 +389,7 @@ class DipoleOperator:
         N = self.N
         H = (self.T_near @ m.ravel()).reshape(N, 3)
         F = self._near_forces(m)
-        if N == 1:
+        if N == 1 or self.all_near:
             return H, F
         y = self.y  # centred coordinates: float64 tolerates the global origin
         C19, sdot = self._cols19(y, m, np.float64)
@@ -528,6 +537,9 @@ def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
                    8.0 if near_field is None else near_field, saturation_rtol,
                    max_saturation_iter)
     _check_operator(operator, chunk, precision, near_field)
+    # few spheres, untuned dense operator: every pair exact, a direct solve (see DIRECT_N)
+    direct = (operator in ("auto", "dense") and chunk is None and near_field is None
+              and precision in ("auto", "float64") and pos.shape[0] <= DIRECT_N)
     if operator == "auto" and (chunk is not None or precision == "float32"
                                or near_field is not None):
         operator = "dense"  # the caller tuned the dense operator
@@ -535,14 +547,17 @@ def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
             or max_refine < 0:
         fail("max_refine", "a non-negative integer", max_refine)
     budget = None if memory_limit is None else parse_memory(memory_limit)
-    own_trace = not tracemalloc.is_tracing()
+    # peak memory by tracemalloc, except on the direct path: tracing every allocation made
+    # an 8-sphere solve 3x slower (10 -> 3 ms); there the dense system's size is reported
+    own_trace = not direct and not tracemalloc.is_tracing()
     if own_trace:
         tracemalloc.start()
-    mem0 = tracemalloc.get_traced_memory()[0]
+    mem0 = tracemalloc.get_traced_memory()[0] if not direct else None
     try:
         res = _solve(pos, R, mats, field, None if rtol is None else float(rtol), int(max_iter),
                      chunk, budget, progress, precision,
-                     8.0 if near_field is None else float(near_field), int(max_refine),
+                     np.inf if direct else 8.0 if near_field is None else float(near_field),
+                     int(max_refine),
                      float(saturation_rtol), int(max_saturation_iter), operator, t0, mem0)
     finally:
         if own_trace:
@@ -690,12 +705,15 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
         parts.append("float32 far field in the Krylov iterations, float64 observables")
     if operator == "fmm":
         parts.append(f"FMM operator (FMM3D, relative precision {eps:.1e})")
-    cur, peak = tracemalloc.get_traced_memory()
+    if mem0 is None:      # direct path: the pair matrix, the system and its LU
+        peak, mem0 = 3 * (3 * N) ** 2 * 8, 0
+    else:
+        peak = tracemalloc.get_traced_memory()[1]
     info = {"time_s": time.perf_counter() - t0, "peak_memory_bytes": int(max(peak - mem0, 0)),
             "setup_s": t_setup, "solve_s": t_solve, "observables_s": t_force,
             "precision": precision, "stored_blocks": op.blocks is not None,
             "stored_bytes": op.stored_bytes, "chunk": chunk, "near_pairs": op.n_near_pairs,
-            "near_field": None if operator == "fmm" else near_field,
+            "near_field": None if operator == "fmm" or op.all_near else near_field,
             "operator": operator, "fmm_eps": eps if operator == "fmm" else None,
             "products": op.matvecs, "solver": solver_used,
             "refinements": refinements, "saturation_iterations": sat_its, "target_tol": target}
@@ -707,9 +725,15 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
 
 
 def _linear_solve(op, sq, b, x0, rtol, max_iter, bar):
-    """CG on (I - S T S) v = b, GMRES if CG fails.  Returns v, iterations, ok, solver."""
+    """CG on (I - S T S) v = b, GMRES if CG fails; LU when every pair is in the exact
+    near-field matrix (see ``DIRECT_N``).  Returns v, iterations, ok, solver."""
     n = b.size
     N = n // 3
+    if getattr(op, "all_near", False) and N <= DIRECT_N:
+        if op.T_dense is None:
+            op.T_dense = op.T_near.toarray()
+        Asys = np.eye(n) - sq[:, None] * op.T_dense * sq[None, :]
+        return np.linalg.solve(Asys, b), 1, True, "direct"
 
     def matvec(v):
         return v - sq * op.apply((sq * v).reshape(N, 3)).ravel()
