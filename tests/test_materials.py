@@ -60,6 +60,27 @@ def test_frohlich_kennelly_closed_form_and_limits():
                                                       rel=1e-14)
 
 
+def test_frohlich_kennelly_sphere_interior_field_closed_form_solves_the_sphere_balance():
+    # h + M(h)/3 = H_loc: the closed-form root against the balance itself and against the
+    # dipole solver's generic safeguarded Newton (a table of the same law has no closed form)
+    from magflex.magnetics.dipole import interior_field
+
+    H = np.geomspace(1e-3, 1e10, 60)
+    h = FK.sphere_interior_field(H)
+    np.testing.assert_allclose(h + FK.M(h) / 3.0, H, rtol=1e-13, atol=0)   # measured 2e-16
+    assert np.all(h > 0) and np.all(np.diff(h) > 0)
+    # limits: h = 3 H / (mu + 2) for small H (linear sphere); h = H - Ms/3 for large H
+    assert float(h[0]) == pytest.approx(3 * 1e-3 / (FK.chi0 + 3), rel=1e-9)
+    assert float(h[-1]) == pytest.approx(1e10 - FK.Ms / 3, rel=1e-9)
+
+    class Generic:                                   # the law without its closed form
+        linear, mu_r_initial = False, FK.mu_r_initial
+        M, dM_dH = FK.M, FK.dM_dH
+
+    np.testing.assert_allclose(interior_field(Generic(), H), h, rtol=1e-12, atol=0)
+    assert float(FK.sphere_interior_field(0.0)) == 0.0
+
+
 def test_linear_material():
     H = np.array([0.0, 3.0, 1e5])
     np.testing.assert_array_equal(LIN.M(H), 249.0 * H)

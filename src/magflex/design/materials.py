@@ -122,6 +122,18 @@ class FrohlichKennelly(MagneticMaterial):
         H = np.asarray(H, dtype=float)
         return self.chi0 * self.Ms ** 2 / (self.Ms + self.chi0 * H) ** 2
 
+    def sphere_interior_field(self, H_loc):
+        """h >= 0 solving h + M(h)/3 = H_loc (a uniformly magnetised sphere in the local
+        field H_loc): the positive root of chi0 h^2 + b h - Ms H_loc = 0,
+        b = Ms (1 + chi0/3) - chi0 H_loc, in the form without cancellation for either sign of b."""
+        H = np.asarray(H_loc, dtype=float)
+        b = self.Ms * (1.0 + self.chi0 / 3.0) - self.chi0 * H
+        disc = np.sqrt(b * b + 4.0 * self.chi0 * self.Ms * H)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            h = np.where(b > 0, 2.0 * self.Ms * H / np.where(b > 0, b + disc, 1.0),
+                         (disc - b) / (2.0 * self.chi0))
+        return np.where(H > 0, h, 0.0)
+
     def M_integral(self, H):
         H = np.asarray(H, dtype=float)
         a = self.Ms / self.chi0

@@ -457,7 +457,11 @@ class DipoleOperator:
 # saturation
 # ---------------------------------------------------------------------------------------
 def interior_field(material, H_loc):
-    """h solving h + M(h)/3 = H_loc (>= 0) for a uniformly magnetised sphere."""
+    """h solving h + M(h)/3 = H_loc (>= 0) for a uniformly magnetised sphere (the
+    material's closed form where it has one, ``sphere_interior_field``; else a safeguarded
+    Newton iteration)."""
+    if hasattr(material, "sphere_interior_field"):
+        return material.sphere_interior_field(H_loc)
     Hl = np.asarray(H_loc, dtype=float)
     lo, hi = np.zeros_like(Hl), Hl.copy()
     h = 3.0 * Hl / (material.mu_r_initial + 2.0)

@@ -106,25 +106,28 @@ def _blocks(B):
 
 def polarisabilities(mats, R, m, h):
     """A_i (N, 3, 3): dm_i/dh_i of each sphere at its local field h_i (see the module text)."""
+    from .dipole import interior_field
+
     N = R.size
     V = 4.0 / 3.0 * np.pi * R ** 3
     hn = np.linalg.norm(h, axis=1)
     mn = np.linalg.norm(m, axis=1)
-    A = np.empty((N, 3, 3))
-    I3 = np.eye(3)
+    iso, kappa = np.empty(N), np.empty(N)       # |m|/|h| across, kappa along h
+    groups = {}
     for i, mat in enumerate(mats):
-        if mat.linear or hn[i] == 0.0:
-            chi = mat.mu_r_initial - 1.0
-            A[i] = V[i] * chi / (1.0 + chi / 3.0) * I3
-            continue
-        from .dipole import interior_field
-
-        hin = float(interior_field(mat, np.array([hn[i]]))[0])
-        chi_d = float(mat.dM_dH(np.array(hin)))
-        u = h[i] / hn[i]
-        uu = np.outer(u, u)
-        A[i] = (mn[i] / hn[i]) * (I3 - uu) + V[i] * chi_d / (1.0 + chi_d / 3.0) * uu
-    return A
+        groups.setdefault(id(mat), (mat, []))[1].append(i)
+    for mat, idx in groups.values():
+        idx = np.asarray(idx)
+        chi0 = mat.mu_r_initial - 1.0
+        iso[idx] = kappa[idx] = V[idx] * chi0 / (1.0 + chi0 / 3.0)
+        sat = idx[hn[idx] > 0.0] if not mat.linear else idx[:0]
+        if sat.size:
+            chi_d = np.asarray(mat.dM_dH(interior_field(mat, hn[sat])), float)
+            iso[sat] = mn[sat] / hn[sat]
+            kappa[sat] = V[sat] * chi_d / (1.0 + chi_d / 3.0)
+    u = h / np.where(hn > 0.0, hn, 1.0)[:, None]
+    uu = u[:, :, None] * u[:, None, :]
+    return iso[:, None, None] * (np.eye(3) - uu) + kappa[:, None, None] * uu
 
 
 def applied_curvature(field, x, m, step):

@@ -1,8 +1,8 @@
 """One candidate of the inverse design (:mod:`magflex.study.optimize`): its fabrication
 check and the goal's output, run on a Dask worker as a pure function of its arguments.
 
-The output is read from the command the goal's target belongs to (``deform`` or
-``robot``: :data:`magflex.study.goal.TARGETS`), through the study's task
+The output is read from the command the goal's target belongs to (``deform``, ``robot``
+or ``simulate``: :data:`magflex.study.goal.TARGETS`), through the study's task
 (:func:`magflex.study.tasks.evaluate`, which dispatches on ``tasks.RUNNERS``), so that a
 value here is the value the direct command gives.
 
@@ -38,11 +38,34 @@ def output_values(goal: Goal, assignments: dict, fields) -> tuple[list | None, s
     base design with ``assignments``; (values (NaN where not converged), message ("" when
     all converged; the failure's reason for an invalid design: then ``values`` is None))."""
     fields = tuple(sorted(float(B) for B in fields))
+    if goal.command == "simulate":
+        return _simulate_values(goal, assignments, fields)
     m = Measure(goal.command, goal.output, "y", goal.units, "field", fields)
     r = evaluate(Task(goal.design_raw, goal.design_kind, str(goal.design_path), assignments, (m,), fields, ()))
     if r["status"] == "failed":
         return None, r["message"]
     return [float(v) for v in r["values"]["y"]], r["message"]
+
+
+def program_field(B: float) -> str:
+    """The design-file value of ``program.B`` for a field B (T): the candidates' runs and the
+    best design file use this one string, so that the file repeats the run bit for bit."""
+    return f"{B * 1e3!r} mT"
+
+
+def _simulate_values(goal: Goal, assignments: dict, fields) -> tuple[list | None, str]:
+    """:func:`output_values` of a ``simulate`` output: one run per field (``program.B``)."""
+    m = Measure("simulate", goal.output, "y", goal.units, None, None)
+    vals, msgs = [], []
+    for B in fields:
+        a = {**assignments, "program.B": program_field(B)}
+        r = evaluate(Task(goal.design_raw, goal.design_kind, str(goal.design_path), a, (m,), (), ()))
+        if r["status"] == "failed":
+            return None, r["message"]
+        vals.append(float(r["values"]["y"]) if r["status"] == "converged" else math.nan)
+        if r["message"]:
+            msgs.append(f"{r['message']} at {B * 1e3:g} mT")
+    return vals, "; ".join(msgs)
 
 
 def _spheres(design, kind) -> tuple[np.ndarray, np.ndarray]:

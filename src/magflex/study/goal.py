@@ -9,7 +9,8 @@ The goal file::
     minimize = "field"                 # "field" (least field reaching the target) or "particles"
     [goal.target]
     output = "bending_angle"           # deform: bending_angle, length_change;
-                                       # robot: grip_force, contact_force, opening, opening_change
+                                       # robot: grip_force, contact_force, opening, opening_change;
+                                       # simulate: speed
     value = "20 deg"                   # SI number (rad, m, N) or a quantity with units
     tolerance = "0.5 deg"              # see "reached" below
     at = "100 mT"                      # minimize = "particles": the field; "field": the largest allowed
@@ -59,8 +60,19 @@ sphere to the mould's wall, the outline of ``magflex fabricate`` (arms and base 
 of particles minimised is the whole design's (a gripper with ``count = 3`` has 6).
 
 :func:`load_goal` returns a :class:`Goal`; every error is a :class:`GoalFileError` (exit 2)
-naming the entry.  Targets of ``simulate`` (``speed``) and the per-run robot outputs
-(``hold_force``) are named in :data:`LATER` and refused with that reason.
+naming the entry.  The per-run outputs (``hold_force``, ``threshold_gradient``,
+``body_lengths_per_cycle``) are named in :data:`LATER` and refused with that reason.
+
+**Speed** (``output = "speed"``, m/s along the body axis, negative head first; default
+reach ``within``) is read from ``magflex simulate`` runs of a robot design with a
+[program], one run per field: ``program.B`` is the field (the program's uniform
+amplitude), the run's own [simulation] (cycles or duration) as in the file.  A swimmer's
+creep per cycle is a small difference of large strokes: a single run's value moves by up to
+a factor of ~2 with the integrator's tolerances (README, "How sure is the swimmer's creep"),
+so a target speed is met *by that run*, which the best design file repeats bit for bit
+(the candidate runs with the very ``program.B`` string the best design file gets).
+Each evaluation is a whole time integration (seconds to a minute): keep ``field_points``
+and the parameters few.
 """
 from __future__ import annotations
 
@@ -99,9 +111,11 @@ TARGETS = {
     "contact_force": Target("robot", "N", "N", "at_least", _FORCE, positive=True),
     "opening": Target("robot", "m", "m", "at_most", 'a length (e.g. "4.5 mm" or a number in m)', positive=True),
     "opening_change": Target("robot", "m", "m", "at_most", _LENGTH),
+    "speed": Target("simulate", "m/s", "m/s", "within",
+                    'a speed along the body axis (e.g. "-2 um/s" or a number in m/s)'),
 }
 #: outputs a later version may target (other commands, or one value per run)
-LATER = {"speed": "simulate", "body_lengths_per_cycle": "simulate",
+LATER = {"body_lengths_per_cycle": "simulate (use speed)",
          "hold_force": "robot (one value per run, not at a field)",
          "threshold_gradient": "robot (one value per run, not at a field)"}
 REACH = ("within", "at_least", "at_most")
@@ -195,7 +209,7 @@ def goal_from_dict(raw: dict, path: Path) -> Goal:
     minimize = head.get("minimize", "field")
     if minimize not in MINIMIZE:
         raise GoalFileError("goal.minimize", f"must be one of {list(MINIMIZE)}; instead received {show(minimize)}")
-    output, spec, target, tol, at, reach = _target(head.get("target"), kind, head["design"])
+    output, spec, target, tol, at, reach = _target(head.get("target"), kind, head["design"], design_raw)
     bounds = _bounds(raw.get("parameters"), design_raw, kind)
     fab = _table(raw, "fabrication")
     _known(fab, "fabrication", ("min_gap", "min_edge"))
@@ -262,7 +276,7 @@ def _quantity(v, dims, where, what) -> float:
     raise GoalFileError(where, f"must be {what}; instead received {show(v)}")
 
 
-def _target(t, kind, design):
+def _target(t, kind, design, design_raw):
     if not isinstance(t, dict):
         raise GoalFileError("goal.target", "missing table [goal.target] (output, value, tolerance, at)")
     _known(t, "goal.target", ("output", "value", "tolerance", "at", "reach"))
@@ -273,12 +287,16 @@ def _target(t, kind, design):
     if out not in TARGETS:
         raise GoalFileError("goal.target.output", f"must be one of {', '.join(TARGETS)}; instead received {show(out)}")
     spec = TARGETS[out]
-    if (spec.command == "robot") != (kind == "robot"):
-        own = "robot" if kind == "robot" else "deform"
-        raise GoalFileError("goal.target.output", f"must be an output of the command the base design runs "
-                            f"(`{own}`: {', '.join(k for k, v in TARGETS.items() if v.command == own)}); "
+    robot_cmds = ("robot", "simulate")
+    if (spec.command in robot_cmds) != (kind == "robot"):
+        own = robot_cmds if kind == "robot" else ("deform",)
+        raise GoalFileError("goal.target.output", f"must be an output of the commands the base design runs "
+                            f"(`{'`, `'.join(own)}`: {', '.join(k for k, v in TARGETS.items() if v.command in own)}); "
                             f"instead received {show(out)}, an output of `{spec.command}`, and goal.design "
                             f"{show(design)} is a {'robot design' if kind == 'robot' else 'design file with [matrix]'}")
+    if spec.command == "simulate" and "program" not in design_raw:
+        raise GoalFileError("goal.target.output", f"{show(out)} is read from `magflex simulate` runs: goal.design "
+                            "must have a [program] (the field in time); instead it has none")
     for k in ("value", "tolerance", "at"):
         if k not in t:
             raise GoalFileError(f"goal.target.{k}", "missing")

@@ -45,7 +45,7 @@ import numpy as np
 from ..errors import MagflexInputError
 from ..io.files import atomic_write_text, outdir, write_csv, write_json
 from . import keypaths
-from .candidate import evaluate_candidate, miss
+from .candidate import evaluate_candidate, miss, program_field
 from .goal import Goal, load_goal
 
 #: how a target reads in messages and titles (magflex.study.goal: "reached")
@@ -164,7 +164,7 @@ def best_design_raw(goal, best) -> dict:
     if goal.design_kind == "robot":
         assignments["robot.field"] = sweep
         if "program" in goal.design_raw:
-            assignments["program.B"] = f"{B * 1e3!r} mT"
+            assignments["program.B"] = program_field(B)
     else:
         assignments.update({"field.B": f"{B * 1e3!r} mT", "deform.field": sweep})
     return keypaths.with_values(goal.design_raw, assignments)
