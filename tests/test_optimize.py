@@ -154,7 +154,8 @@ def test_bad_goal_is_exit_2_naming_the_entry(tmp_path, capsys, target, parameter
 
 
 @pytest.mark.parametrize("output, fragments", [
-    ("speed", ["not supported yet", "simulate"]),
+    ("body_lengths_per_cycle", ["not supported yet", "simulate"]),
+    ("speed", ["an output of `simulate`", "design file with [matrix]", "bending_angle"]),
     ("grip_force", ["an output of `robot`", "design file with [matrix]", "bending_angle"]),
 ])
 def test_unsupported_target_output_is_exit_2(tmp_path, capsys, output, fragments):
