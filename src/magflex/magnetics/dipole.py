@@ -108,9 +108,11 @@ AUTO_FMM_N = 15000
 #: expansion) and solves the 3N x 3N system directly (LU) instead of by CG: for the robots'
 #: 4-20 spheres the Krylov and expansion overhead (and the memory tracing, skipped here) was
 #: most of the solve: 8 spheres 8.1 -> 0.9 ms linear, 17.5 -> 2.0 ms saturating iron; the
-#: answer moves by round-off (1e-15 linear, 3e-11 iron: the CG residual).  Tuning the dense
+#: answer moves by round-off (1e-15 linear, 3e-11 iron: the CG residual).  Measured
+#: crossover (saturating iron clouds, benchmarks/bench_dipole_small.py): direct / CG 5.8 /
+#: 16.5 ms at N = 64, 19.4 / 20.4 ms at 100, 40.9 / 22.4 ms at 140.  Tuning the dense
 #: operator (chunk, precision, near_field) keeps the iterative path
-DIRECT_N = 200
+DIRECT_N = 100
 #: default rtol with the FMM operator (the float32 dense path's accuracy level)
 FMM_DEFAULT_RTOL = 1e-6
 #: default memory_limit of the dense operator
