@@ -173,3 +173,41 @@ def test_example_goal_loads():
 
     g = load_goal(Path(__file__).resolve().parents[1] / "examples" / "optimize_bending.toml")
     assert g.minimize == "field" and g.target == 20.0 and g.at == pytest.approx(0.1)
+
+
+def optimize_cli(args, env_extra=None, timeout=300):
+    import os
+    import subprocess
+    import sys
+
+    env = dict(os.environ, MPLBACKEND="Agg")
+    env.pop("MAGFLEX_KILL_AT", None)
+    env.update(env_extra or {})
+    return subprocess.run([sys.executable, "-m", "magflex.cli", "optimize", *map(str, args)],
+                          capture_output=True, text=True, env=env, timeout=timeout)
+
+
+def test_killed_optimisation_resumes_evaluating_only_the_missing_candidates(tmp_path):
+    import json
+
+    f = goal_file(tmp_path, minimize="particles", target='value = "5 deg"\ntolerance = "1 deg"\nat = "80 mT"')
+    out = tmp_path / "out"
+    args = [f, "--out", out, "--workers", "1", "--json"]
+    killed = optimize_cli(args, {"MAGFLEX_KILL_AT": "optimize:1"})      # after the first journal line
+    assert killed.returncode == -9, killed.stderr
+    journal = (out / "g" / "candidates.jsonl").read_text().splitlines()
+    assert len(journal) == 1 and not (out / "g" / "summary.json").exists()
+    again = optimize_cli(args)
+    assert again.returncode in (0, 3), again.stderr
+    s = json.loads(again.stdout)
+    assert s["candidates"] == 2 and s["candidates_reused"] == 1
+    assert len((out / "g" / "candidates.jsonl").read_text().splitlines()) == 2
+    # the same answer as a run from scratch (--restart evaluates both again)
+    fresh = optimize_cli(args + ["--restart"])
+    t = json.loads(fresh.stdout)
+    assert t["candidates_reused"] == 0 and t["particles"] == s["particles"]
+    assert t["achieved"] == s["achieved"] and t["field_T"] == s["field_T"]
+    # a changed goal does not reuse the journal's candidates
+    f.write_text(f.read_text().replace('at = "80 mT"', 'at = "90 mT"'))
+    u = json.loads(optimize_cli(args).stdout)
+    assert u["candidates_reused"] == 0

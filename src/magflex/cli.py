@@ -383,13 +383,15 @@ def cmd_sweep(args):
 def cmd_optimize(args):
     from .study.optimize import REACH_SIGN, optimize
 
-    s = optimize(args.goal, out=args.out, workers=args.workers, scheduler=args.scheduler)
+    s = optimize(args.goal, out=args.out, workers=args.workers, scheduler=args.scheduler,
+                 resume=not args.restart)
     if not _notes_and_json(s, args.json):
         sign = REACH_SIGN[s["reach"]]
         print(f"goal: {args.goal}  {s['command']} {s['output']} {sign} {s['target']:g} {s['units']} "
               f"(tolerance {s['tolerance']:g}): "
               f"achieved {_num(s['achieved'])} at {_num(s['field_T'])} T with {s['particles']} particles "
-              f"({s['candidates']} candidates, {s['evaluations']} evaluations, {s['time_s']:.1f} s)")
+              f"({s['candidates']} candidates, {s['candidates_reused']} from a previous run, "
+              f"{s['evaluations']} evaluations, {s['time_s']:.1f} s)")
         print(f"best design: {s['design_file']} (run it with magflex {s['command']})")
     if not s["converged"]:
         print(f"magflex: not converged: no design within the bounds reaches the target within the "
@@ -477,6 +479,8 @@ def build_parser():
     op.add_argument("--out", default="out", help="output folder (results go to OUT/<goal name>/)")
     op.add_argument("--workers", type=int, help="local Dask worker processes, one thread each (default 2)")
     op.add_argument("--scheduler", help="address of a running Dask scheduler, e.g. tcp://host:8786")
+    op.add_argument("--restart", action="store_true",
+                    help="evaluate every candidate again (default: reuse OUT/<name>/candidates.jsonl)")
     op.add_argument("--json", action="store_true", help="print one JSON object (converged, target, achieved, "
                                                         "design_file, ...)")
     op.set_defaults(func=cmd_optimize)

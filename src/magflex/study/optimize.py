@@ -29,13 +29,15 @@ Outputs in ``OUT/<name>/``: ``best_design.toml`` (a design file the goal's comma
 ``magflex deform`` or ``magflex robot``, accepts: the base design with the best parameters,
 its sweep ending on the reported field), ``evaluations.csv`` (every run: parameters,
 field, achieved, error, feasible, reason), ``pareto.csv`` / ``pareto.png`` (per candidate:
-particles vs field, or vs error; the non-dominated ones flagged).  :func:`optimize`
+particles vs field, or vs error; the non-dominated ones flagged), ``candidates.jsonl``
+(the journal of evaluated candidates a killed run resumes from, :class:`Journal`).  :func:`optimize`
 returns the summary (the ``--json`` object): ``converged`` is True only when the best
 design reaches the target (the CLI exits 3 otherwise, with the best found).
 """
 from __future__ import annotations
 
 import itertools
+import json
 import math
 import time
 from pathlib import Path
@@ -43,7 +45,8 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import MagflexInputError
-from ..io.files import atomic_write_text, outdir, write_csv, write_json
+from ..io.checkpoint import checkpoint
+from ..io.files import append_jsonl, atomic_write_text, outdir, read_jsonl, write_csv, write_json
 from . import keypaths
 from .candidate import evaluate_candidate, miss, program_field
 from .goal import Goal, load_goal
@@ -61,15 +64,22 @@ def integer_combinations(goal) -> list[dict]:
     return [dict(zip([b.key for b in ints], c)) for c in itertools.product(*ranges)]
 
 
-def search(goal, client) -> list[dict]:
-    """Every candidate's result (:func:`evaluate_candidate`), in evaluation order."""
+def search(goal, client, journal=None) -> list[dict]:
+    """Every candidate's result (:func:`evaluate_candidate`), in evaluation order; with a
+    :class:`Journal`, candidates it holds are taken from it and new ones appended to it."""
     cont = [b for b in goal.bounds if not b.integer]
     combos = integer_combinations(goal)
     results = []
 
     def batch(xs):
-        futs = client.map(evaluate_candidate, [goal] * len(xs), xs, pure=False)
-        out = client.gather(futs)
+        new = [x for x in xs if journal is None or journal.get(x) is None]
+        futs = client.map(evaluate_candidate, [goal] * len(new), new, pure=False)
+        fresh = dict(zip(map(_key, new), client.gather(futs)))
+        for x in new:
+            if journal is not None:
+                journal.add(x, fresh[_key(x)])
+                checkpoint("optimize", len(journal.done))   # (the resume test's kill)
+        out = [fresh[_key(x)] if _key(x) in fresh else journal.get(x) for x in xs]
         results.extend(out)
         return out
 
@@ -91,6 +101,68 @@ def search(goal, client) -> list[dict]:
             minimize(lambda x, fun=fun: float(fun(np.asarray(x).reshape(-1, 1))[0]), res.x,
                      method="Powell", bounds=box, options={"maxfev": goal.polish})
     return results
+
+
+def _key(x: dict) -> str:
+    """A candidate's identity: its coordinates, exactly (JSON keeps float64 round trips)."""
+    return json.dumps(x, sort_keys=True)
+
+
+_NUMBERS = ("field", "achieved", "error", "objective")
+
+
+class Journal:
+    """The candidates evaluated so far, one JSON line each in ``OUT/<name>/candidates.jsonl``
+    (flushed and fsync'ed as each batch returns), tagged with the goal's digest (the goal,
+    its base design and magflex's source): a killed optimisation run again with the same
+    goal re-evaluates only the candidates it had not finished -- the search is seeded, so
+    it asks for the same candidates in the same order.  Lines of another digest are ignored
+    (and kept); ``resume=False`` starts a new file."""
+
+    NAME = "candidates.jsonl"
+
+    def __init__(self, folder: Path, goal, resume=True):
+        from dataclasses import asdict
+
+        from ..io.runstore import signature
+
+        self.path = Path(folder) / self.NAME
+        self.digest = signature({"goal": asdict(goal)})
+        self.done = {}
+        if resume and self.path.exists():
+            for rec in read_jsonl(self.path):
+                if isinstance(rec, dict) and rec.get("digest") == self.digest:
+                    self.done[rec["key"]] = _restored(rec["result"])
+        elif self.path.exists():
+            self.path.unlink()
+        self.reused = 0
+        self._fh = None
+
+    def get(self, x):
+        r = self.done.get(_key(x))
+        return r
+
+    def add(self, x, result):
+        if self._fh is None:
+            outdir(self.path.parent)
+            self._fh = self.path.open("a", encoding="utf-8")
+        self.done[_key(x)] = result
+        append_jsonl(self._fh, {"digest": self.digest, "key": _key(x), "result": result})
+
+    def close(self):
+        if self._fh is not None:
+            self._fh.close()
+
+
+def _restored(r: dict) -> dict:
+    """A journal's result with its NaNs back (strict JSON wrote them as null)."""
+    nan = float("nan")
+    r = dict(r)
+    for k in _NUMBERS:
+        if r.get(k) is None:
+            r[k] = nan
+    r["rows"] = [(nan if B is None else B, nan if v is None else v, m) for B, v, m in r["rows"]]
+    return r
 
 
 def best_of(goal, results) -> dict:
@@ -225,9 +297,12 @@ def plot_pareto(goal, rows, png) -> str:
 
 
 # ---------------------------------------------------------------------------------------
-def optimize(goal, out="out", workers=None, scheduler=None, client=None, plots=True) -> dict:
+def optimize(goal, out="out", workers=None, scheduler=None, client=None, plots=True,
+             resume=True) -> dict:
     """Run the inverse design of ``goal`` (a :class:`Goal` or a goal-file path); returns the
-    summary (the ``--json`` object; module docstring)."""
+    summary (the ``--json`` object; module docstring).  ``resume``: reuse the candidates a
+    previous run of the same goal evaluated into ``OUT/<name>/candidates.jsonl``
+    (:class:`Journal`)."""
     from .run import dask_client
 
     t0 = time.perf_counter()
@@ -235,11 +310,17 @@ def optimize(goal, out="out", workers=None, scheduler=None, client=None, plots=T
         goal = load_goal(goal)
     if workers is not None and (isinstance(workers, bool) or int(workers) < 1):
         raise MagflexInputError(f"Input --workers must be a positive integer; instead received {workers!r}")
-    if client is not None:
-        results = search(goal, client)
-    else:
-        with dask_client(workers, scheduler) as cl:
-            results = search(goal, cl)
+    journal = Journal(Path(out) / goal.name, goal, resume=resume)
+    known = set(journal.done)
+    try:
+        if client is not None:
+            results = search(goal, client, journal)
+        else:
+            with dask_client(workers, scheduler) as cl:
+                results = search(goal, cl, journal)
+    finally:
+        journal.close()
+    reused = len({_key(r["x"]) for r in results} & known)
     best = best_of(goal, results)
     folder = outdir(Path(out) / goal.name)
     design_file = folder / "best_design.toml"
@@ -257,7 +338,8 @@ def optimize(goal, out="out", workers=None, scheduler=None, client=None, plots=T
                "field_T": best["field"], "particles": best["particles"],
                "parameters": {b.key: best["x"][b.key] for b in goal.bounds},
                "design_file": str(design_file), "feasible": best["feasible"], "reason": best["reason"],
-               "candidates": len(results), "evaluations": sum(len(r["rows"]) for r in results),
+               "candidates": len(results), "candidates_reused": reused,
+               "evaluations": sum(len(r["rows"]) for r in results),
                "infeasible": sum(not r["feasible"] for r in results),
                "goal": goal.name, "files": files, "time_s": time.perf_counter() - t0}
     summary = {k: _finite_or_none(v) for k, v in summary.items()}
