@@ -288,6 +288,9 @@ def plot_pareto(goal, rows, png) -> str:
                    label=f"not reached up to {goal.at * 1e3:g} mT")
     if shown or missed:
         ax.legend()
+    lo, hi = ax.get_xlim()
+    if hi - lo < 2.0:            # one particle count: room for integer ticks either side
+        ax.set_xlim(0.5 * (lo + hi) - 1.0, 0.5 * (lo + hi) + 1.0)
     ax.xaxis.get_major_locator().set_params(integer=True)
     ax.set_xlabel("particles")
     ax.set_ylabel("field reaching the target (mT)" if goal.minimize == "field"
