@@ -68,7 +68,7 @@ reach ``within``) is read from ``magflex simulate`` runs of a robot design with 
 [program], one run per field: ``program.B`` is the field (the program's uniform
 amplitude), the run's own [simulation] (cycles or duration) as in the file.  A swimmer's
 creep per cycle is a small difference of large strokes: a single run's value moves by up to
-a factor of ~2 with the integrator's tolerances (README, "How sure is the swimmer's creep"),
+a factor of ~2 with the integrator's tolerances (README: "Accuracy" under the swimmer in time),
 so a target speed is met *by that run*, which the best design file repeats bit for bit
 (the candidate runs with the very ``program.B`` string the best design file gets).
 Each evaluation is a whole time integration (seconds to a minute): keep ``field_points``
