@@ -1,3 +1,7 @@
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pytest
 
@@ -13,6 +17,17 @@ def hermetic_disk_cache(tmp_path_factory):
         yield
 
 R = 180e-6  # the paper's particle radius
+
+
+def magflex_cli(command, args, env_extra=None, timeout=300):
+    """``python -m magflex.cli COMMAND ARGS`` in a subprocess (a kill test's victim): the
+    suite's environment with Agg plots, no inherited ``MAGFLEX_KILL_AT``, plus
+    ``env_extra``; returns the CompletedProcess (text output captured)."""
+    env = dict(os.environ, MPLBACKEND="Agg")
+    env.pop("MAGFLEX_KILL_AT", None)
+    env.update(env_extra or {})
+    return subprocess.run([sys.executable, "-m", "magflex.cli", command, *map(str, args)],
+                          capture_output=True, text=True, env=env, timeout=timeout)
 
 
 @pytest.fixture

@@ -19,6 +19,8 @@ from magflex.design.designfile import load_design         # noqa: E402
 from magflex.study.goal import load_goal                  # noqa: E402
 from magflex.study.optimize import optimize               # noqa: E402
 
+from conftest import magflex_cli                             # noqa: E402
+
 DESIGN = """name = "small"
 [particles]
 radius = "180 um"
@@ -175,16 +177,8 @@ def test_example_goal_loads():
     assert g.minimize == "field" and g.target == 20.0 and g.at == pytest.approx(0.1)
 
 
-def optimize_cli(args, env_extra=None, timeout=300):
-    import os
-    import subprocess
-    import sys
-
-    env = dict(os.environ, MPLBACKEND="Agg")
-    env.pop("MAGFLEX_KILL_AT", None)
-    env.update(env_extra or {})
-    return subprocess.run([sys.executable, "-m", "magflex.cli", "optimize", *map(str, args)],
-                          capture_output=True, text=True, env=env, timeout=timeout)
+def optimize_cli(args, env_extra=None):
+    return magflex_cli("optimize", args, env_extra)
 
 
 def test_killed_optimisation_resumes_evaluating_only_the_missing_candidates(tmp_path):

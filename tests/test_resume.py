@@ -3,7 +3,6 @@ stage (calibration, tracing, load control, writing outputs) resumes and gives th
 steps as an uninterrupted run (to 1e-8 relative), for the rod and the 2D FEM; truncated,
 foreign and unwritable output is handled with a clear message."""
 import json
-import os
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +12,7 @@ import pytest
 
 from magflex.cli import main
 
-from conftest import small_rod_design
+from conftest import magflex_cli, small_rod_design
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "src" / "magflex" / "examples"
 
@@ -28,12 +27,8 @@ CASES = {   # name -> (design file, extra CLI arguments, output sub-folder)
 def run_cli(design, args, out, kill_at=None):
     # no disk cache: a run killed at its calibration must compute it (not read the
     # reference run's), and each run starts as a fresh machine would
-    env = dict(os.environ, MPLBACKEND="Agg", MAGFLEX_CACHE_DIR="off")
-    env.pop("MAGFLEX_KILL_AT", None)
-    if kill_at:
-        env["MAGFLEX_KILL_AT"] = kill_at
-    cmd = [sys.executable, "-m", "magflex.cli", "deform", str(design), *args, "--out", str(out), "--json"]
-    return subprocess.run(cmd, capture_output=True, text=True, env=env, timeout=600)
+    env = {"MAGFLEX_CACHE_DIR": "off", **({"MAGFLEX_KILL_AT": kill_at} if kill_at else {})}
+    return magflex_cli("deform", [design, *args, "--out", out, "--json"], env, timeout=600)
 
 
 def design_of(case, tmp):

@@ -2,9 +2,6 @@
 recomputes only the missing points, failing points are recorded (exit 3), bad input is a
 clear error (exit 2), LHS stays within bounds and is reproducible."""
 import json
-import os
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -21,7 +18,7 @@ from magflex.study import load_study, run_study       # noqa: E402
 from magflex.study.store import StudyStore            # noqa: E402
 from magflex.study.points import points               # noqa: E402
 
-from conftest import small_rod_design                 # noqa: E402
+from conftest import magflex_cli, small_rod_design    # noqa: E402
 
 EXAMPLES = Path(__file__).resolve().parents[1] / "src" / "magflex" / "examples"
 
@@ -50,11 +47,7 @@ FORCES = '[[measure]]\ncommand = "forces"\noutput = "force_x"\nparticle = 0\nat 
 
 
 def cli(args, env_extra=None, timeout=300):
-    env = dict(os.environ, MPLBACKEND="Agg")
-    env.pop("MAGFLEX_KILL_AT", None)
-    env.update(env_extra or {})
-    return subprocess.run([sys.executable, "-m", "magflex.cli", "sweep", *map(str, args)],
-                          capture_output=True, text=True, env=env, timeout=timeout)
+    return magflex_cli("sweep", args, env_extra, timeout)
 
 
 # -- values ----------------------------------------------------------------------------

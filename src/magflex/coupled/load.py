@@ -27,8 +27,8 @@ from __future__ import annotations
 import numpy as np
 
 from ..fields import UniformField
-from ..magnetics.dipole_stiffness import MAX_N as DIPOLE_STIFFNESS_MAX_N
 from ..geometry import min_gap
+from ..magnetics.dipole_stiffness import MAX_N as DIPOLE_STIFFNESS_MAX_N
 from ..validate import fail, unit_vector
 
 KEEP_RANGE = (0.9, 1.5)   # a kept degree is used while the smallest gap is in this range x its gap

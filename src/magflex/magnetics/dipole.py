@@ -543,11 +543,10 @@ def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
                    8.0 if near_field is None else near_field, saturation_rtol,
                    max_saturation_iter)
     _check_operator(operator, chunk, precision, near_field)
+    tuned = chunk is not None or precision == "float32" or near_field is not None
     # few spheres, untuned dense operator: every pair exact, a direct solve (see DIRECT_N)
-    direct = (operator in ("auto", "dense") and chunk is None and near_field is None
-              and precision in ("auto", "float64") and pos.shape[0] <= DIRECT_N)
-    if operator == "auto" and (chunk is not None or precision == "float32"
-                               or near_field is not None):
+    direct = operator in ("auto", "dense") and not tuned and pos.shape[0] <= DIRECT_N
+    if operator == "auto" and tuned:
         operator = "dense"  # the caller tuned the dense operator
     if isinstance(max_refine, bool) or not isinstance(max_refine, (int, np.integer)) \
             or max_refine < 0:

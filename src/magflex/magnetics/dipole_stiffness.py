@@ -38,6 +38,7 @@ tests/test_dipole_stiffness.py.
 from __future__ import annotations
 
 import numpy as np
+from scipy.linalg import block_diag
 
 from ..units import MU0
 
@@ -166,9 +167,7 @@ def stiffness(x, R, mats, field, m):
     D = -Gj.copy()
     D[np.arange(N), np.arange(N)] = G
     Tm = _blocks(T)
-    Ab = np.zeros((3 * N, 3 * N))
-    for i in range(N):
-        Ab[3 * i:3 * i + 3, 3 * i:3 * i + 3] = A[i]
+    Ab = block_diag(*A)
     dm_dx = np.linalg.solve(np.eye(3 * N) - Ab @ Tm, Ab @ _blocks(D))
 
     Hp = _phi_hessian(r, d2, w5, w7, m, m)

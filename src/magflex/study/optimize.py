@@ -1,5 +1,5 @@
 """Inverse design (``magflex optimize GOAL.toml``): the design parameters, within their
-bounds and the fabrication limits, that make a ``deform`` or ``robot`` output reach a
+bounds and the fabrication limits, that make a ``deform``, ``robot`` or ``simulate`` output reach a
 target with the least field or the fewest particles.  The goal file (targets, what
 "reached" means for each, fabrication limits): :mod:`magflex.study.goal`; one candidate
 (the command run for the target, the root find): :mod:`magflex.study.candidate`.
@@ -26,7 +26,7 @@ Method (scipy.optimize, no new dependency):
   point with its reason, not an error.
 
 Outputs in ``OUT/<name>/``: ``best_design.toml`` (a design file the goal's command,
-``magflex deform`` or ``magflex robot``, accepts: the base design with the best parameters,
+``magflex deform``, ``robot`` or ``simulate``, accepts: the base design with the best parameters,
 its sweep ending on the reported field), ``evaluations.csv`` (every run: parameters,
 field, achieved, error, feasible, reason), ``pareto.csv`` / ``pareto.png`` (per candidate:
 particles vs field, or vs error; the non-dominated ones flagged), ``candidates.jsonl``
@@ -64,22 +64,20 @@ def integer_combinations(goal) -> list[dict]:
     return [dict(zip([b.key for b in ints], c)) for c in itertools.product(*ranges)]
 
 
-def search(goal, client, journal=None) -> list[dict]:
-    """Every candidate's result (:func:`evaluate_candidate`), in evaluation order; with a
-    :class:`Journal`, candidates it holds are taken from it and new ones appended to it."""
+def search(goal, client, journal) -> list[dict]:
+    """Every candidate's result (:func:`evaluate_candidate`), in evaluation order: those the
+    :class:`Journal` holds taken from it, the new ones evaluated and appended to it."""
     cont = [b for b in goal.bounds if not b.integer]
     combos = integer_combinations(goal)
     results = []
 
     def batch(xs):
-        new = [x for x in xs if journal is None or journal.get(x) is None]
+        new = [x for x in xs if _key(x) not in journal.done]
         futs = client.map(evaluate_candidate, [goal] * len(new), new, pure=False)
-        fresh = dict(zip(map(_key, new), client.gather(futs)))
-        for x in new:
-            if journal is not None:
-                journal.add(x, fresh[_key(x)])
-                checkpoint("optimize", len(journal.done))   # (the resume test's kill)
-        out = [fresh[_key(x)] if _key(x) in fresh else journal.get(x) for x in xs]
+        for x, r in zip(new, client.gather(futs)):
+            journal.add(x, r)
+            checkpoint("optimize", len(journal.done))   # (the resume test's kill)
+        out = [journal.done[_key(x)] for x in xs]
         results.extend(out)
         return out
 
@@ -135,12 +133,7 @@ class Journal:
                     self.done[rec["key"]] = _restored(rec["result"])
         elif self.path.exists():
             self.path.unlink()
-        self.reused = 0
         self._fh = None
-
-    def get(self, x):
-        r = self.done.get(_key(x))
-        return r
 
     def add(self, x, result):
         if self._fh is None:
