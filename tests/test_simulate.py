@@ -254,3 +254,50 @@ def test_point_force_geometric_term_is_the_derivative_of_the_mapped_forces():
         scale = max(np.abs(fd).max(), np.abs(K[:, j]).max())
         assert np.abs(fd - K[:, j]).max() <= 1e-5 * scale + 1e-18, j
     assert np.abs(K[:, sysm.nq + 2]).max() > 0
+
+
+@pytest.mark.parametrize("floor", ["true", "false"])
+def test_stokes_pull_switched_on_at_t0_slides_at_the_force_balance_speed(floor):
+    # a field and gradient switched on at t = 0 (a step: the particles' offsets against their
+    # arms, static balances in Stokes flow, jump) pull the swimmer along x; in steady sliding
+    # the whole body moves at v = (F_x - mu_k W) / c_x: the field's pull less the floor's
+    # kinetic friction on the whole submerged weight, over the resistive-force drag of the
+    # deformed body.  The particles press on the floor through their arms (their own points
+    # carry no load: with it this run failed at t = 2.5e-8 s, a saturated friction on a point
+    # without drag)
+    from magflex.robots.dynamics import G_EARTH, _polygon_props, _sphere_radius
+    from magflex.robots.integrator import integrate
+    from magflex.robots.simulate import build_system
+
+    text = simple_swimmer_toml(
+        "pull", program='waveform = "constant"\nB = "50 mT"\ndirection = [1, 0, 0]\ngradient = "0.3 T/m"',
+        fluid='model = "stokes"', environment=f"floor = {floor}\nfriction = 0.5",
+        simulation='duration = "0.03 s"')
+    d = RobotDesign(tomllib.loads(text))
+    sysm, net = build_system(d)
+    steps = []
+    res = integrate(sysm, np.zeros(sysm.n), (0, 0.03), rtol=1e-4, atol=1e-10, h_max=1e-3, on_step=steps.append)
+    assert res.converged, res.message
+    # the load: all of it, none on the particles' own points
+    p = net.particles
+    excess = sum((m.density - net.mat.density) * 4 / 3 * np.pi * r ** 3 for m, r in zip(p.materials, p.radii))
+    matrix = sum(a.width * a.thickness * a.length for a in net.arms) + \
+        _polygon_props(net.base)[0] * max(a.thickness for a in net.arms)
+    W = G_EARTH * ((net.mat.density - d.fluid.density) * matrix + excess)
+    if floor == "true":
+        assert sysm.weight.sum() == pytest.approx(W, rel=1e-12)
+    assert np.all(sysm.weight[sysm.n_nodes:sysm.n_nodes + sysm.N] == 0)
+    # steady sliding at the end
+    a, b = steps[-2], steps[-1]
+    v = (sysm.centroid(b.z) - sysm.centroid(a.z)) / (b.t - a.t)
+    sysm.begin_step(b.t, b.z, stiffness=False)
+    F = sysm.magnetic(b.z)[0]
+    X, _ = sysm.kinematics(b.z)
+    ex = np.zeros((sysm.n_nodes, 2))
+    ex[:, 0] = 1.0
+    c_x = -sysm.fluid.arm_forces(ex, sysm.tangents(X), sysm.ds, sysm.widths, sysm.thick, sysm.arm_len)[0][:, 0].sum()
+    c_x -= sysm.fluid.sphere_forces(np.array([[1.0, 0.0]]), np.array([_sphere_radius(sysm.base_volume)]))[0][0, 0]
+    pull = F[:, 0].sum() - (0.5 * W if floor == "true" else 0.0)
+    # measured 2e-4 (floor) and 4e-4 (free) of the speed: 0.0324 and 0.285 m/s
+    assert v[0] == pytest.approx(pull / c_x, rel=2e-3)
+    assert abs(v[1]) < 1e-9 * abs(v[0])

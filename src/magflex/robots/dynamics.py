@@ -25,8 +25,9 @@ stiffness (the corrector moves O(h^3) from the prediction, so the linearisation'
 O(h^6); the residual is otherwise exact); Kelvin-Voigt viscoelasticity with a relaxation
 time tau (a damping tau K on the elastic coordinates); the floor (:mod:`magflex.robots.floor`):
 the robot lies in the plane z = 0 on a horizontal floor, gravity along -z presses each point
-with its submerged weight (mass less the fluid it displaces) and regularised Coulomb
-friction (static mu_s, kinetic mu_k) acts in the plane.  Without a floor gravity does not
+with its submerged weight (mass less the fluid it displaces; a particle's on the two arm
+nodes beside it, :meth:`RobotDynamics._embedded_weight`) and regularised Coulomb friction
+(static mu_s, kinetic mu_k) acts in the plane.  Without a floor gravity does not
 act in the plane (a planar model: the robot would sink out of it).
 """
 from __future__ import annotations
@@ -149,7 +150,8 @@ class RobotDynamics:
                                       [o.mass for o in self.objects]])
         vol = np.concatenate([self.node_volume, np.zeros(self.N), np.full(nb, self.base_volume / 2),
                               [o.volume for o in self.objects]])
-        self.weight = (self.masses - self.rho_f * vol) * (G_EARTH if gravity else 0.0)   # N, submerged
+        w = (self.masses - self.rho_f * vol) * (G_EARTH if gravity else 0.0)   # N, submerged
+        self.weight = self._embedded_weight(w)
         self._lin = None
         self._lin_key = None
         self._kin_memo = None
@@ -158,6 +160,50 @@ class RobotDynamics:
         self.reuse_tol = float(magnetic_reuse) * float(np.min(net.particles.radii))
         self.stats = {"magnetic_solves": 0, "magnetic_stiffness_solves": 0, "magnetic_reused": 0,
                       "magnetic_time_s": 0.0}
+
+    def _embedded_weight(self, w):
+        """The floor loads (P,) N: each particle's submerged weight ``w`` moved to its arm's
+        centreline, split between the two nodes of the nearest segment by the projection of
+        its centre at rest.  An embedded sphere presses on the floor through the matrix under
+        it, and its own point (the particle's offset against its arm, the local compliance)
+        has no drag: loaded with friction, that coordinate was an algebraic balance
+        k u + mu N tanh(u'/v) = F with no solution once |F - k u| > mu N (Stokes flow on the
+        floor with the field switched on failed at its first steps; in water the sphere's
+        excess mass hid it as a fast local oscillation)."""
+        w = np.array(w, float)
+        nodes = np.vstack(self.net.arm_nodes(self.net.q0))
+        Xp = self.net.particle_positions(self.net.q0)[:, :2]
+        for k, ps in enumerate(self.net._p_slices):
+            s = self._node_slices[k]
+            a, b = nodes[s][:-1], nodes[s][1:]
+            d = b - a
+            for i in range(ps.start, ps.stop):
+                u = np.clip(np.sum((Xp[i] - a) * d, axis=1) / np.sum(d * d, axis=1), 0.0, 1.0)
+                j = int(np.argmin(np.linalg.norm(a + u[:, None] * d - Xp[i], axis=1)))
+                p = self.n_nodes + i
+                w[s.start + j] += (1.0 - u[j]) * w[p]
+                w[s.start + j + 1] += u[j] * w[p]
+                w[p] = 0.0
+        return w
+
+    def algebraic(self):
+        """(n,) bool: the coordinates no point with inertia, drag or floor friction moves and
+        no viscoelastic damping acts on (the particles' offsets against their arms in
+        ``stokes``): their equations are static balances (an index-1 DAE), which jump with a
+        switched field; the integrator leaves them out of its error estimate."""
+        _, J = self.kinematics(np.zeros(self.n))
+        dyn = np.zeros(self.P, bool)
+        if self.fluid.model != "stokes":
+            dyn |= self.masses != 0
+        if self.fluid.model != "none":
+            dyn[:self.n_nodes] = True
+            dyn[self.n_body - len(self.base_pts):] = True       # the base and the objects
+        if self.floor is not None:
+            dyn |= self.weight > 0
+        moved = np.any(J[dyn] != 0, axis=(0, 1))
+        if self.tau > 0:
+            moved[:self.nq] = True
+        return ~moved
 
     # -- kinematics ---------------------------------------------------------------------------
     def split(self, z):
@@ -443,6 +489,8 @@ class RobotDynamics:
         energy not included)."""
         q = self.split(z)[0]
         U = sum(float(r.energy(qk)) for r, qk in zip(self.net.rods, self.net.split(q)))
+        if self.fluid.model == "stokes":        # overdamped: no inertia (mass_tensors)
+            return 0.0, U
         return 0.5 * float(np.sum(self.masses * np.sum(V * V, axis=1))), U
 
     def _place_objects(self, z):

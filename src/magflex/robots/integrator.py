@@ -53,6 +53,10 @@ The system interface (duck typed):
 * ``point_geometric_stiffness(z, G) -> (n, n)`` (optional): sum_k (dJ_k/dz)^T G_k, the
   geometric term of the point forces G_k = M_k A_k - f_k in the Newton matrix (points whose
   Jacobian depends on z: a turning base);
+* ``algebraic() -> (n,) bool`` (optional): the coordinates whose equations are static
+  (no point with mass or drag moves them, no damping): left out of the error estimate, as
+  DAE codes do (IDA's ``suppressalg``), since they follow the differential ones and jump
+  where the forcing does (a field switched on at t = 0);
 * ``newton_limit(z, V, dV) -> alpha`` (optional): the fraction in (0, 1] of a Newton update
   (dV the update of the points' velocities) to take, e.g. a friction law's
   transition-aware limit (a limited step is never the last one).
@@ -185,6 +189,10 @@ def _integrate(system, z0, t_span, zdot0, rtol, atol, h0, h_max, h_min, on_step,
         z, zdot, X, V = hist.z[-1], hist.zdot[-1], hist.X[-1], hist.V[-1]
     n = z.size
     atol = np.broadcast_to(np.asarray(atol, float), (n,))
+    err_atol = np.array(atol)
+    alg = getattr(system, "algebraic", None)
+    if alg is not None:
+        err_atol[np.asarray(alg(), bool)] = np.inf    # out of the error estimate (not Newton's)
     first = Step(t=hist.t[-1], z=z, zdot=zdot, X=X, V=V, newton=0, h=0.0, err=0.0,
                  events=_events(system, hist.t[-1], z, V), history=hist, h_next=h)
     steps = [first]
@@ -204,7 +212,7 @@ def _integrate(system, z0, t_span, zdot0, rtol, atol, h0, h_max, h_min, on_step,
                                          f"(Newton failures or error control)")
             break
         try:
-            z_new, info = _attempt(system, hist, hh, atol, rtol, cnt)
+            z_new, info = _attempt(system, hist, hh, atol, rtol, cnt, err_atol)
         except (MechanicsConvergenceError, np.linalg.LinAlgError, FloatingPointError, OverflowError) as exc:
             cnt["newton_failures"] += 1
             h = hh / 2
@@ -249,8 +257,9 @@ def _events(system, t, z, V):
     return list(f(t, z, V)) if f else []
 
 
-def _attempt(system, hist, h, atol, rtol, cnt):
-    """One BDF step of size h from the history; returns (z, info) or raises."""
+def _attempt(system, hist, h, atol, rtol, cnt, err_atol):
+    """One BDF step of size h from the history; returns (z, info) or raises (``err_atol``:
+    the error estimate's absolute tolerances, infinite for the algebraic coordinates)."""
     z_n, zd_n, zdd_n = hist.z[-1], hist.zdot[-1], hist.zddot[-1]
     z_pred = z_n + h * zd_n + 0.5 * h * h * zdd_n
     t = hist.t[-1] + h
@@ -321,7 +330,7 @@ def _attempt(system, hist, h, atol, rtol, cnt):
     V = hist.derivative(h, X, "X")
     zdot = hist.derivative(h, z, "z")
     zddot = hist.derivative(h, zdot, "zdot")
-    err = ERR_FACTOR * _weighted(z - z_pred, z, atol, rtol)
+    err = ERR_FACTOR * _weighted(z - z_pred, z, err_atol, rtol)
     return z, {"X": X, "V": V, "zdot": zdot, "zddot": zddot, "err": err, "newton": it}
 
 
