@@ -208,6 +208,31 @@ def test_quick_runs_only_the_sets_with_missing_files(runs, tmp_path, monkeypatch
     assert not status["complete"]   # the fake runs wrote nothing: still listed as missing
 
 
+def test_sets_written_by_other_code_are_stale_and_run_again(runs, tmp_path, monkeypatch):
+    import magflex.report.build as build
+    from magflex.io.runstore import provenance
+
+    c = collect(runs)
+    # the real magnetics run is this code's; the fixture's hand-written robots summary has
+    # no provenance
+    assert "magnetics" not in c.stale and "unknown version" in c.stale["robots"]
+    other = tmp_path / "other"
+    shutil.copytree(runs, other)
+    summary = json.loads((other / "magnetics_summary.json").read_text())
+    assert summary["provenance"] == provenance()
+    summary["provenance"]["source"] = "0123456789abcdef"
+    (other / "magnetics_summary.json").write_text(json.dumps(summary))
+    calls = []
+    monkeypatch.setattr(build, "run_figure_set", lambda s, folder, quick: calls.append(s) or 0.0)
+    status = build_report(tmp_path / "rep", runs=other)
+    assert calls == [] and not status["current"]
+    assert "0123456789abcdef" in status["stale"]["magnetics"] and provenance()["source"] in status["stale"]["magnetics"]
+    page = (tmp_path / "rep" / "index.html").read_text()
+    assert 'id="stale"' in page and "0123456789abcdef" in page
+    build_report(tmp_path / "rep", runs=other, run="quick")
+    assert calls == ["magnetics", "deformation", "robots"]      # stale ones run again, like missing ones
+
+
 def test_fem_table_parsing_and_the_difference_convention():
     table = [["case", "field", "rod", "3D FEM", "difference"],
              ["compression (free ends)", "150 mT", "−62.88", "−64.32", "−2.2%"],

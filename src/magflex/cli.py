@@ -356,10 +356,15 @@ def cmd_report(args):
     print(f"report: {status['index']}")
     for path in status["missing"]:
         print(f"magflex: missing: {path}", file=sys.stderr)
+    for s, why in status["stale"].items():
+        print(f"magflex: stale: the {s} figure set was {why}", file=sys.stderr)
     if not status["complete"]:
         print(f"magflex: the report is incomplete: {len(status['missing'])} files are missing (listed in "
               f"the page); run the figure sets, or add --quick to run them", file=sys.stderr)
-    return 0 if status["complete"] else 4
+    elif not status["current"]:
+        print(f"magflex: the report shows stale runs ({', '.join(status['stale'])}: listed in the page); "
+              f"add --quick or --full to run them again", file=sys.stderr)
+    return 0 if status["current"] else 4
 
 
 def cmd_sweep(args):
@@ -504,14 +509,14 @@ def build_parser():
     g.set_defaults(func=cmd_figures)
 
     rp = sub.add_parser("report", help="the reproduced paper as one HTML page (figures, validation, "
-                                       "designs, decisions); exit 4 when files are missing")
+                                       "designs, decisions); exit 4 when files are missing or stale")
     rp.add_argument("--out", default="out/report", help="report folder: index.html, files/, designs/")
     rp.add_argument("--runs", default="out", help="folder of the figure runs (magflex figures ... --out RUNS)")
     mode = rp.add_mutually_exclusive_group()
-    mode.add_argument("--quick", action="store_true", help="first run the figure sets with missing files, "
-                                                           "quick (smoke runs, minutes)")
-    mode.add_argument("--full", action="store_true", help="first run the figure sets with missing files, "
-                                                          "in full")
+    mode.add_argument("--quick", action="store_true", help="first run the figure sets with missing files "
+                                                           "or stale ones, quick (smoke runs, minutes)")
+    mode.add_argument("--full", action="store_true", help="first run the figure sets with missing files "
+                                                          "or stale ones, in full")
     rp.set_defaults(func=cmd_report)
     return ap
 

@@ -23,6 +23,7 @@ from ..design.materials import MATRIX_PRESETS
 from ..examples import FOLDER
 from ..mechanics.fit import stable_range
 from ..io import outdir, progress, write_csv, write_json
+from ..io.runstore import provenance
 from .common import pyplot, save_figure
 
 EXAMPLES = FOLDER   # the built-in examples (package data)
@@ -196,5 +197,6 @@ def make_all(out, quick=False, progress_bar=None):
         f.tight_layout()
         save_figure(f, out / f"{fig}_{name}.png")
         write_csv(out / f"{fig}_{name}.csv", rows)
+    summary["provenance"] = provenance()
     write_json(out / "deformation_summary.json", summary)
     return summary

@@ -28,6 +28,7 @@ from ..design.particles import Particles
 from ..fields import UniformField
 from ..magnetics import solve
 from ..io import outdir, progress, write_csv, write_json
+from ..io.runstore import provenance
 from .common import pyplot, save_figure
 
 R = 180e-6
@@ -160,6 +161,7 @@ def make_all(out, n=19, progress_bar=None) -> dict:
     write_json(out / "magnetics_summary.json", {"files": written, "summary": summary,
                                                  "not_converged": not_converged,
                                                  "converged": not not_converged,
+                                                 "provenance": provenance(),
                                                  "units": {"force": "N", "torque": "N*m", "B": "T"}})
     return written
 

@@ -19,6 +19,7 @@ import numpy as np
 
 from ..examples import path as example_path
 from ..io import outdir, write_csv, write_json
+from ..io.runstore import provenance
 from .common import pyplot, save_figure
 
 FIGS = (("fig13_swimmer", "swimmer", "Fig. 13: swimmer (tails close with the field on)"),
@@ -116,6 +117,7 @@ def make_all(out="out", quick=False):
                              "grip_force_N": steps[-1]["grip_force"], "hold_force_N": s.get("hold_force"),
                              "transport": s.get("transport")}
     summary.update(_motion_figures(out, quick, plt))
+    summary["provenance"] = provenance()
     write_json(out / "robots_summary.json", summary)
     return summary
 

@@ -43,6 +43,14 @@ def source_digest() -> str:
     return source_digest._value
 
 
+def provenance() -> dict:
+    """What wrote a result: ``{"magflex": version, "source": source_digest()}`` (the figure
+    summaries carry it; the report calls a set written by other code stale)."""
+    from .. import __version__
+
+    return {"magflex": __version__, "source": source_digest()}
+
+
 def signature(obj) -> str:
     """A 16-hex digest of a JSON-able description of a run (plus the code's digest)."""
     from .. import __version__

@@ -2,13 +2,16 @@
 
 :func:`build_report` reads the figure runs in ``runs`` (what ``magflex figures
 magnetics|deformation|robots --out RUNS`` wrote), optionally first runs the figure sets
-that have missing files (``run="quick"`` or ``"full"``), copies every figure, data file,
+that have missing files or are stale (written by other code: see
+:mod:`magflex.report.collect`; ``run="quick"`` or ``"full"``), copies every figure, data file,
 animation and summary into ``OUT/files/`` and the example designs into ``OUT/designs/``,
 and writes ``OUT/index.html`` (every link relative: the folder can be moved or served as
 is) and ``OUT/report.json`` (what was found, missing, run, and the computed checks).
 
 Missing files are never silently omitted: the page lists them at the top, the figure's
 place says "missing", and the returned status has ``complete = False`` (the CLI exits 4).
+Stale sets are listed at the top too, in ``stale`` (set -> reason); ``current`` is True
+only for a complete report of this code's runs (the CLI exits 4 otherwise).
 Runs that did not converge are shown as such (the paper law's folds make ``figures
 deformation`` report unconverged states by design) and do not make the report incomplete.
 
@@ -201,8 +204,9 @@ def build_report(out, runs="out", run: str | None = None) -> dict:
     """Write ``OUT/index.html`` and ``OUT/report.json`` (see the module docstring).
 
     ``run``: None (only report what is there), ``"quick"`` or ``"full"`` (first run the
-    figure sets with missing files, in that mode).  Returns the status written to
-    ``report.json``: ``complete``, ``missing`` (expected paths), ``modes``, ``ran``,
+    figure sets with missing files or stale ones, in that mode).  Returns the status written
+    to ``report.json``: ``complete``, ``missing`` (expected paths), ``stale``, ``current``,
+    ``modes``, ``ran``,
     ``index`` (the page's path) and ``checks``.
     """
     if run not in (None, "quick", "full"):
@@ -214,9 +218,9 @@ def build_report(out, runs="out", run: str | None = None) -> dict:
     out = outdir(out)
     c = collect(runs)
     ran = {}
-    if run is not None and c.missing_sets():
+    if run is not None and c.sets_to_run():
         outdir(runs)
-        for s in c.missing_sets():
+        for s in c.sets_to_run():
             ran[s] = {"mode": "full" if s == "magnetics" else run,
                       "seconds": run_figure_set(s, runs, quick=run == "quick")}
         c = collect(runs)
@@ -240,9 +244,10 @@ def build_report(out, runs="out", run: str | None = None) -> dict:
                                "Rendered from README.md (errata of the paper and our reading of it)."))]
     missing = [(a.figure_set, a.describe()) for a in c.missing]
     html_text = page.page("magflex: the paper reproduced", _intro(c, modes, ran, where),
-                          page.missing_block(missing), sections)
+                          page.stale_block(c.stale) + page.missing_block(missing), sections)
     index = atomic_write_text(out / "index.html", html_text)
-    status = {"complete": not missing, "missing": [p for _, p in missing], "modes": modes, "ran": ran,
+    status = {"complete": not missing, "missing": [p for _, p in missing], "stale": c.stale,
+              "current": not missing and not c.stale, "modes": modes, "ran": ran,
               "index": str(index), "runs": str(c.runs), "checks": [asdict(k) for k in checks]}
     write_json(out / "report.json", status)
     return status

@@ -3,8 +3,11 @@
 :func:`collect` takes the run folder and returns a :class:`Collection`: for every figure of
 :mod:`magflex.report.catalogue` its PNG and data files, the robots' animations (read from
 ``robots_summary.json``: the run folders' names differ between full and quick runs), the
-three summaries (parsed JSON) and the list of what is missing.  A file counts as present
-when it exists and is not empty; nothing is computed here and nothing is written.
+three summaries (parsed JSON), the list of what is missing, and the sets that are *stale*:
+written by other code than this (their summary's ``provenance``, magflex's version and the
+digest of its source, differs from this installation's; a summary without one is stale
+too).  A file counts as present when it exists and is not empty; nothing is computed here
+and nothing is written.
 """
 from __future__ import annotations
 
@@ -33,18 +36,39 @@ class Artifact:
 class Collection:
     """What :func:`collect` found: ``figures[stem] = {ext: Artifact}``,
     ``animations[key] = {fmt: Artifact}``, ``summaries[set]`` (dict or None), and
-    ``missing`` (the absent artifacts and summaries, in catalogue order)."""
+    ``missing`` (the absent artifacts and summaries, in catalogue order) and ``stale``
+    (figure set -> why its files are not this code's)."""
 
     runs: Path
     figures: dict = field(default_factory=dict)
     animations: dict = field(default_factory=dict)
     summaries: dict = field(default_factory=dict)
     missing: list = field(default_factory=list)
+    stale: dict = field(default_factory=dict)
 
     def missing_sets(self) -> list:
         """The figure sets with at least one missing artifact (catalogue order)."""
         sets = {a.figure_set for a in self.missing}
         return [s for s in catalogue.SETS if s in sets]
+
+    def sets_to_run(self) -> list:
+        """The figure sets with a missing artifact or written by other code (catalogue order)."""
+        sets = set(self.missing_sets()) | set(self.stale)
+        return [s for s in catalogue.SETS if s in sets]
+
+
+def staleness(summary: dict) -> str | None:
+    """Why a figure set's summary is not this code's (None when it is): its ``provenance``
+    is absent, or names another magflex version or source digest."""
+    from ..io.runstore import provenance
+
+    here, there = provenance(), summary.get("provenance")
+    if not isinstance(there, dict):
+        return "written by an unknown version of magflex (no provenance in its summary)"
+    if there != here:
+        return (f"written by magflex {there.get('magflex')} (source {there.get('source')}); this is "
+                f"magflex {here['magflex']} (source {here['source']})")
+    return None
 
 
 def _present(path: Path) -> Path | None:
@@ -81,6 +105,8 @@ def collect(runs) -> Collection:
         c.summaries[s] = read_summary(p)
         if c.summaries[s] is None:
             c.missing.append(Artifact(p.name, s, p, None))
+        elif (why := staleness(c.summaries[s])) is not None:
+            c.stale[s] = why
     for spec in catalogue.FIGURES:
         arts = {ext: _artifact(f"{spec.stem}.{ext}", spec.figure_set, runs / f"{spec.stem}.{ext}")
                 for ext in ("png", *spec.data)}

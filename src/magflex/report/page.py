@@ -151,6 +151,16 @@ def missing_block(items: list[tuple[str, str]]) -> str:
             f"<ul>{lis}</ul></div>")
 
 
+def stale_block(stale: dict) -> str:
+    """The figure sets written by other code ``{set: reason}``; empty when none."""
+    if not stale:
+        return ""
+    lis = "".join(f"<li>{esc(s)}: {esc(why)}</li>" for s, why in stale.items())
+    return (f'<div class="missing" id="stale"><strong>Stale: {len(stale)} figure sets were written by '
+            f"other code than this</strong> (their numbers may differ from what this version computes; "
+            f"<code>magflex report --quick</code> or <code>--full</code> runs them again):<ul>{lis}</ul></div>")
+
+
 def section(anchor: str, title: str, body: str) -> str:
     return f'<section id="{esc(anchor)}"><h2>{esc(title)}</h2>\n{body}\n</section>'
 
