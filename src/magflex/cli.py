@@ -342,7 +342,7 @@ def cmd_figures(args):
         summary = make_all(args.out, quick=args.quick)
         print(f"Figs. 13-15: PNG and CSV in {args.out}, runs (VTU, PVD) in its subfolders; summary: "
               f"{args.out.rstrip('/')}/robots_summary.json")
-        bad = [k for k, v in summary.items() if not v["converged"]]
+        bad = [k for k, v in summary.items() if k != "provenance" and not v["converged"]]
         for k in bad:
             print(f"magflex: not converged: {k}: {summary[k]['message'].split('; ')[0]}", file=sys.stderr)
         return 3 if bad else 0
