@@ -278,3 +278,22 @@ def test_simulate_sweep_equals_direct_simulate_runs(tmp_path, client):
         o = np.array([r["opening"] for r in ref["trajectory"]])
         for tt in (0.05, 0.1):
             assert float(ds["opening"].sel(period=P, t=tt)) == pytest.approx(np.interp(tt, t, o), rel=1e-9)
+
+
+def _trim_threshold():
+    import os
+
+    return os.environ.get("MALLOC_TRIM_THRESHOLD_")
+
+
+def test_local_workers_keep_glibc_malloc_defaults_and_the_users_own_setting(monkeypatch):
+    # Dask's default MALLOC_TRIM_THRESHOLD_=65536 made every array above 128 KB an mmap:
+    # a robot's run 1.4-1.9x slower in a worker (magflex.study.run.WORKER_CONFIG)
+    from magflex.study.run import dask_client
+
+    monkeypatch.delenv("MALLOC_TRIM_THRESHOLD_", raising=False)
+    with dask_client(workers=1) as c:
+        assert c.submit(_trim_threshold, pure=False).result() is None
+    monkeypatch.setenv("MALLOC_TRIM_THRESHOLD_", "131072")
+    with dask_client(workers=1) as c:
+        assert c.submit(_trim_threshold, pure=False).result() == "131072"

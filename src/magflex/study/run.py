@@ -32,6 +32,14 @@ FLUSH_S = 1.0
 FLUSH_POINTS = 50
 CONNECT_TIMEOUT_S = 5.0
 DEFAULT_WORKERS = 2
+# Dask's nanny starts its workers with MALLOC_TRIM_THRESHOLD_=65536 (against unmanaged
+# memory growth).  An explicit trim threshold turns glibc's dynamic mmap threshold off, so
+# every array above 128 KB (the robots' Newton matrices, a few hundred squared) is an mmap,
+# a page-faulting zero fill and a munmap: the swimmer's cycle ran 1.4-1.9x slower in a
+# worker than in a plain process (and half its CPU time was the kernel's).  Our tasks are
+# CPU-bound and small, so our local workers keep glibc's default; a MALLOC_TRIM_THRESHOLD_
+# in the user's own environment still reaches them (the nanny prefers it).
+WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
 
 
 def _distributed():
@@ -60,9 +68,12 @@ def dask_client(workers=None, scheduler=None):
     n = workers or min(DEFAULT_WORKERS, os.cpu_count() or 1)
     if n < 1:
         raise MagflexInputError(f"Input --workers must be a positive integer; instead received {workers!r}")
-    with distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                                  dashboard_address=":0", silence_logs=logging.ERROR) as cluster, \
-            distributed.Client(cluster) as client:
+    import dask
+
+    with dask.config.set(WORKER_CONFIG):      # read by the nannies as they are made
+        cluster = distributed.LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                                           dashboard_address=":0", silence_logs=logging.ERROR)
+    with cluster, distributed.Client(cluster) as client:
         yield client
 
 
