@@ -12,7 +12,7 @@ point either way).  Dask starts its worker processes by *spawning* them: a scrip
 calls these functions with workers > 1 must do so under ``if __name__ == "__main__":``
 (the workers import the script; the CLI is such an entry point already).  Measured: the
 example swimmer's 20 periods of 0.1-2 s, 2 cycles each, take 194-216 s on two workers on two
-cores (about 300 s of CPU in one process)."""
+cores of the faster machines, 272 s on the slower one of 2026-12-22 (README, *Speed*)."""
 from __future__ import annotations
 
 from pathlib import Path
