@@ -37,8 +37,8 @@ DEFAULT_WORKERS = 2
 # every array above 128 KB (the robots' Newton matrices, a few hundred squared) is an mmap,
 # a page-faulting zero fill and a munmap: the swimmer's cycle ran 1.4-1.9x slower in a
 # worker than in a plain process (a quarter of a transporter sweep's CPU time was the
-# kernel's; a 1000-point rod sweep ran at 2.94 instead of 0.95 points/s on one worker
-# without it).  Our tasks are
+# kernel's; a 1000-point rod sweep ran at 2.94 points/s on one worker, 0.95 without it,
+# though beside other jobs).  Our tasks are
 # CPU-bound and small, so our local workers keep glibc's default; a MALLOC_TRIM_THRESHOLD_
 # in the user's own environment still reaches them (the nanny prefers it).
 WORKER_CONFIG = {"distributed.nanny.pre-spawn-environ.MALLOC_TRIM_THRESHOLD_": None}
