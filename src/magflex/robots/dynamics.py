@@ -43,6 +43,10 @@ from ..validate import fail
 
 G_EARTH = 9.81
 STALE_STIFFNESS = 20.0   # x the reuse tolerance: how far the particles may move before a fresh stiffness
+# x the rods' element length: how far the nodes may move before the Newton matrix takes a fresh
+# elastic tangent (2 swimmer cycles: 0 (always fresh) 10.9 s CPU, 1345 Newton iterations; 0.03
+# 9.2 s, 1372; 0.1 9.1 s, 1406; 0.3 9.5 s, 1542; 1 10.2 s, 1633)
+TANGENT_LAG = 0.1
 
 
 def _rot(th):
@@ -158,8 +162,12 @@ class RobotDynamics:
         self._slips = []        # (node point, object point, unit tangent) of the last forces()
         self._K_key = None
         self.reuse_tol = float(magnetic_reuse) * float(np.min(net.particles.radii))
+        # the elastic tangent is lagged while every rod node is within this of where it
+        # was evaluated (see _elastic)
+        self.tangent_reuse = TANGENT_LAG * min(float(r.h) for r in net.rods)
+        self._K_el = None
         self.stats = {"magnetic_solves": 0, "magnetic_stiffness_solves": 0, "magnetic_reused": 0,
-                      "magnetic_time_s": 0.0}
+                      "magnetic_time_s": 0.0, "tangents": 0, "tangents_lagged": 0}
 
     def _embedded_weight(self, w):
         """The floor loads (P,) N: each particle's submerged weight ``w`` moved to its arm's
@@ -366,9 +374,11 @@ class RobotDynamics:
         return K0 * (b / b0) ** 2
 
     def reuse_state(self):
-        """The reused magnetic solve and stiffness as arrays (a checkpoint: a resumed run
-        reuses alike)."""
+        """The reused magnetic solve and stiffness and the lagged elastic tangent as arrays
+        (a checkpoint: a resumed run reuses alike)."""
         out = {}
+        if self._K_el is not None:
+            out.update({"Kel_q": self._K_el[0], "Kel": self._K_el[1]})
         if self._lin_key is not None:
             _, Xb0, Bb0, Fb, Tb, Kb = self._lin_key
             out.update({"X": Xb0, "B": Bb0, "F": Fb, "T": Tb, "K": Kb})
@@ -379,6 +389,7 @@ class RobotDynamics:
     def set_reuse_state(self, d):
         self._lin_key = (None, d["X"], d["B"], d["F"], d["T"], d["K"]) if "X" in d else None
         self._K_key = (d["KX"], d["KB"], d["KK"]) if "KX" in d else None
+        self._K_el = (d["Kel_q"], d["Kel"]) if "Kel_q" in d else None
 
     def _R3(self, z):
         th = self.split(z)[2]
@@ -516,7 +527,7 @@ class RobotDynamics:
         n, nq = self.n, self.nq
         if self.objects:
             Rm_o, u_o = self._place_objects(z)
-        f_el, K_el = self.net.internal(q, tangent=jacobian)
+        f_el, K_el = self._elastic(q, jacobian)
         Q = np.zeros(n)
         dQ = np.zeros((n, n))
         Q[:nq] -= f_el
@@ -561,6 +572,31 @@ class RobotDynamics:
             Cg[:nq, :nq] = self.tau * self.net.elastic(q)[1]
             out["Cg"] = Cg
         return out
+
+    def _elastic(self, q, jacobian):
+        """(f_int, K) of the rods and their contacts at q; K None without ``jacobian``.  The
+        rods' elastic tangent (a coloured difference of the gradient: ~3x the gradient's
+        cost) is that of the last evaluation while every coordinate is within
+        ``tangent_reuse`` of it, unless ``jacobian == "fresh"``: it only enters the Newton
+        matrix, whose lag slows the contraction a little and changes nothing else (the
+        residual is exact; the integrator asks for a fresh matrix when the contraction is
+        slow and after a Newton failure, as IDA does).  The contacts' tangent is always
+        fresh (it switches on with a contact)."""
+        net = self.net
+        if not jacobian:
+            return net.internal(q, tangent=False)
+        if (jacobian != "fresh" and self._K_el is not None
+                and float(np.max(np.abs(q - self._K_el[0]))) <= self.tangent_reuse):
+            self.stats["tangents_lagged"] += 1
+            f, K = net.elastic(q, tangent=False)[0], self._K_el[1]
+        else:
+            f, K = net.elastic(q, tangent=True)
+            self.stats["tangents"] += 1
+            self._K_el = (np.array(q, float), K)
+        if net.contact is not None:
+            fc, Kc = net.contact.forces(q, True)
+            f, K = f + fc, K + Kc
+        return f, K
 
     def _object_contact(self, z, Rm, u, Q, dQ, V):
         """The contact's generalized forces on the objects' (and the base's) coordinates, in

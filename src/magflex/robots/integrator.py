@@ -49,7 +49,9 @@ The system interface (duck typed):
 * ``events(t, z, V)`` (optional): a list of event dicts for the accepted state;
 * ``partial_jacobian = True`` (optional): ``forces`` takes ``jacobian=False`` for the
   iterations that reuse the Newton matrix (then ``dQdz`` and ``Cg`` may be left out: the
-  residual alone);
+  residual alone); with ``jacobian=True`` it may return a lagged ``dQdz`` (of a nearby
+  state: modified Newton across steps), with ``jacobian="fresh"`` it must not (asked after
+  a slow contraction and after a Newton failure);
 * ``point_geometric_stiffness(z, G) -> (n, n)`` (optional): sum_k (dJ_k/dz)^T G_k, the
   geometric term of the point forces G_k = M_k A_k - f_k in the Newton matrix (points whose
   Jacobian depends on z: a turning base);
@@ -201,6 +203,7 @@ def _integrate(system, z0, t_span, zdot0, rtol, atol, h0, h_max, h_min, on_step,
     cnt = {"steps": 0, "rejected": 0, "newton_failures": 0, "newton": 0, "factorizations": 0}
     tic = time.perf_counter()
     bps = list(_breakpoints(system, t0, t1))
+    failed = False          # the last attempt's Newton failed: the next starts from a fresh matrix
     status, message = "finished", "reached the end time"
     while hist.t[-1] < t1 * (1 - 1e-15) - 1e-300:
         t = hist.t[-1]
@@ -212,9 +215,11 @@ def _integrate(system, z0, t_span, zdot0, rtol, atol, h0, h_max, h_min, on_step,
                                          f"(Newton failures or error control)")
             break
         try:
-            z_new, info = _attempt(system, hist, hh, atol, rtol, cnt, err_atol)
+            z_new, info = _attempt(system, hist, hh, atol, rtol, cnt, err_atol, fresh=failed)
+            failed = False
         except (MechanicsConvergenceError, np.linalg.LinAlgError, FloatingPointError, OverflowError) as exc:
             cnt["newton_failures"] += 1
+            failed = True
             h = hh / 2
             last_reason = f"{type(exc).__name__}: {exc}"
             if h < h_min:
@@ -257,9 +262,11 @@ def _events(system, t, z, V):
     return list(f(t, z, V)) if f else []
 
 
-def _attempt(system, hist, h, atol, rtol, cnt, err_atol):
+def _attempt(system, hist, h, atol, rtol, cnt, err_atol, fresh=False):
     """One BDF step of size h from the history; returns (z, info) or raises (``err_atol``:
-    the error estimate's absolute tolerances, infinite for the algebraic coordinates)."""
+    the error estimate's absolute tolerances, infinite for the algebraic coordinates;
+    ``fresh``: the first Newton matrix with ``forces(..., jacobian="fresh")``, as every
+    later one of the attempt that a slow contraction asks for)."""
     z_n, zd_n, zdd_n = hist.z[-1], hist.zdot[-1], hist.zddot[-1]
     z_pred = z_n + h * zd_n + 0.5 * h * h * zdd_n
     t = hist.t[-1] + h
@@ -284,8 +291,8 @@ def _attempt(system, hist, h, atol, rtol, cnt, err_atol):
         V = hist.derivative(h, X, "X")
         Acc = hist.derivative(h, V, "V")
         zdot = hist.derivative(h, z, "z")
-        fr = (system.forces(t, z, V, zdot, jacobian=lu is None) if partial
-              else system.forces(t, z, V, zdot))
+        fr = (system.forces(t, z, V, zdot, jacobian=("fresh" if fresh else True) if lu is None else False)
+              if partial else system.forces(t, z, V, zdot))
         Cg = fr.get("Cg")
         Jf = J.reshape(-1, J.shape[2])                      # (P d, n)
         G = np.matmul(Mt, Acc[:, :, None])[:, :, 0] - fr["f"]      # (P, d): M A - f per point
@@ -322,6 +329,7 @@ def _attempt(system, hist, h, atol, rtol, cnt, err_atol):
             break
         if size > 0.5 * prev:           # slow contraction: a fresh matrix next iteration
             lu = None
+            fresh = True
         prev = size
     else:
         raise MechanicsConvergenceError(f"Newton did not converge in {MAX_NEWTON} iterations "
