@@ -436,21 +436,22 @@ class RobotDynamics:
         F, T, Km = self.magnetic(z)
         R3 = np.eye(3)
         R3[:2, :2] = _rot(th)
-        Fb, Tb = F @ R3, T @ R3                         # body-frame forces / torques
-        Q[:nq] += self.net.generalized_load(q, Fb, Tb)
+        Fb = F @ R3                                     # body-frame forces
+        # the forces' share by the points' world Jacobian (the rods' coordinates and the
+        # base's: its translation takes their sum, its turn their moment), the torques' apart
+        _, J = self.kinematics(z)
+        Jp = J[self.n_nodes:self.n_nodes + self.N]          # (N, 2, n)
+        Q += np.einsum("pdn,pd->n", Jp, F[:, :2])
+        Q[:nq] += self.net.torque_load(q, T[:, 2])
         if jacobian:
-            _, J = self.kinematics(z)
-            Jp = J[self.n_nodes:self.n_nodes + self.N]      # (N, 2, n)
             K2 = Km.reshape(self.N, 3, self.N, 3)[:, :2, :, :2]
             Jpf = Jp.reshape(2 * self.N, n)
             dQ += Jpf.T @ (K2.reshape(2 * self.N, 2 * self.N) @ Jpf)
             dQ[:nq, :nq] += self.net.load_geometric_stiffness(q, Fb)
         if self.free:
-            Xw = self.particle_world(z)
-            Q[nq:nq + 2] += F[:, :2].sum(axis=0)
-            rel = Xw[:, :2] - (self.Xc + c)
-            Q[nq + 2] += float(np.sum(rel[:, 0] * F[:, 1] - rel[:, 1] * F[:, 0]) + T[:, 2].sum())
+            Q[nq + 2] += float(T[:, 2].sum())
             if jacobian:
+                rel = self.particle_world(z)[:, :2] - (self.Xc + c)
                 # the base turn's geometric terms (the forces held, the map turning): without
                 # them the rigid turn carries a spurious stiffness of the internal forces'
                 # virial, which no inertia hides in Stokes flow (Newton diverged in the turn)

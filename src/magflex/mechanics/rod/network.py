@@ -284,6 +284,15 @@ class RodNetwork(MechanicsModel):
             out[self._q_slices[k]] = r.generalized_load(qk, self._local(k, F), self._local(k, T))
         return out
 
+    def torque_load(self, q, Tz):
+        """The generalized load (n,) of in-plane torques Tz (N,) N m on the particles alone
+        (each turns with its section's chord; :meth:`generalized_load` less P^T F)."""
+        Tz = np.asarray(Tz, float)
+        out = np.zeros(self.n)
+        for k, (r, qk) in enumerate(zip(self.rods, self.split(q))):
+            out[self._q_slices[k]] = r._angle_jacobian(qk).T @ Tz[self._p_slices[k]]
+        return out
+
     def load_geometric_stiffness(self, q, F):
         N = len(self.particles)
         F = np.asarray(F, float).reshape(N, 3)
