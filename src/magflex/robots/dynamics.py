@@ -42,7 +42,10 @@ from ..coupled import MagneticLoad
 from ..validate import fail
 
 G_EARTH = 9.81
-STALE_STIFFNESS = 20.0   # x the reuse tolerance: how far the particles may move before a fresh stiffness
+# x the reuse tolerance: how far the particles may move before a fresh stiffness (2 swimmer
+# cycles: 20 -> 50 stiffness solves, 385 steps; 100 -> 9, 395 steps, the net displacement the
+# same to 2e-4 and 10% less magnetic time; 1000 -> 1, with 7 Newton failures)
+STALE_STIFFNESS = 100.0
 # x the rods' element length: how far the nodes may move before the Newton matrix takes a fresh
 # elastic tangent (2 swimmer cycles: 0 (always fresh) 10.9 s CPU, 1345 Newton iterations; 0.03
 # 9.2 s, 1372; 0.1 9.1 s, 1406; 0.3 9.5 s, 1542; 1 10.2 s, 1633)
