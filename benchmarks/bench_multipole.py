@@ -1,7 +1,7 @@
 """Multipole solver: speed and accuracy on the issue's reference cases.
 
-Targets: two spheres at gap 0.2R (mu_r 1000, rtol 1e-6) under 10 ms; the four-sphere
-row of Fig. 9 under 50 ms per configuration.  Errors are against the same solver at
+Targets (issue 11): two spheres at gap 0.2R (mu_r 1000, rtol 1e-6) under 1 ms; the
+four-sphere row of Fig. 9 under 3 ms per configuration.  Errors are against the same solver at
 rtol 1e-10 (its own convergence check; FEM comparisons are in bench_fem_vs_multipole).
 """
 import sys

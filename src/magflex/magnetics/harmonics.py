@@ -34,23 +34,34 @@ _S = math.sqrt(4.0 * math.pi / 3.0)
 
 
 def l1_from_vector(v):
-    """Coefficients (m = -1, 0, 1) of the function ``v . r_hat`` in Y_1^m; v shape (..., 3)."""
-    v = np.asarray(v)
-    c = np.empty(v.shape[:-1] + (3,), dtype=complex)
-    c[..., 0] = _S * (v[..., 0] + 1j * v[..., 1]) / math.sqrt(2.0)
-    c[..., 1] = _S * v[..., 2]
-    c[..., 2] = _S * (-v[..., 0] + 1j * v[..., 1]) / math.sqrt(2.0)
-    return c
+    """Coefficients (m = -1, 0, 1) of the function ``v . r_hat`` in Y_1^m; v shape (..., 3)
+    (one product with a fixed complex 3 x 3 matrix)."""
+    return np.asarray(v) @ _VECTOR_TO_L1
+
+
+#: (x, y, z) -> (c_-1, c_0, c_1) of :func:`l1_from_vector`: c_-1 = S (x + i y)/sqrt(2),
+#: c_0 = S z, c_1 = S (-x + i y)/sqrt(2)
+_VECTOR_TO_L1 = np.array([[_S / math.sqrt(2.0), 0.0, -_S / math.sqrt(2.0)],
+                          [1j * _S / math.sqrt(2.0), 0.0, 1j * _S / math.sqrt(2.0)],
+                          [0.0, _S, 0.0]])
+_VECTOR_TO_L1.setflags(write=False)
 
 
 def vector_from_l1(c):
-    """Inverse of :func:`l1_from_vector` (real part of the result is returned)."""
-    c = np.asarray(c)
-    v = np.empty(c.shape[:-1] + (3,))
-    v[..., 0] = np.real((c[..., 0] - c[..., 2]) / math.sqrt(2.0)) / _S
-    v[..., 1] = np.real((c[..., 0] + c[..., 2]) / (1j * math.sqrt(2.0))) / _S
-    v[..., 2] = np.real(c[..., 1]) / _S
-    return v
+    """Inverse of :func:`l1_from_vector` (real part of the result is returned): one real
+    product of (Re, Im) of the three coefficients with a fixed 6 x 3 matrix."""
+    c = np.asarray(c, dtype=complex)
+    if c.strides[-1] != c.itemsize:          # (Re, Im) pairs must be adjacent for the view
+        c = np.ascontiguousarray(c)
+    return c.view(float) @ _L1_TO_VECTOR
+
+
+#: (Re c_-1, Im c_-1, Re c_0, Im c_0, Re c_1, Im c_1) -> (x, y, z) of :func:`vector_from_l1`:
+#: x = Re(c_-1 - c_1)/(sqrt(2) S), y = Im(c_-1 + c_1)/(sqrt(2) S), z = Re(c_0)/S
+_L1_TO_VECTOR = np.zeros((6, 3))
+_L1_TO_VECTOR[[0, 4, 1, 5, 2], [0, 0, 1, 1, 2]] = np.array([1, -1, 1, 1, math.sqrt(2.0)]) \
+    / (math.sqrt(2.0) * _S)
+_L1_TO_VECTOR.setflags(write=False)
 
 
 # ---------------------------------------------------------------------------------------
@@ -289,16 +300,6 @@ def interaction_sum(a, A):
     return ((2 * n + 1) * np.real(A * np.conj(a))).sum(axis=(-2, -1))
 
 
-def _shift(c, dm):
-    """c[..., n, m] -> c[..., n, m + dm] (zero-filled), for order ladders."""
-    out = np.zeros_like(c)
-    if dm > 0:
-        out[..., :-dm] = c[..., dm:]
-    else:
-        out[..., -dm:] = c[..., :dm]
-    return out
-
-
 def forces_and_torques(a, A, torques=True):
     """Cartesian force (P, 3) and torque about each centre (P, 3), dimensionless
     (times mu0 H^2 R^2 and mu0 H^2 R^3).
@@ -308,43 +309,82 @@ def forces_and_torques(a, A, torques=True):
     d+(r^n Y_nm) = p r^(n-1) Y_(n-1,m+1), d-(r^n Y_nm) = q r^(n-1) Y_(n-1,m-1) with
     d+- = d/dx +- i d/dy, p = f sqrt((n-m)(n-m-1)), q = -f sqrt((n+m)(n+m-1)),
     f = sqrt((2n+1)/(2n-1)); and L+- Y_nm = sqrt(n(n+1) - m(m+-1)) Y_(n,m+-1).
-    ``A`` may have a higher degree than ``a`` (the force needs A to degree L+1).
+    ``A`` may have a higher degree than ``a`` (the force needs A to degree L+1); their
+    leading axes broadcast against each other.
+
+    The six ladder sums S_q = sum_t w_t A[t] conj(a[t']) are one gather of the paired
+    coefficients, one product and one segmented sum over the term lists of
+    :func:`_force_terms` (a handful of numpy calls whatever the degree: the solver's
+    small cases are call-overhead bound), then one real 12 x 6 combination into F, T.
     """
+    FT = force_torque_sums(a, A, torques)
+    return (FT, None) if not torques else (FT[..., :3], FT[..., 3:])
+
+
+def force_torque_sums(a, A, torques=True, max_order=None):
+    """:func:`forces_and_torques` as one array (..., 6): (F, T), or (..., 3): F alone
+    without ``torques``.  ``max_order``: a bound of the orders |m| present in ``a``, if the
+    caller knows one (else they are found from ``a``)."""
     LA, La = A.shape[-2] - 1, a.shape[-2] - 1
     # every term pairs a_(n,m) with A at order m or m +- 1: only the orders |m| <= ma + 1
     # (ma the highest order present in a) contribute -- e.g. 3 of 2L+1 columns for a field
-    # along a row -- so the sums run over that window (the same terms, fewer zeros)
-    a_cols = np.nonzero(np.any(a.reshape(-1, a.shape[-1]) != 0, axis=0))[0]
-    ma = int(np.max(np.abs(a_cols - La))) if a_cols.size else 0
-    k = min(ma + 1, LA)
-    ap = np.zeros(a.shape[:-2] + (LA + 1, 2 * k + 1), dtype=complex)
-    ka = min(k, La)
-    ap[..., :La + 1, k - ka:k + ka + 1] = a[..., :, La - ka:La + ka + 1]
-    a = ap
-    A = A[..., LA - k:LA + k + 1]
-    Wp, Wm, Wz, Vp, Vm, Vz = (w[:, LA - k:LA + k + 1] for w in _force_weights(LA))
-    # conj(a) at degree n-1 aligned with A at degree n
-    ac = np.zeros_like(a)
-    ac[..., 1:, :] = np.conj(a[..., :-1, :])
-    s = "...nm,...nm->..."
-    Sp = np.einsum(s, Wp * A, _shift(ac, +1))   # pairs (n, m) with (n-1, m+1)
-    Sm = np.einsum(s, Wm * A, _shift(ac, -1))
-    Sz = np.einsum(s, Wz * A, ac)
-    F = np.empty(a.shape[:-2] + (3,))
-    F[..., 0] = -np.real(Sp + Sm) / 2
-    F[..., 1] = -np.real((Sp - Sm) / 2j)
-    F[..., 2] = -np.real(Sz)
-    if not torques:
-        return F, None
-    a_c = np.conj(a)
-    Tp = np.einsum(s, Vp * A, _shift(a_c, +1))
-    Tm = np.einsum(s, Vm * A, _shift(a_c, -1))
-    Tz = np.einsum(s, Vz * A, a_c)
-    T = np.empty_like(F)
-    T[..., 0] = -np.real(1j * (Tp + Tm) / 2)
-    T[..., 1] = -np.real((Tp - Tm) / 2)
-    T[..., 2] = -np.real(1j * Tz)
-    return F, T
+    # along a row -- so the terms run over those (the same terms, fewer zeros)
+    if max_order is None:
+        a_cols = np.flatnonzero(a.reshape(-1, a.shape[-1]).any(axis=0))
+        ma = int(np.abs(a_cols - La).max()) if a_cols.size else 0
+    else:
+        ma = min(int(max_order), La)
+    iA, ia, w, starts = _force_terms(LA, La, ma, bool(torques))
+    Ga = np.take(a.reshape(a.shape[:-2] + (-1,)), ia, axis=-1)
+    G = np.take(A.reshape(A.shape[:-2] + (-1,)), iA, axis=-1) * np.conj(Ga, out=Ga)
+    G *= w
+    S = np.add.reduceat(G, starts, axis=-1)            # (..., 6): Sp, Sm, Sz, Tp, Tm, Tz
+    q = S.shape[-1]
+    return S.view(float) @ _FT_COMBINE[:2 * q, :q]
+
+
+#: (Re, Im) of the ladder sums (Sp, Sm, Sz, Tp, Tm, Tz) -> (F, T):
+#: F = (-Re(Sp + Sm)/2, -Im(Sp - Sm)/2, -Re Sz), T = (Im(Tp + Tm)/2, -Re(Tp - Tm)/2, Im Tz)
+_FT_COMBINE = np.zeros((12, 6))
+for (_row, _col), _v in {(0, 0): -0.5, (2, 0): -0.5, (1, 1): -0.5, (3, 1): 0.5, (4, 2): -1.0,
+                         (7, 3): 0.5, (9, 3): 0.5, (6, 4): -0.5, (8, 4): 0.5, (11, 5): 1.0}.items():
+    _FT_COMBINE[_row, _col] = _v
+_FT_COMBINE.setflags(write=False)
+
+
+@lru_cache(maxsize=32)
+def _force_terms(LA, La, ma, torques):
+    """Term lists of :func:`forces_and_torques` for A of degree LA, a of degree La with
+    orders |m| <= ma, cached per key because they depend on nothing else (rebuilding
+    them is most of the cost of a small case; ~2 MB at degree 120 with every order).
+
+    Returns flat indices into A (..., (LA+1)(2LA+1)) and a (..., (La+1)(2La+1)), the real
+    weights, and the start of each sum's segment (Sp, Sm, Sz and, with ``torques``, Tp,
+    Tm, Tz): S_q pairs A_(n,m) with a_(n-1,m+1), a_(n-1,m-1), a_(n-1,m) (the force
+    ladders) and a_(n,m+1), a_(n,m-1), a_(n,m) (the rotation ladders); only terms with a
+    nonzero weight and a in range are listed (an empty segment gets one zero term:
+    ``np.add.reduceat`` needs one)."""
+    weights = _force_weights(LA)
+    n = np.arange(LA + 1)[:, None]
+    m = np.arange(-LA, LA + 1)[None, :]
+    shifts = [(1, 1), (1, -1), (1, 0)] + ([(0, 1), (0, -1), (0, 0)] if torques else [])
+    iA, ia, w, starts = [], [], [], []
+    for Wq, (dn, dm) in zip(weights, shifts):
+        n_a, m_a = n - dn, m + dm                     # the paired coefficient of a
+        keep = ((Wq != 0) & (np.abs(m) <= n) & (n_a >= 0) & (n_a <= La)
+                & (np.abs(m_a) <= np.minimum(n_a, ma)))
+        rows, cols = np.nonzero(keep)
+        wq = Wq[rows, cols]
+        if rows.size == 0:                            # A_00 a_00 with weight 0
+            rows, cols, dn, dm, wq = np.zeros(1, int), np.full(1, LA), 0, 0, np.zeros(1)
+        starts.append(sum(x.size for x in w))
+        iA.append(rows * (2 * LA + 1) + cols)
+        ia.append((rows - dn) * (2 * La + 1) + (cols - LA + dm) + La)
+        w.append(wq)
+    out = (np.concatenate(iA), np.concatenate(ia), np.concatenate(w), np.array(starts))
+    for x in out:
+        x.setflags(write=False)
+    return out
 
 
 @lru_cache(maxsize=64)

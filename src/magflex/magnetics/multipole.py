@@ -9,7 +9,12 @@ B_n = -n (mu - 1)/(n mu + n + 1) (all orders m), so the unknowns solve
 ``(I - B T) a = B A0``.
 
 * Collinear arrangements (every case of the paper's Figs. 9-12) are solved in a frame
-  with the line along z, where orders m decouple: a small dense real system per m.
+  with the line along z, where orders m decouple: a small dense real system per m
+  (:mod:`magflex.magnetics.collinear`).  These cases are small (a 2-sphere force at rtol
+  1e-6 is two solves of 42 and 56 real unknowns), so their cost is numpy call overhead:
+  everything that depends on the degree alone is cached at module level, the applied
+  field and right-hand side are built once in degrees <= 2 and padded, and the first two
+  degrees share one build of the pair blocks.
 * Coplanar arrangements (the planar robots) are solved in a frame with the plane's normal
   along z: every pair operator is one precomputed matrix scaled by the pair's distance and
   azimuth, it keeps the parity (n + m) mod 2 under the reflection through the plane and
@@ -36,6 +41,7 @@ force on the sphere's (frozen) magnetization in the field of everything else.
 """
 from __future__ import annotations
 
+import math
 import time
 from functools import lru_cache
 
@@ -47,12 +53,14 @@ from ..geometry import collinear_axis, coplanar_normal
 from ..units import MU0
 from . import harmonics as hm
 from . import planar as pl
+from .collinear import ORDER_ROUNDOFF, LineInteractions, orders
 from .result import MagneticResult, assembly_torque
 
 
 #: coplanar solves: a parity block whose right-hand side is below this fraction of the
-#: largest coefficient is round-off of an exact zero and is not solved
-PARITY_ROUNDOFF = 1e-13
+#: largest coefficient is round-off of an exact zero and is not solved (the threshold of
+#: the collinear orders too)
+PARITY_ROUNDOFF = ORDER_ROUNDOFF
 #: coplanar centres use the dense parity blocks up to this many real unknowns per block
 #: (8 spheres: degree 30; a block is then ~130 MB), the pair rotations above
 PLANAR_MAX_UNKNOWNS = 4000
@@ -85,16 +93,21 @@ def applied_coefficients(H, G, R, Hs, L):
 
     phi = -H.r - r.G r/2 (G = grad H, symmetric traceless), in units Hs*R with r in R.
     """
-    N = H.shape[0]
-    A0 = np.zeros((N, L + 1, 2 * L + 1), dtype=complex)
-    A0[:, 1, L - 1:L + 2] = hm.l1_from_vector(-H / Hs)
-    if np.any(G) and L >= 2:
+    return _pad(applied_core(H, G, R, Hs), L)
+
+
+def applied_core(H, G, R, Hs):
+    """:func:`applied_coefficients` to degree 2 (N, 3, 5): every degree is this, padded
+    (the applied potential is at most quadratic), so the solver builds it once."""
+    A0 = np.zeros((H.shape[0], 3, 5), dtype=complex)
+    A0[:, 1, 1:4] = hm.l1_from_vector(-H / Hs)
+    if np.any(G):
         Lq = 2
         pts, _, _, _ = hm.sphere_quadrature(Lq)
         # quadratic part on the unit sphere: -1/2 (R/Hs) p.G p
         vals = -0.5 * np.einsum("qi,nij,qj->qn", pts, G, pts) * (R / Hs)[None, :]
         c = hm.project(vals, Lq)  # (N, 3, 5)
-        A0[:, 2, L - 2:L + 3] = c[:, 2, :]
+        A0[:, 2, :] = c[:, 2, :]
     return A0
 
 
@@ -121,7 +134,7 @@ class _Interactions:
     def __init__(self, pos, R, collinear, planar=False, pair_index=None):
         N = pos.shape[0]
         if pair_index is None:
-            ii, jj = np.nonzero(~np.eye(N, dtype=bool))   # row-major: ii sorted, N - 1 per sphere
+            ii, jj = _pair_indices(N, ordered=True)   # row-major: ii sorted, N - 1 per sphere
         else:
             ii, jj = pair_index
         self.ii, self.jj, self.N, self.R = ii, jj, N, R
@@ -132,6 +145,7 @@ class _Interactions:
         self.d = np.linalg.norm(u, axis=1)
         if collinear:
             self.flip = u[:, 2] < 0
+            self.line = LineInteractions(N, ii, jj, self.d, self.flip, self.Rt, self.Rs)
         else:
             self.alpha, self.beta = hm.rotation_to(u)
         self._lu = {}
@@ -177,7 +191,7 @@ class _Interactions:
         if Lout <= a.shape[-2] and self._use_dense(a.shape[-2] - 1, batch=a.ndim == 4):
             return self._total_planar(a, Lout)
         if self.collinear and self.N > 1 and Lout == a.shape[-2]:
-            return self._total_collinear(a, Lout)
+            return self.line.total(a, Lout)
         if a.ndim == 4:
             return np.stack([self.total(x, Lout) for x in a])
         out = np.zeros((self.N, Lout + 1, 2 * Lout + 1), dtype=complex)
@@ -335,10 +349,28 @@ class _Interactions:
         if self.N == 1:
             return rhs.copy(), 0.0, 0, True
         if self.collinear:
-            return self._solve_collinear(B, rhs)
+            a, _, res = self.line.solve(B, rhs, field=False)
+            return a, res, 1, True
         if self._use_dense(L, batch=False):
             return self._solve_planar(B, rhs, tol=tol, x0=x0)
         return self._solve_gmres(B, rhs, tol, x0)
+
+    def solve_with_field(self, B, rhs, tol, x0=None, present=None):
+        """:meth:`solve` and the pair field :meth:`total` of its solution to degree L + 1:
+        (a, P, relative residual, iterations, ok).  Collinear centres take both from the
+        same per-order blocks in one pass (:meth:`.collinear.LineInteractions.solve`;
+        ``present``: the orders of rhs, if known)."""
+        if self.collinear and self.N > 1:
+            a, P, res = self.line.solve(B, rhs, present=present)
+            return a, P, res, 1, True
+        a, res, its, ok = self.solve(B, rhs, tol, x0=x0)
+        return a, self.total(a, rhs.shape[1]), res, its, ok
+
+    def reserve(self, L):
+        """The solver will solve at degree L: collinear blocks are built to L at once and
+        lower degrees take sub-blocks (:meth:`.collinear.LineInteractions.reserve`)."""
+        if self.collinear:
+            self.line.reserve(L)
 
     def solve_many(self, B, rhs, tol):
         """Solutions of (I - B T) a = rhs[k] for a batch rhs (K, N, L+1, 2L+1): one
@@ -349,76 +381,8 @@ class _Interactions:
         if self._use_dense(rhs.shape[-2] - 1, batch=True):
             return self._solve_planar(B, rhs, residual=False)[0]     # one LU per parity
         if self.collinear:
-            return self._solve_collinear(B, rhs)[0]                  # one solve per order
+            return self.line.solve(B, rhs, field=False)[0]           # one solve per order
         return np.stack([self.solve(B, r, tol)[0] for r in rhs])
-
-    def _collinear_operator(self, L, mm):
-        """Pair operator of order ``mm`` for centres on the frame's z axis, built once per
-        geometry, degree and order: (T (N, nd + 1, N, nd), deg), source degrees
-        ``deg`` = max(mm, 1)..L, target degrees max(mm, 1)..L + 1 (the extra row serves
-        :meth:`total` to degree L + 1), zero on the diagonal blocks.  One vectorised build
-        over the pairs (no loop)."""
-        key = ("collinear", L, mm)
-        if key not in self._dense:
-            lo = max(mm, 1)
-            deg = np.arange(lo, L + 1)
-            deg_r = np.arange(lo, L + 2)
-            F = hm.axial_factors(L + 1)[mm][lo - mm:, lo - mm:L + 1 - mm]   # rows k, cols n
-            Rt, Rs, d = self.Rt[:, None, None], self.Rs[:, None, None], self.d[:, None, None]
-            Tp = F[None] * (Rt / d) ** deg_r[None, :, None] * (Rs / d) ** (deg[None, None, :] + 1) * (Rs / Rt)
-            sign = np.where((deg_r[:, None] + deg[None, :]) % 2 == 0, 1.0, -1.0)
-            Tp = np.where(self.flip[:, None, None], Tp * sign, Tp)
-            T = np.zeros((self.N, deg_r.size, self.N, deg.size))
-            T[self.ii, :, self.jj, :] = Tp
-            self._dense[key] = (T, deg)
-        return self._dense[key]
-
-    def _solve_collinear(self, B, rhs):
-        """Solve (I - B T) a = rhs, rhs (N, L+1, 2L+1) or a batch (K, N, L+1, 2L+1), per
-        order |m| present in rhs (orders decouple on the axis): one dense real solve of
-        all right-hand sides (Re and Im of orders +-m, every batch member) per order.
-        Returns (a, relative residual, 1, True)."""
-        N, L = self.N, rhs.shape[-2] - 1
-        a = np.zeros_like(rhs)
-        rb = rhs.reshape((-1,) + rhs.shape[-3:])          # (K, N, L+1, 2L+1)
-        K = rb.shape[0]
-        res_max = 0.0
-        for mm in _orders(rhs):
-            cols = [L] if mm == 0 else [L - mm, L + mm]
-            T, deg = self._collinear_operator(L, mm)
-            nd = deg.size
-            M = np.eye(N * nd) - (B[:, deg][:, :, None, None] * T[:, :nd]).reshape(N * nd, N * nd)
-            r = rb[:, :, deg][..., cols].transpose(1, 2, 0, 3).reshape(N * nd, K * len(cols))
-            rr = np.concatenate([r.real, r.imag], axis=1)
-            sol = np.linalg.solve(M, rr)
-            res = np.linalg.norm(M @ sol - rr) / max(np.linalg.norm(rr), 1e-300)
-            res_max = max(res_max, float(res))
-            x = sol[:, :r.shape[1]] + 1j * sol[:, r.shape[1]:]
-            x = x.reshape(N, nd, K, len(cols)).transpose(2, 0, 1, 3)
-            for q, c in enumerate(cols):
-                a.reshape(rb.shape)[:, :, deg[0]:, c] = x[..., q]
-        return a, res_max, 1, True
-
-    def _total_collinear(self, a, Lout):
-        """:meth:`total` for centres on the axis with Lout = La + 1, from the cached
-        per-order operators (degree 0 left at zero, as in the coplanar path)."""
-        La = a.shape[-2] - 1
-        N = self.N
-        ab = a.reshape((-1,) + a.shape[-3:])
-        K = ab.shape[0]
-        out = np.zeros((K, N, Lout + 1, 2 * Lout + 1), dtype=complex)
-        for mm in _orders(a):
-            cin = [La] if mm == 0 else [La - mm, La + mm]
-            cout = [Lout] if mm == 0 else [Lout - mm, Lout + mm]
-            T, deg = self._collinear_operator(La, mm)
-            nd, nr = deg.size, deg.size + 1
-            x = ab[:, :, deg][..., cin].transpose(1, 2, 0, 3).reshape(N * nd, K * len(cin))
-            Tm = T.reshape(N * nr, N * nd)
-            y = (Tm @ x.real) + 1j * (Tm @ x.imag)
-            y = y.reshape(N, nr, K, len(cin)).transpose(2, 0, 1, 3)
-            for q, c in enumerate(cout):
-                out[:, :, deg[0]:, c] = y[..., q]
-        return out.reshape(a.shape[:-3] + out.shape[1:])
 
     def _solve_gmres(self, B, rhs, tol, x0):
         N, L = self.N, rhs.shape[1] - 1
@@ -446,17 +410,6 @@ class _Interactions:
                         callback=cb, callback_type="pr_norm")
         res = np.linalg.norm(matvec(x) - b) / max(np.linalg.norm(b), 1e-300)
         return unpack(x), res, it[0], info == 0
-
-
-def _orders(c):
-    """The orders |m| of c (..., L+1, 2L+1) above round-off, ascending: an order whose
-    largest coefficient is below ``PARITY_ROUNDOFF`` of the largest one is round-off of
-    an exact zero (e.g. m = +-1 of a field along the axis after the frame rotation,
-    ~1e-17) and is not solved for (its solution is ~1e-17 of the answer)."""
-    L = c.shape[-2] - 1
-    size = np.abs(c.reshape(-1, 2 * L + 1)).max(axis=0)
-    size = np.maximum(size[L:], size[L::-1])
-    return np.nonzero(size > PARITY_ROUNDOFF * size.max())[0] if size.max() > 0 else size[:0].astype(int)
 
 
 @lru_cache(maxsize=32)
@@ -521,8 +474,8 @@ def _stiffness(inter, a, A0, B, R, Hs, tol, columns=None):
     E /= R[None, :, None, None]        # ladders are per unit scaled length of the target
     da = inter.solve_many(B, B[None, :, :, None] * _pad_batch(E, L), tol)
     dA = E + inter.total(da, L + 1)
-    f1, _ = hm.forces_and_torques(da, np.broadcast_to(A1, da.shape[:1] + A1.shape), torques=False)
-    f2, _ = hm.forces_and_torques(np.broadcast_to(a, da.shape), dA, torques=False)
+    f1, _ = hm.forces_and_torques(da, A1, torques=False)     # (A1, a broadcast over the columns)
+    f2, _ = hm.forces_and_torques(a, dA, torques=False)
     scale = MU0 * Hs ** 2 * R[:, None] ** 2
     K[:, cols] = ((f1 + f2) * scale[None]).reshape(cols.size, 3 * N).T
     return K
@@ -564,11 +517,11 @@ def initial_degree(pos, R, mu_max, rtol):
     N = pos.shape[0]
     if N == 1:
         return 2
-    ii, jj = np.triu_indices(N, 1)
+    ii, jj = _pair_indices(N, ordered=False)
     s = np.linalg.norm(pos[ii] - pos[jj], axis=1) / (R[ii] + R[jj])
     xi = np.arccosh(max(float(s.min()), 1.0 + 1e-12))
     L = int(np.ceil(0.5 * np.log(1.0 / rtol) / max(xi, 1e-3)))
-    return int(np.clip(L, 4, 120))
+    return min(max(L, 4), 120)
 
 
 #: linear spheres of at least this permeability start the adaptive loop at the degree after
@@ -584,7 +537,7 @@ HIGH_MU = 10.0
 
 def next_degree(L):
     """The adaptive loop's next degree after L."""
-    return max(L + 2, int(np.ceil(L * 1.3)))
+    return max(L + 2, math.ceil(L * 1.3))
 
 
 # ---------------------------------------------------------------------------------------
@@ -661,7 +614,8 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
     N = pos.shape[0]
     H = field.H(pos)
     G = field.grad_H(pos)
-    Hs = float(np.max(np.linalg.norm(H, axis=1)))
+    H_norm = np.linalg.norm(H, axis=1)
+    Hs = float(np.max(H_norm))
     if Hs == 0.0:
         Hs = float(np.max(np.abs(G)) * R.max()) if np.any(G) else 0.0
     if Hs == 0.0:  # no field: nothing is magnetized
@@ -675,7 +629,7 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
     mu_init = np.empty(N)
     for m, idx in groups:
         mu_init[idx] = m.mu_r_initial
-    mu0_guess = secant_permeabilities(groups, 3.0 * np.linalg.norm(H, axis=1) / (mu_init + 2.0), mu_init)
+    mu0_guess = secant_permeabilities(groups, 3.0 * H_norm / (mu_init + 2.0), mu_init)
 
     if mu_guess is not None and not linear:
         g = np.asarray(mu_guess, dtype=float)
@@ -685,18 +639,18 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
         mu0_guess = g.copy()
 
     # (one sphere: any axis; the collinear path is exact for it)
-    axis = np.array([0.0, 0.0, 1.0]) if N == 1 else collinear_axis(pos)
+    axis = np.array([0.0, 0.0, 1.0]) if N == 1 else _line_axis(pos)
     # centres in one plane (every planar robot): the frame's z is its normal, where the pair
     # operator is one scaled matrix per parity and a direct solve is cheap
     normal = coplanar_normal(pos) if axis is None else None
     if axis is not None or (normal is not None and normal[2] != 1.0):
-        al, be = hm.rotation_to((axis if axis is not None else normal)[None, :])
-        Rm = _rotmat(float(al[0]), float(be[0]))  # frame z -> axis (or normal)
+        Rm = _frame_rotation(axis if axis is not None else normal)  # frame z -> axis (or normal)
     else:
         Rm = np.eye(3)
-    pos_f = (pos - pos.mean(axis=0)) @ Rm           # frame coordinates (x' = Rm^T x)
+    centroid = pos.mean(axis=0)
+    pos_f = (pos - centroid) @ Rm                   # frame coordinates (x' = Rm^T x)
     Hf = H @ Rm
-    Gf = np.einsum("ai,nab,bj->nij", Rm, G, Rm)
+    Gf = Rm.T @ G @ Rm if np.any(G) else G
     truncated = _use_truncated(interactions, N, axis, normal)
     if truncated and stiffness is not False and stiffness is not None:
         raise MagflexInputError("Input stiffness must be False with interactions='truncated' "
@@ -716,19 +670,46 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
     else:
         inter = _Interactions(pos_f, R, collinear=axis is not None, planar=normal is not None)
 
+    A0_core = applied_core(Hf, Gf, R, Hs)
+    collinear = not truncated and inter.collinear
+    # every solution's orders are among those of A0 (the collinear operator keeps them):
+    # |m| <= 1, or 2 with a gradient -- a bound for the force sums, which need not look
+    max_order = (2 if np.any(A0_core[:, 2]) else 1) if collinear else None
     A0_cache = {}
+    per_mu = {}
 
     def applied(L):
         """The applied coefficients to degree L (built once per degree; callers copy)."""
         if L not in A0_cache:
-            A0_cache[L] = applied_coefficients(Hf, Gf, R, Hs, L)
+            A0_cache[L] = _pad(A0_core, L)
         return A0_cache[L]
 
+    def responses(mu):
+        """(B, B A0 to degree 2, its orders (collinear) or None) for one permeability
+        vector, kept for the last one: they are the same at every degree -- B of degree
+        L is a prefix of the table, which runs to the highest degree the loop may reach,
+        and B A0 lives in degrees <= 2 like A0."""
+        key = mu.tobytes()
+        if key not in per_mu:
+            per_mu.clear()
+            B = response(mu, max(int(max_degree), degree or 0) + 2)
+            rc = B[:, :3, None] * A0_core
+            per_mu[key] = (B, rc, orders(rc) if collinear else None)
+        return per_mu[key]
+
     def solve_at(L, mu, a_prev=None):
-        A0 = applied(L)
-        B = response(mu, L)
-        a, res, its, ok = inter.solve(B, B[:, :, None] * A0, lin_tol, x0=a_prev)
-        A = _pad(A0, L + 1) + inter.total(a, L + 1)
+        B, rc, present = responses(mu)
+        B = B[:, :L + 1]
+        rhs = _pad(rc, L)
+        if truncated:
+            a, res, its, ok = inter.solve(B, rhs, lin_tol, x0=a_prev)
+            A = inter.total(a, L + 1)
+        else:
+            if collinear and L < 2:
+                present = orders(rhs)
+            a, A, res, its, ok = inter.solve_with_field(B, rhs, lin_tol, x0=a_prev,
+                                                        present=present)
+        A[:, :3, L - 1:L + 4] += A0_core          # the applied field (every total is a new array)
         return a, A, res, its, ok
 
     def solve_mu(L, mu, a_prev=None):
@@ -774,12 +755,16 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
                 return a, A, res, its, ok, mu, its_sat, False
             a_prev = a
 
+    # SI scales of (force, torque) and moments, and the frame's rotation back for both
+    FT_scale = MU0 * Hs ** 2 * R[:, None] ** _FT_POWERS                                 # (N, 6)
+    FT_back = np.zeros((6, 6))
+    FT_back[:3, :3] = FT_back[3:, 3:] = Rm.T
+    m_scale = 4 * np.pi * Hs * R[:, None] ** 3
+
     def observables(a, A):
-        f, tq = hm.forces_and_torques(a, A)
-        F = MU0 * Hs ** 2 * R[:, None] ** 2 * f
-        T = MU0 * Hs ** 2 * R[:, None] ** 3 * tq
-        m = 4 * np.pi * Hs * R[:, None] ** 3 * hm.vector_from_l1(a[:, 1, a.shape[1] - 2:a.shape[1] + 1])
-        return F @ Rm.T, T @ Rm.T, m @ Rm.T
+        FT = (hm.force_torque_sums(a, A, max_order=max_order) * FT_scale) @ FT_back
+        m = (m_scale * hm.vector_from_l1(a[:, 1, a.shape[1] - 2:a.shape[1] + 1])) @ Rm.T
+        return FT[:, :3], FT[:, 3:], m
 
     mu = mu0_guess
     if degree is not None:
@@ -798,6 +783,10 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
         if linear and mu.max() >= HIGH_MU:
             L = next_degree(L)
         L = min(L, max(1, int(max_degree) - 4))
+    if not truncated:
+        # the degree the loop surely reaches: the second (fixed: the check at L + 2)
+        inter.reserve(min(max_degree, next_degree(L)) if degree is None
+                      else L + 2 if error_check else L)
     history = []
     prev = None
     a_prev = None
@@ -808,11 +797,7 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
         total_its += its
         F, T, m = observables(a, A)
         if prev is not None:
-            scale = max(np.max(np.linalg.norm(F, axis=1)), 1e-300)
-            err = float(np.max(np.linalg.norm(F - prev[0], axis=1)) / scale)
-            if np.max(np.linalg.norm(F, axis=1)) == 0:  # symmetric: forces vanish, use moments
-                mscale = max(float(np.max(np.linalg.norm(m, axis=1))), 1e-300)
-                err = float(np.max(np.linalg.norm(m - prev[2], axis=1)) / mscale)
+            err = _change(F, prev[0], m, prev[2])
         history.append((L, err))
         if degree is not None:
             converged = ok and sat_ok
@@ -824,11 +809,7 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
                 a2, A2, _, its2, ok2, _, _, _ = solve_mu(L + 2, mu, a)
                 total_its += its2
                 F2, _, m2 = observables(a2, A2)
-                scale = max(np.max(np.linalg.norm(F2, axis=1)), 1e-300)
-                err = float(np.max(np.linalg.norm(F2 - F, axis=1)) / scale)
-                if np.max(np.linalg.norm(F2, axis=1)) == 0:
-                    mscale = max(float(np.max(np.linalg.norm(m2, axis=1))), 1e-300)
-                    err = float(np.max(np.linalg.norm(m2 - m, axis=1)) / mscale)
+                err = _change(F2, F, m2, m)
                 converged = ok2 and err <= rtol
                 status = "converged" if converged else "not_converged"
                 message = (f"fixed degree {L}: force change to degree {L + 2} is {err:.2e} "
@@ -854,7 +835,7 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
         L = min(max_degree, next_degree(L))
 
     sphere_T = T
-    torque, c = assembly_torque(pos, F, sphere_T)
+    torque, c = assembly_torque(pos, F, sphere_T, center=centroid)
     K = None
     if stiffness is not False and stiffness is not None:
         Q = np.kron(np.eye(N), Rm)
@@ -864,13 +845,14 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
             want = np.zeros(3 * N, bool)
             want[np.asarray(stiffness, int)] = True
             cols = np.nonzero(np.abs(Q[want]).sum(axis=0) > 0)[0] if want.any() else []
-        Kf = _stiffness(inter, a, applied(L + 2), response(mu, L), R, Hs,
+        Kf = _stiffness(inter, a, applied(L + 2), responses(mu)[0][:, :L + 1], R, Hs,
                         lin_tol, columns=cols)
         K = Q @ Kf @ Q.T
         if stiffness is not True:
             K[:, ~want] = 0.0
-    A0 = applied(L)
-    W = -0.5 * MU0 * Hs ** 2 * float(np.sum(R ** 3 * hm.interaction_sum(a, A0)))
+    # (A0 lives in degrees <= 2: the energy's sum runs there)
+    a_low, A0_low = (a[:, :3, L - 2:L + 3], A0_core) if L >= 2 else (a, applied(L))
+    W = -0.5 * MU0 * Hs ** 2 * float(np.sum(R ** 3 * hm.interaction_sum(a_low, A0_low)))
     info = {"collinear": axis is not None, "coplanar": normal is not None,
             "interactions": "truncated" if truncated else "exact",
             # truncated: ordered pairs per re-expansion degree (1: point dipoles)
@@ -880,13 +862,56 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
             "time_s": time.perf_counter() - t0,
             # expansions in the solver frame (x_frame = x @ frame), for checks; not exported
             "_a": a, "_A": A, "_frame": Rm, "_Hs": Hs}
-    return MagneticResult("multipole", m, F, sphere_T, torque, c, W, converged, message,
+    return MagneticResult("multipole", m, np.ascontiguousarray(F), np.ascontiguousarray(sphere_T),
+                          torque, c, W, converged, message,
                           status=status, degree=L, residual=float(res), error_estimate=err,
                           iterations=total_its, info=info, stiffness=K)
 
 
-def _rotmat(alpha, beta):
-    ca, sa, cb, sb = np.cos(alpha), np.sin(alpha), np.cos(beta), np.sin(beta)
-    Rz = np.array([[ca, -sa, 0], [sa, ca, 0], [0, 0, 1.0]])
-    Ry = np.array([[cb, 0, sb], [0, 1.0, 0], [-sb, 0, cb]])
-    return Rz @ Ry
+#: powers of R in the SI scales of (F, T): mu0 H^2 R^2 and mu0 H^2 R^3
+_FT_POWERS = np.array([2.0, 2.0, 2.0, 3.0, 3.0, 3.0])
+
+
+def _change(F, F_prev, m, m_prev):
+    """The error estimate between two degrees: the largest change of a sphere's force
+    relative to the largest force, or (symmetric cases, where the forces vanish) the
+    same of the moments."""
+    top = _max_norm(F)
+    if top == 0:
+        return _max_norm(m - m_prev) / max(_max_norm(m), 1e-300)
+    return _max_norm(F - F_prev) / max(top, 1e-300)
+
+
+def _max_norm(x):
+    """The largest Euclidean norm of the rows of x (N, 3), as a float."""
+    return math.sqrt(float(np.einsum("ij,ij->i", x, x).max()))
+
+
+def _frame_rotation(u):
+    """Rz(alpha) Ry(beta) (3, 3) taking z-hat to the direction of u (3,), the angles of
+    :func:`harmonics.rotation_to`, in scalar arithmetic (no small-array calls)."""
+    x, y, z = (float(c) for c in u)
+    beta = math.acos(min(max(z / math.sqrt(x * x + y * y + z * z), -1.0), 1.0))
+    alpha = math.atan2(y, x)
+    ca, sa, cb, sb = math.cos(alpha), math.sin(alpha), math.cos(beta), math.sin(beta)
+    return np.array([[ca * cb, -sa, ca * sb], [sa * cb, ca, sa * sb], [-sb, 0.0, cb]])
+
+
+def _line_axis(pos):
+    """:func:`magflex.geometry.collinear_axis` of the centres; two centres need no SVD
+    (they are on a line unless they coincide: the direction joining them, up to sign)."""
+    if pos.shape[0] != 2:
+        return collinear_axis(pos)
+    u = pos[1] - pos[0]
+    n = math.sqrt(float(u @ u))
+    return u / n if n > 0 else None
+
+
+@lru_cache(maxsize=8)
+def _pair_indices(N, ordered):
+    """(ii, jj) of every pair of N spheres: ``ordered`` every i != j row-major (ii sorted,
+    N - 1 per sphere), else i < j (cached per N, read-only: a simulation keeps its N)."""
+    ii, jj = np.nonzero(~np.eye(N, dtype=bool)) if ordered else np.triu_indices(N, 1)
+    ii.setflags(write=False)
+    jj.setflags(write=False)
+    return ii, jj

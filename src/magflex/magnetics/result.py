@@ -92,8 +92,13 @@ def _jsonable(v):
 def assembly_torque(positions, forces, sphere_torques, center=None):
     """Total torque about ``center`` (default: centroid)."""
     c = positions.mean(axis=0) if center is None else np.asarray(center, float)
-    r, F = positions - c, forces
-    # r x F written out (np.cross costs ~40 us of overhead per call on small arrays)
-    rxF = np.stack([r[:, 1] * F[:, 2] - r[:, 2] * F[:, 1], r[:, 2] * F[:, 0] - r[:, 0] * F[:, 2],
-                    r[:, 0] * F[:, 1] - r[:, 1] * F[:, 0]], axis=1)
-    return rxF.sum(axis=0) + sphere_torques.sum(axis=0), c
+    # sum_i r_i x F_i as one contraction with the Levi-Civita symbol (np.cross, or the
+    # products written out, cost tens of us of call overhead on small arrays)
+    rxF = np.einsum("ijk,nj,nk->i", _LEVI_CIVITA, positions - c, forces)
+    return rxF + sphere_torques.sum(axis=0), c
+
+
+_LEVI_CIVITA = np.zeros((3, 3, 3))
+_LEVI_CIVITA[[0, 1, 2], [1, 2, 0], [2, 0, 1]] = 1.0
+_LEVI_CIVITA[[0, 2, 1], [2, 1, 0], [1, 0, 2]] = -1.0
+_LEVI_CIVITA.setflags(write=False)
