@@ -105,6 +105,11 @@ class RobotDynamics(MagneticStep):
             L.append(np.full(r.ne + 1, a.length))
         self.n_nodes = start
         self.ds, self.widths, self.thick, self.arm_len = map(np.concatenate, (ds, w, h, L))
+        self._arm_drag = fluid.arm_drag(self.ds, self.widths, self.thick, self.arm_len)
+        # each node's neighbours along its arm for the tangents (central; one-sided at the ends)
+        self._next, self._prev = np.arange(start) + 1, np.arange(start) - 1
+        for s in self._node_slices:
+            self._prev[s.start], self._next[s.stop - 1] = s.start, s.stop - 1
         self.node_mass = self.rho_m * self.widths * self.thick * self.ds
         self.node_volume = self.widths * self.thick * self.ds
         self._Jn = []
@@ -266,12 +271,8 @@ class RobotDynamics(MagneticStep):
     def tangents(self, X):
         """Unit tangents (n_nodes, 2) of the arms' centrelines at their nodes (central
         differences; one-sided at the ends)."""
-        out = np.empty((self.n_nodes, 2))
-        for s in self._node_slices:
-            P = X[s]
-            t = np.gradient(P, axis=0)
-            out[s] = t / np.linalg.norm(t, axis=1, keepdims=True)
-        return out
+        t = X[self._next] - X[self._prev]       # (np.gradient's differences, unscaled)
+        return t / np.linalg.norm(t, axis=1, keepdims=True)
 
     def mass_tensors(self, z):
         """(P, 2, 2) kg: the points' masses (and added masses, ``quasi-steady``); zero in
@@ -364,8 +365,7 @@ class RobotDynamics(MagneticStep):
         f = np.zeros((self.P, 2))
         dfdV = np.zeros((self.P, 2, 2))
         if self.fluid.model != "none":
-            fa, da = self.fluid.arm_forces(V[:self.n_nodes], self.tangents(X), self.ds, self.widths,
-                                           self.thick, self.arm_len)
+            fa, da = self._arm_drag(V[:self.n_nodes], self.tangents(X))
             f[:self.n_nodes] += fa
             dfdV[:self.n_nodes] += da
             if len(self.base_pts):

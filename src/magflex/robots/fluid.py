@@ -198,11 +198,15 @@ def rft_forces(v, tangents, ds, xi_perp, xi_par):
     """Resistive-force drag f = -(xi_par t t^T + xi_perp (I - t t^T)) v ds: (F (M, d) N,
     dF_dv (M, d, d) N s/m).  ``xi_*`` Pa s, (M,) or scalars."""
     V, t, ds = _arm_inputs(v, tangents, ds)
-    M, d = V.shape
-    xp = np.broadcast_to(np.asarray(xi_perp, float), (M,))
-    xl = np.broadcast_to(np.asarray(xi_par, float), (M,))
+    M = V.shape[0]
+    return _rft(V, t, ds, np.broadcast_to(np.asarray(xi_perp, float), (M,)),
+                np.broadcast_to(np.asarray(xi_par, float), (M,)))
+
+
+def _rft(V, t, ds, xp, xl):
+    """:func:`rft_forces` of checked inputs (V, unit t (M, d); ds, xp, xl (M,))."""
     tt = _outer(t)
-    R = xl[:, None, None] * tt + xp[:, None, None] * (np.eye(d)[None] - tt)
+    R = xl[:, None, None] * tt + xp[:, None, None] * (np.eye(V.shape[1])[None] - tt)
     J = -R * ds[:, None, None]
     return np.einsum("mij,mj->mi", J, V), J
 
@@ -224,11 +228,16 @@ def cross_flow_forces(v, tangents, ds, width, thickness, density, drag_coefficie
     (module docstring): (F (M, d) N, dF_dv (M, d, d) N s/m), with the exact Jacobian
     -1/2 rho C_D ds (D v u^T / |u| + |u| D) (0 at u = 0, where F is flat)."""
     V, t, ds = _arm_inputs(v, tangents, ds)
-    M, d = V.shape
     D = frontal_tensor(t, width, thickness)
+    return _cross_flow(V, t, ds, D, density * drag_coefficient)
+
+
+def _cross_flow(V, t, ds, D, rho_cd):
+    """:func:`cross_flow_forces` of checked inputs (V, unit t (M, d); ds (M,); the frontal
+    tensor D (M, d, d); rho_cd = rho C_D)."""
     u = V - np.sum(t * V, axis=1)[:, None] * t                  # normal velocity (M, d)
     speed = np.linalg.norm(u, axis=1)
-    c = 0.5 * density * drag_coefficient * ds
+    c = 0.5 * rho_cd * ds
     Dv = np.einsum("mij,mj->mi", D, V)
     F = -(c * speed)[:, None] * Dv
     u_hat = np.divide(u, speed[:, None], out=np.zeros_like(u), where=speed[:, None] > 0)
@@ -390,6 +399,31 @@ class FluidModel:
             Fq, Jq = cross_flow_forces(V, tangents, ds, w, h, self.density, self.drag_coefficient)
             F, J = F + Fq, J + Jq
         return F, J
+
+    def arm_drag(self, ds, width, thickness, arm_length):
+        """A function (V (M, 2), unit tangents t (M, 2)) -> (F, dF_dv) equal to
+        :meth:`arm_forces` for M in-plane arm nodes of these (M,) lengths, widths,
+        thicknesses and arm lengths, checked once here: a time stepper's inner loop calls
+        it with its own velocities and unit tangents, unchecked (the checks cost as much as
+        the drag at the ~100 nodes of a robot)."""
+        M = np.size(ds)
+        ds = _per_node(ds, "ds", M)
+        w, h = _per_node(width, "width", M), _per_node(thickness, "thickness", M)
+        if self.model == "none":
+            return lambda V, t: (np.zeros((M, 2)), np.zeros((M, 2, 2)))
+        xp, xl = self.rft_coefficients(_per_node(arm_length, "arm_length", M), w, h)
+        quasi = self.model == "quasi-steady"
+        rho_cd = self.density * self.drag_coefficient
+
+        def drag(V, t):
+            F, J = _rft(V, t, ds, xp, xl)
+            if quasi:
+                n = np.column_stack([-t[:, 1], t[:, 0]])
+                Fq, Jq = _cross_flow(V, t, ds, h[:, None, None] * _outer(n), rho_cd)
+                F, J = F + Fq, J + Jq
+            return F, J
+
+        return drag
 
     def sphere_forces(self, v, radius):
         """Drag on spheres: (F (M, d) N, dF_dv (M, d, d) N s/m)."""
