@@ -15,8 +15,8 @@ Errors: largest per-sphere force error over the largest force, against
 * N = 300: the exact operator at rtol 1e-4 (the exact rtol 1e-6 solve takes too long here);
 * N = 1000: the truncated operator at rtol 1e-6 (no exact solve is feasible).
 
-Times: small cases the median of 5 warm runs (wall) with their CPU time; large cases one
-warm run (tables cached by a previous case).  ``--small`` runs the small cases only (they
+Times: small cases the median of 5 warm runs (wall) with the median and best CPU time of
+300 single calls; large cases one warm run (tables cached by a previous case).  ``--small`` runs the small cases only (they
 use no new option, so the script also times older versions of the code).  The machine's
 load average is printed: the times are wall clock on 2 shared cores.
 """
@@ -54,15 +54,20 @@ def force_err(F, ref):
     return np.linalg.norm(F - ref, axis=1).max() / np.linalg.norm(ref, axis=1).max()
 
 
+SMALL_REPEAT = 300   # single calls timed per small case (a median of few varies by ~30% here)
+
+
 def small(name, p, field):
     ref = mf.solve_magnetics(p, field, rtol=1e-10)
     t, r, peak = timed(lambda: mf.solve_magnetics(p, field, rtol=1e-6))
-    c = time.process_time()
-    for _ in range(20):
+    cpus = []
+    for _ in range(SMALL_REPEAT):          # the CPU time of single calls: median and best
+        c = time.process_time()
         mf.solve_magnetics(p, field, rtol=1e-6)
-    cpu = (time.process_time() - c) / 20
+        cpus.append(time.process_time() - c)
+    cpu, best = float(np.median(cpus)), float(np.min(cpus))
     rows.append({"case": name, "method": "multipole rtol 1e-6", "time": f"{t * 1e3:.2f} ms",
-                 "cpu": f"{cpu * 1e3:.2f} ms", "degree": r.degree,
+                 "cpu": f"{cpu * 1e3:.2f} ms (best {best * 1e3:.2f})", "degree": r.degree,
                  "force_err": f"{force_err(r.forces, ref.forces):.1e}", "reference": "rtol 1e-10",
                  "peak_MB": f"{peak:.1f}"})
 

@@ -44,7 +44,7 @@ from .magnetic_step import MagneticStep, _drot, _rot
 G_EARTH = 9.81
 # x the rods' element length: how far the nodes may move before the Newton matrix takes a fresh
 # elastic tangent (2 swimmer cycles: 0 (always fresh) 10.9 s CPU, 1345 Newton iterations; 0.03
-# 9.2 s, 1372; 0.1 9.1 s, 1406; 0.3 9.5 s, 1542; 1 10.2 s, 1633)
+# 9.2 s, 1372; 0.1 9.1 s, 1406; 0.3 9.5 s, 1542; 1 10.2 s, 1633; ten cycles: 0 52.1 s, 0.1 45.9 s)
 TANGENT_LAG = 0.1
 
 

@@ -13,10 +13,10 @@ import time
 
 import numpy as np
 
-# x the reuse tolerance: how far the particles may move before a fresh stiffness (2 swimmer
-# cycles: 20 -> 50 stiffness solves, 385 steps; 100 -> 9, 395 steps, the net displacement the
-# same to 2e-4 and 10% less magnetic time; 1000 -> 1, with 7 Newton failures)
-STALE_STIFFNESS = 100.0
+# x the reuse tolerance: how far the particles may move before a fresh stiffness (tried 100: 2
+# swimmer cycles took 9 stiffness solves instead of 50 and 10% less magnetic time, but ten cycles
+# took more rejected steps and Newton iterations, 50.4 s against 45.9 s; 1000: Newton failures)
+STALE_STIFFNESS = 20.0
 
 
 def _rot(th):
