@@ -163,3 +163,53 @@ def test_clamped_strip_rings_down_in_water_as_a_damped_euler_bernoulli_beam():
     # measured: zeta 0.0125, frequency -0.41%, decay rate -2.1% (-2.0% at rtol 1e-6: BDF2's
     # own damping is not what is left; 20 elements)
     assert sigma == pytest.approx(zeta * wn, rel=0.05)
+
+
+def test_lagged_elastic_tangent_changes_only_the_newton_matrix():
+    # a strip released from a large tip deflection (geometrically nonlinear: its tangent
+    # changes along the swing) rings in water: the run whose Newton matrices lag the elastic
+    # tangent (RobotDynamics.tangent_reuse, 0.1 element) and the one that takes it fresh at
+    # every factorisation follow the same motion to far below the integrator's tolerance
+    arm, net = strip(n_elements=20)
+    F = np.zeros((4, 3))
+    F[3, 1] = 2e-4                      # N: 1.3 mm of tip deflection on the 3 mm strip
+    q0 = newton(net, F)
+    runs = {}
+    for lag in (True, False):
+        sysm = RobotDynamics(net, FieldProgram(0.0, (1, 0, 0)), FluidModel("quasi-steady"), free=False)
+        if not lag:
+            sysm.tangent_reuse = 0.0
+        res = integrate(sysm, q0, (0, 0.005), rtol=1e-4, atol=1e-9)
+        assert res.converged
+        t = np.array([s.t for s in res.steps])
+        y = np.array([sysm.tips(s.z)[0, 1] for s in res.steps])
+        runs[lag] = (t, y, dict(sysm.stats), res.counters)
+    (t1, y1, st1, c1), (t0, y0, st0, c0) = runs[True], runs[False]
+    amp = np.max(np.abs(y0))
+    assert amp > 1e-3
+    # the lag served most Newton matrices; without it every matrix took a fresh tangent
+    assert st1["tangents_lagged"] > st1["tangents"] > 0
+    assert st0["tangents_lagged"] == 0 and st0["tangents"] == c0["factorizations"]
+    # the same motion: the Newton iterates differ by ~NEWTON_TOL of the step's error
+    # tolerance (measured 4.6e-8 of the amplitude over 0.02 s); 1e-5 is a tenth of rtol
+    assert np.max(np.abs(np.interp(t1, t0, y0) - y1)) < 1e-5 * amp
+
+
+def test_elastic_tangent_is_fresh_when_asked_and_lagged_only_nearby():
+    arm, net = strip(n_elements=20)
+    sysm = RobotDynamics(net, FieldProgram(0.0, (1, 0, 0)), FluidModel("none"), free=False)
+    F = np.zeros((4, 3))
+    F[3, 1] = 2e-4
+    q = newton(net, F)
+    f0, K0 = sysm._elastic(q, True)                     # fresh (nothing cached)
+    np.testing.assert_array_equal(K0, net.internal(q)[1])
+    near = q + 0.5 * sysm.tangent_reuse                 # within the lag: the cached tangent
+    f1, K1 = sysm._elastic(near, True)
+    assert K1 is K0
+    np.testing.assert_allclose(f1, net.internal(near, tangent=False)[0], rtol=0, atol=0)
+    Kf = sysm._elastic(near, "fresh")[1]                # asked fresh: the tangent at near
+    np.testing.assert_allclose(Kf, net.internal(near)[1], rtol=1e-12, atol=0)
+    assert np.max(np.abs(Kf - K0)) > 0
+    far = q + 2 * sysm.tangent_reuse                    # beyond it: fresh again
+    np.testing.assert_allclose(sysm._elastic(far, True)[1], net.internal(far)[1], rtol=1e-12, atol=0)
+    assert sysm.stats["tangents"] == 3 and sysm.stats["tangents_lagged"] == 1

@@ -344,7 +344,8 @@ class RobotDynamics(MagneticStep):
         f, dfdV (point forces, their velocity Jacobian), and Qv, dQdzdot (contact friction),
         Cg (viscoelasticity).  ``jacobian=False`` leaves the z-Jacobians of the elastic and
         magnetic terms out (dQdz zero, Cg absent): an iteration on a reused Newton matrix
-        needs the residual only."""
+        needs the residual only; ``jacobian=True`` may lag the rods' elastic tangent
+        (:meth:`_elastic`), ``jacobian="fresh"`` does not."""
         q, c, th = self.split(z)
         n, nq = self.n, self.nq
         if self.objects:
