@@ -409,3 +409,13 @@ def _force_weights(L):
     lp = np.sqrt(np.clip(n * (n + 1) - m * (m + 1), 0, None))
     lm = np.sqrt(np.clip(n * (n + 1) - m * (m - 1), 0, None))
     return w * p, w * q, w * c, (2 * n + 1) * lp, (2 * n + 1) * lm, (2 * n + 1) * m
+
+
+def pad(c, L):
+    """Zero-pad / truncate coefficient arrays to degree L."""
+    N, L1, M = c.shape
+    Lc = L1 - 1
+    out = np.zeros((N, L + 1, 2 * L + 1), dtype=complex)
+    k = min(L, Lc)
+    out[:, :k + 1, L - k:L + k + 1] = c[:, :k + 1, Lc - k:Lc + k + 1]
+    return out

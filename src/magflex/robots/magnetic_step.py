@@ -156,13 +156,13 @@ class MagneticStep:
         return (F0.ravel() + K0 @ dX).reshape(self.N, 3), T0, K0
 
     def magnetic_generalized(self, z, jacobian=True):
-        """(Q (n,), dQ/dz (n, n)): the generalized magnetic force of the step's linearised
-        magnetics (:meth:`begin_step`) at z, and its Newton matrix (exact stiffness mapped by
+        """(Q (n,), dQ/dz (n, n) or None without ``jacobian``): the generalized magnetic
+        force of the step's linearised magnetics (:meth:`begin_step`) at z, and its Newton matrix (exact stiffness mapped by
         the Jacobian, the geometric terms of the rod and of the base's turn)."""
         q, c, th = self.split(z)
         n, nq = self.n, self.nq
         Q = np.zeros(n)
-        dQ = np.zeros((n, n))
+        dQ = np.zeros((n, n)) if jacobian else None
         F, T, Km = self.magnetic(z)
         R3 = np.eye(3)
         R3[:2, :2] = _rot(th)
