@@ -14,11 +14,14 @@ Columns:
            depends on the other jobs; FMM3D's PyPI wheel runs on one thread, so its CPU
            time is close to the wall time of a quiet core
   its      Krylov iterations
-  err m/F  max |x - x_ref| / max |x_ref|.  Reference "dense": a dense-operator float64
+  err m/F  max-norm errors: max |x - x_ref| / max |x_ref|.  Reference "dense": a dense-operator float64
            solve at rtol 1e-10 (N <= 1e4).  Reference "direct": for 200 sampled spheres, the
            exact residual of the dipole equations |m_i - alpha (H0 + sum_j T_ij m_j)| by
            direct pair sums (err m, relative to max |alpha H0|), and the force from the same
            moments by direct sums (err F) -- for N where no dense solve is affordable
+  eps      the FMM precision used (tightenings after a failed sampled check)
+  check    the solver's own sampled check against direct sums (48 spheres): residual
+           estimate / forces' rms error (targets rtol / 10 rtol)
   RSS      peak resident memory of the process, MB (interpreter, cloud and solve)
   traced   peak Python/numpy allocation during solve (tracemalloc; FMM3D's Fortran work
            arrays are not traced, RSS includes them)
@@ -41,9 +44,11 @@ R = 180e-6
 PHI = 0.10
 MIN_GAP = 0.5  # in R
 MU_R = 1000.0
-DEFAULT_CASES = [(1000, "dense"), (1000, "fmm"), (10000, "dense"), (10000, "fmm"),
-                 (100000, "fmm")]
-FULL_CASES = [(1000000, "fmm")]
+#: (N, operator, rtol); rtol None = the solver's default (FMM 1e-6, dense float32 2e-6)
+DEFAULT_CASES = [(1000, "dense", None), (1000, "fmm", None), (10000, "dense", None),
+                 (10000, "fmm", None), (10000, "fmm", 1e-4), (100000, "fmm", None),
+                 (100000, "fmm", 1e-4)]
+FULL_CASES = [(1000000, "fmm", 1e-4)]
 N_SAMPLE = 200
 
 
@@ -82,7 +87,7 @@ def _cpu_s():
     return ru.ru_utime + ru.ru_stime
 
 
-def run_case(n, operator):
+def run_case(n, operator, rtol):
     from magflex.design.particles import Particles
     from magflex.fields import UniformField
     from magflex.magnetics import solve
@@ -93,12 +98,14 @@ def run_case(n, operator):
     solve(Particles(pos[:50], radius=R, material="iron-linear"), f, method="dipole",
           operator=operator)  # warm-up (imports, FMM3D's library)
     t, c = time.perf_counter(), _cpu_s()
-    res = solve(p, f, method="dipole", operator=operator)
+    res = solve(p, f, method="dipole", operator=operator, rtol=rtol)
     wall, cpu = time.perf_counter() - t, _cpu_s() - c
     out = dict(N=n, operator=res.info["operator"], precision=res.info["precision"], time=wall, cpu=cpu,
                its=res.iterations, converged=res.converged, residual=res.residual,
                rtol=res.info["target_tol"], rss=rss_mb(),
-               traced=res.info["peak_memory_bytes"] / 2 ** 20)
+               traced=res.info["peak_memory_bytes"] / 2 ** 20,
+               check=res.info.get("sampled_residual"), check_F=res.info.get("sampled_force_error"),
+               eps=res.info.get("fmm_eps"), tightenings=res.info.get("fmm_tightenings"))
     if n <= 10000 and res.info["precision"] == "float64" and res.info["operator"] == "dense":
         out["reference"] = "(is the reference)"  # the dense float64 default is rtol 1e-10
         out["err_m"] = out["err_F"] = 0.0
@@ -132,28 +139,32 @@ def main(full):
           f"on {os.cpu_count()} cores; minimum surface gap of the 1e5 cloud "
           f"{min_gap_R(100000):.3f} R")
     rows = []
-    for n, op in cases:
-        cp = subprocess.run([sys.executable, __file__, "--case", str(n), op],
+    for n, op, rtol in cases:
+        cp = subprocess.run([sys.executable, __file__, "--case", str(n), op, str(rtol)],
                             capture_output=True, text=True)
         if cp.returncode != 0:
             print(f"N={n} {op} FAILED: {cp.stderr.strip().splitlines()[-1]}")
             continue
         o = json.loads(cp.stdout.strip().splitlines()[-1])
         rows.append({"case": f"N={n:.0e}", "method": f"{o['operator']} ({o['precision']})",
-                     "rtol": f"{o['rtol']:.0e}", "time s": f"{o['time']:.2f}", "cpu s": f"{o['cpu']:.2f}",
+                     "rtol": f"{o['rtol']:.0e}",
+                     "eps": "-" if o["eps"] is None else f"{o['eps']:.0e} ({o['tightenings']})",
+                     "time s": f"{o['time']:.2f}", "cpu s": f"{o['cpu']:.2f}",
                      "its": str(o["its"]), "err m": f"{o['err_m']:.1e}",
                      "err F": f"{o['err_F']:.1e}", "reference": o["reference"],
+                     "check res/F": "-" if o["check"] is None
+                     else f"{o['check']:.1e} / {o['check_F']:.1e}",
                      "RSS MB": f"{o['rss']:.0f}", "traced MB": f"{o['traced']:.0f}",
                      "ok": "yes" if o["converged"] else "NOT CONVERGED"})
         print(json.dumps(o), flush=True)
     load = os.getloadavg()
-    table(rows, ["case", "method", "rtol", "time s", "cpu s", "its", "err m", "err F", "reference",
-                 "RSS MB", "traced MB", "ok"])
+    table(rows, ["case", "method", "rtol", "eps", "time s", "cpu s", "its", "err m", "err F",
+                 "reference", "check res/F", "RSS MB", "traced MB", "ok"])
     print(f"load average after: {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
 
 
 if __name__ == "__main__":
     if len(sys.argv) > 1 and sys.argv[1] == "--case":
-        run_case(int(sys.argv[2]), sys.argv[3])
+        run_case(int(sys.argv[2]), sys.argv[3], None if sys.argv[4] == "None" else float(sys.argv[4]))
     else:
         main("--full" in sys.argv[1:])

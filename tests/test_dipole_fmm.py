@@ -16,7 +16,8 @@ from magflex.design.particles import Particles
 from magflex.errors import MagflexInputError
 from magflex.fields import GradientField, UniformField
 from magflex.magnetics import dipole, solve
-from magflex.magnetics.dipole_fmm import FMM_EPS_RATIO, dipole_fields_and_forces
+from magflex.magnetics import dipole_fmm
+from magflex.magnetics.dipole_fmm import dipole_fields_and_forces, fmm_eps
 from magflex.units import MU0
 
 from oracles import dipole_field_gradient, mutual_dipole_pair
@@ -87,19 +88,71 @@ def test_fmm_solve_matches_dense_operator():
     f = GradientField.axial("80 mT", direction=(0.2, 0.1, 1), gradient="5 T/m", axis=(0, 0, 1),
                             origin=pos.mean(axis=0))
     ref = solve(p, f, method="dipole", operator="dense", rtol=1e-12, precision="float64")
-    # rtol >= 1e-4 (eps >= 1e-6): at N = 2000 and tighter eps FMM3D sums everything directly
     for rtol in (1e-3, 1e-4):
         r = solve(p, f, method="dipole", operator="fmm", rtol=rtol)
         assert r.converged and r.residual <= rtol
         assert r.info["operator"] == "fmm"
-        assert r.info["fmm_eps"] == pytest.approx(FMM_EPS_RATIO * rtol, rel=1e-12)
-        # the Krylov tolerance dominates (eps = 1e-2 rtol); max-norm errors of a few rtol
-        # (measured: moments 6.6e-4 / 9.7e-5, forces 1.15e-3 / 1.6e-4, co-energy 4e-8 /
-        # 4e-10, assembly torque 8.6e-4 / 4.8e-5 at rtol 1e-3 / 1e-4)
+        k = r.info["fmm_tightenings"]
+        assert r.info["fmm_eps"] == pytest.approx(fmm_eps(rtol) / dipole_fmm.FMM_TIGHTEN ** k,
+                                                  rel=1e-12)
+        assert r.info["sampled_residual"] <= rtol
+        assert r.info["sampled_force_error"] <= dipole_fmm.FORCE_TOL_FACTOR * rtol
+        # max-norm errors of a few rtol for the moments, up to the forces' 10 rtol target
+        # (measured: moments 6.7e-4 / 1.3e-4, forces 1.1e-3 / 6.2e-4, co-energy 5.3e-7 /
+        # 4.9e-7 at rtol 1e-3 / 1e-4); the assembly torque is the applied field's, free
+        # of the FMM's error in the pair terms (measured 9.5e-4 / 1.1e-4)
         assert rel(r.moments, ref.moments) < 5 * rtol, rtol
-        assert rel(r.forces, ref.forces) < 5 * rtol, rtol
+        assert rel(r.forces, ref.forces) < dipole_fmm.FORCE_TOL_FACTOR * rtol, rtol
         assert r.coenergy == pytest.approx(ref.coenergy, rel=rtol, abs=0)
         assert rel(r.torque, ref.torque) < 5 * rtol
+
+
+def test_sampled_check_estimates_the_exact_residual():
+    """The check's residual estimate against the exact-operator residual over every sphere
+    (the test's own direct sums), and the check's direct sums against them."""
+    n = 2000
+    pos = cloud(n, seed=9)
+    p = Particles(pos, radius=R, material=LinearMaterial(mu_r=1000.0))
+    f = UniformField("100 mT", direction=(0.3, 0, 1))
+    H0v = f.H(pos[:1])[0]
+    alpha = 4 * np.pi * R ** 3 * 999 / 1002
+    for rtol in (1e-3, 1e-4, 1e-6):
+        r = solve(p, f, method="dipole", operator="fmm", rtol=rtol)
+        y, m = pos / R, r.moments / R ** 3
+        H, _ = direct_sums(y, m, np.arange(n))
+        exact = np.linalg.norm(m - alpha / R ** 3 * (H0v + H)) / np.linalg.norm(
+            np.broadcast_to(alpha / R ** 3 * H0v, (n, 3)))
+        est = r.info["sampled_residual"]
+        # an estimate from 48 of 2000 rows: within a factor 2 either way (measured
+        # est / exact 0.96, 0.97, 0.81), and the exact residual itself within the target
+        assert 0.5 * exact < est < 2 * exact, (rtol, est, exact)
+        assert exact < 1.5 * rtol
+    sample = np.array([3, 500, 1999])
+    mm = np.random.default_rng(3).normal(size=(n, 3))
+    Hd, Fd = dipole_fmm.direct_sums(y, mm, sample)
+    Ho, Fo = direct_sums(y, mm, sample)
+    assert rel(Hd, Ho) < 1e-12 and rel(Fd, Fo) < 1e-12
+
+
+def test_failed_check_tightens_the_fmm_or_reports_not_converged(monkeypatch):
+    n = 2000
+    pos = cloud(n, seed=10)
+    p = Particles(pos, radius=R, material="iron-linear")
+    f = UniformField("100 mT", direction=(0, 0, 1))
+    ref = solve(p, f, method="dipole", operator="dense", rtol=1e-12, precision="float64")
+    rtol = 1e-6
+    # a first attempt far too loose for rtol (eps 1e-2): the check must catch it
+    monkeypatch.setattr(dipole_fmm, "FMM_EPS_RATIO", 1e4)
+    r = solve(p, f, method="dipole", operator="fmm", rtol=rtol)
+    assert r.converged and r.info["fmm_tightenings"] >= 1, r.message
+    assert r.info["fmm_eps"] < 1e-2 and r.info["sampled_residual"] <= rtol
+    assert rel(r.moments, ref.moments) < 5 * rtol
+    # no tightening allowed: the same failed check is reported, not hidden
+    monkeypatch.setattr(dipole_fmm, "FMM_MAX_TIGHTEN", 0)
+    bad = solve(p, f, method="dipole", operator="fmm", rtol=rtol)
+    assert not bad.converged and bad.status == "not_converged"
+    assert bad.info["sampled_residual"] > rtol and "not converged" in bad.message
+    assert rel(bad.moments, ref.moments) > 5 * rtol  # the check was right to fail it
 
 
 def test_saturating_cloud_matches_dense():
@@ -124,23 +177,23 @@ def test_newton_third_law_and_rotation():
     pos = cloud(n, seed=6)
     d = np.array([0.1, 0.3, 1.0])
     f = UniformField("100 mT", direction=d)
-    rtol = 1e-3
+    rtol = 1e-4
     res = solve(Particles(pos, radius=R, material="iron-linear"), f, method="dipole",
                 operator="fmm", rtol=rtol)
-    # in a uniform field the pair forces cancel: the total is the FMM error of the
-    # Hessians, below eps = 1e-5 relative (measured 9.3e-9 of sum |F|)
+    # in a uniform field the pair forces cancel: the FMM's error in their sum is removed,
+    # so the total is round-off (the forces themselves still carry the FMM error)
     scale = np.abs(res.forces).sum()
-    assert np.linalg.norm(res.forces.sum(axis=0)) < FMM_EPS_RATIO * rtol * scale
+    assert np.linalg.norm(res.forces.sum(axis=0)) < 1e-13 * scale
     # rotating cloud and field rotates the moments and forces; FMM3D builds a different
-    # tree for the rotated cloud, so they agree to the FMM error (eps, amplified by the
-    # solve), not round-off (measured 5.7e-7, 3.2e-6, co-energy 9e-10)
+    # tree for the rotated cloud, so they agree to the FMM and Krylov errors, not round-off
+    # (measured 2.7e-4, 1.4e-3, co-energy 8.8e-7)
     Q = Rotation.from_rotvec([0.4, -1.1, 0.7]).as_matrix()
     rot = solve(Particles(pos @ Q.T + 1e-3, radius=R, material="iron-linear"),
                 UniformField("100 mT", direction=Q @ d), method="dipole", operator="fmm",
                 rtol=rtol)
-    assert rel(rot.moments, res.moments @ Q.T) < 0.1 * rtol
-    assert rel(rot.forces, res.forces @ Q.T) < 0.1 * rtol
-    assert rot.coenergy == pytest.approx(res.coenergy, rel=0.01 * rtol, abs=0)
+    assert rel(rot.moments, res.moments @ Q.T) < 5 * rtol
+    assert rel(rot.forces, res.forces @ Q.T) < 2 * dipole_fmm.FORCE_TOL_FACTOR * rtol
+    assert rot.coenergy == pytest.approx(res.coenergy, rel=0.1 * rtol, abs=0)
 
 
 def test_closed_forms():

@@ -46,10 +46,11 @@ Operators: dense or fast multipole
 small N.  ``operator="fmm"`` evaluates the same sums -- the field of all dipoles at all
 centres inside the Krylov iterations, and its Hessian (for the forces) in the final
 pass -- with the fast multipole method of FMM3D (``fmm3dpy``; Greengard & Rokhlin) in
-O(N) time and memory; see :mod:`magflex.magnetics.dipole_fmm`.  Its relative precision
-is ``eps = 1e-2 rtol`` and its default ``rtol`` ``FMM_DEFAULT_RTOL`` (1e-6), so the
-reported residual, evaluated with the FMM, differs from the exact-operator residual by
-about 1e-2 rtol.
+O(N) time and memory; see :mod:`magflex.magnetics.dipole_fmm`.  Its default ``rtol`` is
+``FMM_DEFAULT_RTOL`` (1e-6).  Its precision is set loose (``eps = 100 rtol``, the Krylov
+method taking half of rtol) and every FMM result is checked against direct pair sums at
+sampled spheres: an estimate of the exact-operator residual and the forces' error, which
+must meet rtol and 10 rtol, or eps is tightened (up to 1000x) and the solution refined.
 Saturation, refinement, forces, torques and co-energy are the same code for both.
 ``operator="auto"`` (default) uses the FMM from N = ``AUTO_FMM_N``, where it becomes the
 faster of the two (benchmarks/bench_dipole_largen.py), unless a dense-only option
@@ -95,6 +96,7 @@ from ..errors import MagflexInputError
 from ..fields import as_field
 from ..units import MU0
 from ..validate import fail
+from . import dipole_fmm as fmm
 from .dipole_fmm import FMM_BYTES_PER_DIPOLE, FMMDipoleOperator, fmm_eps
 from .result import MagneticResult, assembly_torque
 
@@ -512,7 +514,9 @@ def solve(particles, field, rtol: float | None = None, max_iter: int = 500,
         after the Krylov solve is above ``rtol`` -- the recurrence residual drifts from it,
         and a float32 far field limits it -- the solution is refined against the true
         residual (iterative refinement, up to ``max_refine`` rounds).  ``converged`` means
-        the reported residual (float64 dense, or FMM at precision 1e-2 rtol) is <= ``rtol``.
+        the reported residual (float64 dense, or of the FMM operator) is <= ``rtol``; with
+        the FMM also that the sampled check against direct sums (``info["sampled_residual"]``,
+        ``info["sampled_force_error"]``) meets rtol and ``FORCE_TOL_FACTOR`` rtol.
     max_iter : Krylov iteration limit per linear solve.
     operator : how the pair sums are evaluated: "dense" (O(N^2) matrix-free blocks, the
         reference), "fmm" (fast multipole method, O(N) time and memory, see
@@ -599,7 +603,7 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
     if operator == "fmm":
         precision, chunk, f32 = "float64", None, False
         target = rtol if rtol is not None else FMM_DEFAULT_RTOL
-        krylov_tol = target
+        krylov_tol = fmm.KRYLOV_SHARE * target
         eps = fmm_eps(target)
         work = FMM_BYTES_PER_DIPOLE * N
         if budget is not None and work > budget:
@@ -668,34 +672,50 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
     # -- observables: one float64 field + force pass (and refinement for float32) ---------
     t_force = time.perf_counter()
     bn = max(float(np.linalg.norm(b)), 1e-300)
-    while True:
-        m = (sq * v).reshape(N, 3)
-        Tm, Fpair = op.field_and_forces(m)
-        rvec = sq * (h0 + Tm).ravel() - v
-        residual = float(np.linalg.norm(rvec) / bn)
-        if not (residual > target and refinements < max_refine):
-            break
-        # iterative refinement against the exact float64 residual: the Krylov recurrence's
-        # residual drifts from the true one (and a float32 far field is only ~1e-6 accurate);
-        # a Krylov solve of the correction equation closes the gap
-        dv, its, _, _ = _linear_solve(op, sq, rvec, None, 1e-4, max_iter, bar)
-        total_its += its
-        refinements += 1
-        v = v + dv
+    v, Tm, Fpair, residual, its, refinements = _observables(op, sq, h0, v, bn, target,
+                                                            max_refine, max_iter, bar)
+    total_its += its
+    check = None
+    if operator == "fmm":  # the FMM checked against direct sums at sampled spheres
+        sample, tightenings = fmm.sample_indices(N), 0
+        check = fmm.verify(y, v, sq, h0, g0, Fpair, sample)
+        while not _fmm_check_ok(check, target) and tightenings < fmm.FMM_MAX_TIGHTEN \
+                and eps > fmm.FMM_EPS_MIN:
+            eps = max(eps / fmm.FMM_TIGHTEN, fmm.FMM_EPS_MIN)
+            op, tightenings = FMMDipoleOperator(y, eps, op.matvecs), tightenings + 1
+            v, Tm, Fpair, residual, its, r2 = _observables(op, sq, h0, v, bn, target,
+                                                           max_refine, max_iter, bar)
+            total_its, refinements = total_its + its, refinements + r2
+            check = fmm.verify(y, v, sq, h0, g0, Fpair, sample)
     if bar is not None:
         bar.close()
+    m = (sq * v).reshape(N, 3)
     Hloc = h0 + Tm
-    F = (np.einsum("nij,nj->ni", g0, m) + Fpair) * (MU0 * Hs ** 2 * R0 ** 2)
+    Fext = np.einsum("nij,nj->ni", g0, m)
+    if operator == "fmm":
+        # the pair forces sum to zero (Newton's third law); the FMM's error in their sum
+        # is removed (a shift by that error / N: far below its error per sphere)
+        Fpair = Fpair - Fpair.mean(axis=0)
+    F = (Fext + Fpair) * (MU0 * Hs ** 2 * R0 ** 2)
     Tq = np.cross(m, Hloc) * (MU0 * Hs ** 2 * R0 ** 3)
     m_si = m * (Hs * R0 ** 3)
     W = 0.5 * MU0 * float(np.sum(m_si * (h0 * Hs)))
     t_force = time.perf_counter() - t_force
 
     m_si, F, Tq = m_si[inv], F[inv], Tq[inv]  # back to the caller's order
-    torque, c = assembly_torque(pos, F, Tq)
+    if operator == "fmm":
+        # the internal forces and couples exert no net torque (the pair energy is invariant
+        # under a joint rotation of centres and moments), so the assembly torque is the
+        # applied field's: sum r x (m . grad) H0 + m x H0 (equal to the dense path's
+        # sum r x F + m x H_loc to round-off), free of the FMM's error in the pair terms
+        torque, c = assembly_torque(pos, Fext[inv] * (MU0 * Hs ** 2 * R0 ** 2),
+                                    np.cross(m, h0)[inv] * (MU0 * Hs ** 2 * R0 ** 3))
+    else:
+        torque, c = assembly_torque(pos, F, Tq)
 
     lin_conv = residual <= target
-    converged = bool(lin_conv and sat_ok)
+    checked = check is None or _fmm_check_ok(check, target)
+    converged = bool(lin_conv and sat_ok and checked)
     parts = [(f"converged: relative residual {residual:.2e} (target {target:g})"
               if lin_conv else
               f"not converged: relative residual {residual:.2e} > target {target:g} "
@@ -709,7 +729,11 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
     if f32:
         parts.append("float32 far field in the Krylov iterations, float64 observables")
     if operator == "fmm":
-        parts.append(f"FMM operator (FMM3D, relative precision {eps:.1e})")
+        parts.append(f"FMM operator (FMM3D, relative precision {eps:.1e}"
+                     + (f" after {tightenings} tightenings" if tightenings else "") + ")")
+        parts.append(f"checked against direct sums at {len(sample)} spheres: residual "
+                     f"{check[0]:.2e}, force error {check[1]:.2e} (targets {target:g}, "
+                     f"{fmm.FORCE_TOL_FACTOR * target:g})" + ("" if checked else " (not converged)"))
     if mem0 is None:      # direct path: the pair matrix, the system and its LU
         peak, mem0 = 3 * (3 * N) ** 2 * 8, 0
     else:
@@ -720,6 +744,9 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
             "stored_bytes": op.stored_bytes, "chunk": chunk, "near_pairs": op.n_near_pairs,
             "near_field": None if operator == "fmm" or op.all_near else near_field,
             "operator": operator, "fmm_eps": eps if operator == "fmm" else None,
+            "sampled_residual": None if check is None else check[0],
+            "sampled_force_error": None if check is None else check[1],
+            "fmm_tightenings": tightenings if operator == "fmm" else None,
             "products": op.matvecs, "solver": solver_used,
             "refinements": refinements, "saturation_iterations": sat_its, "target_tol": target}
     if not linear:
@@ -727,6 +754,31 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
     return MagneticResult("dipole", m_si, F, Tq, torque, c, W, converged, "; ".join(parts),
                           degree=None, residual=residual, error_estimate=None,
                           iterations=total_its, info=info)
+
+
+def _observables(op, sq, h0, v, bn, refine_tol, max_refine, max_iter, bar):
+    """One float64 field + force pass of ``op`` at v; while its residual is above
+    ``refine_tol``, iterative refinement against it (up to ``max_refine`` rounds).
+    Returns v, T m, pair forces, residual, Krylov iterations, refinements."""
+    N = h0.shape[0]
+    its, refinements = 0, 0
+    while True:
+        Tm, Fpair = op.field_and_forces((sq * v).reshape(N, 3))
+        rvec = sq * (h0 + Tm).ravel() - v
+        residual = float(np.linalg.norm(rvec) / bn)
+        if not (residual > refine_tol and refinements < max_refine):
+            return v, Tm, Fpair, residual, its, refinements
+        # iterative refinement against the exact float64 residual: the Krylov recurrence's
+        # residual drifts from the true one (and a float32 far field is only ~1e-6 accurate);
+        # a Krylov solve of the correction equation closes the gap
+        dv, k, _, _ = _linear_solve(op, sq, rvec, None, 1e-4, max_iter, bar)
+        its += k
+        refinements += 1
+        v = v + dv
+
+
+def _fmm_check_ok(check, target) -> bool:
+    return check[0] <= target and check[1] <= fmm.FORCE_TOL_FACTOR * target
 
 
 def _linear_solve(op, sq, b, x0, rtol, max_iter, bar):

@@ -17,7 +17,8 @@ class MagneticResult:
     forces : (N, 3) force on each particle, N
     sphere_torques : (N, 3) torque on each particle about its own centre, N*m
     torque : (3,) torque of the whole assembly about ``center``, N*m
-        (sum of r_i x F_i plus the sphere torques)
+        (sum of r_i x F_i plus the sphere torques; the FMM dipole path evaluates it from
+        the applied field, which is equal and free of the FMM error, see dipole_fmm)
     center : (3,) point the assembly torque is taken about (the centroid), m
     coenergy : magnetic co-energy W' (J) relative to the field without particles;
         at fixed applied field the force on particle i is +dW'/dx_i
