@@ -156,11 +156,71 @@ def test_error_falls_with_rtol(dilute):
 
 def test_pair_degrees_fall_with_distance():
     # the estimate gives the closest pairs the highest degree and far ones point dipoles
+    # (far pairs are not listed: l_p = 1)
     pos = np.array([[0, 0, 0], [2.5, 0, 0], [6, 0, 0], [40, 0, 0.0]])
     ii, jj, lp = lg.pair_degrees(pos, np.ones(4), 1e-4)
     deg = {(i, j): l for i, j, l in zip(ii, jj, lp)}
-    assert deg[(0, 1)] > deg[(0, 2)] > deg[(0, 3)] == 1
+    assert deg[(0, 1)] > deg[(0, 2)] >= 2 and (0, 3) not in deg
     assert all(deg[(i, j)] == deg[(j, i)] for i, j in deg)
+
+
+def all_pair_degrees(pos, R, rtol, tol_factor=lg.PAIR_TOL_FACTOR):
+    """The error estimate of the largen docstring evaluated on every ordered pair (O(N^2))."""
+    N = len(pos)
+    ii, jj = np.nonzero(~np.eye(N, dtype=bool))
+    d = np.linalg.norm(pos[ii] - pos[jj], axis=1)
+    rho = np.exp(-np.arccosh(np.maximum(d / (R[ii] + R[jj]), 1 + 1e-12)))
+    rho_nn = np.zeros(N)
+    np.maximum.at(rho_nn, ii, rho)
+    q = -np.log(rho * np.maximum(rho_nn[ii], rho_nn[jj]))
+    lp = np.clip(np.ceil(np.log((d.min() / d) ** 4 / (tol_factor * rtol)) / q), 1, hm.MAX_DEGREE)
+    return ii, jj, lp.astype(int)
+
+
+@pytest.mark.parametrize("unequal", [False, True])
+def test_pair_search_finds_every_pair_the_estimate_needs(unequal):
+    # the k-d tree search within the bound's cutoff against the estimate on all N^2 pairs:
+    # the same pairs with l_p >= 2 and the same degrees, with equal and unequal radii (the
+    # nearest-neighbour factor then needs the ball search beyond the 8 nearest)
+    rng = np.random.default_rng(5)
+    pos = cloud(400, 0.1, 3) / R
+    radii = rng.uniform(0.4, 1.6, 400) if unequal else np.ones(400)
+    pos = pos * (1.6 if unequal else 1.0)   # keep the spheres apart at the larger radii
+    for rtol in (1e-3, 1e-5):
+        ii, jj, lp = lg.pair_degrees(pos, radii, rtol)
+        ai, aj, al = all_pair_degrees(pos, radii, rtol)
+        keep = al >= 2
+        assert 0 < ii.size < ai.size
+        np.testing.assert_array_equal(ii, ai[keep])
+        np.testing.assert_array_equal(jj, aj[keep])
+        np.testing.assert_array_equal(lp, al[keep])
+
+
+def test_fmm_far_field_equals_dense_far_field(monkeypatch):
+    # the far field as FMM3D over all pairs minus the near pairs' dipole terms, against
+    # the dense far matrices: the operator on random coefficients and a whole solve
+    # (measured: operator 1.1e-7 of its largest entry at FMM eps 1e-7 -- above round-off,
+    # so FMM3D used its expansions; forces 5.6e-8 of the largest, float32 dense storage)
+    N = 700
+    pos = cloud(N, 0.1, 7)
+    radii = np.full(N, R)
+    rng = np.random.default_rng(8)
+    a = random_real_coeffs(rng, N, 3)
+    posn = pos / R
+    dense = lg.TruncatedInteractions(posn, radii / R, rtol=1e-4, full_degree=99, linear_tol=1e-8)
+    monkeypatch.setattr(lg, "FAR_DENSE_BYTES", 0)
+    fmm = lg.TruncatedInteractions(posn, radii / R, rtol=1e-4, full_degree=99, linear_tol=1e-6)
+    assert fmm.far_fmm and not dense.far_fmm and fmm.n_far == dense.n_far > N * (N - 1) // 3
+    assert fmm.fmm_eps == pytest.approx(lg.FAR_FMM_EPS_FACTOR * 1e-6)
+    td, tf = dense.total(a, 4), fmm.total(a, 4)
+    err = np.abs(tf - td).max() / np.abs(td).max()
+    assert 1e-12 < err < 1e-6, err
+    p = mf.Particles(pos, radius=R, material="iron")
+    r_f = mf.solve_magnetics(p, FIELD, rtol=1e-4, interactions="truncated")
+    monkeypatch.setattr(lg, "FAR_DENSE_BYTES", 256 * 2 ** 20)
+    r_d = mf.solve_magnetics(p, FIELD, rtol=1e-4, interactions="truncated")
+    assert r_f.converged and r_d.converged and r_f.degree == r_d.degree
+    assert rel_err(r_f.forces, r_d.forces) < 1e-6
 
 
 def test_options_are_checked():

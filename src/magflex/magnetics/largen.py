@@ -9,10 +9,18 @@ so each pair (i, j) at centre distance d gets its own degree l_p <= L:
 * the source's outgoing expansion is cut at degree l_p and re-expanded about the target
   to degree l_p + 1 (the force pairs a_n with A_(n+1): a dipole source still gives the
   field gradient that pulls on the target's dipole);
-* pairs with l_p = 1 (the far field) are point dipoles: dense real matrices map the
-  sources' dipoles to the targets' fields (degree 1) and field gradients (degree 2), built
-  once per geometry (27 N^2 numbers: 108 MB in float32 at N = 1000; an FMM would remove
-  this limit);
+* pairs with l_p = 1 (the far field) are point dipoles: linear maps take the sources'
+  dipoles to the targets' fields (degree 1) and field gradients (degree 2).  Up to
+  ``FAR_DENSE_BYTES`` they are dense real matrices built once per geometry (27 N^2
+  numbers: 108 MB in float32 at N = 1000).  Above, the fast multipole method of FMM3D
+  sums the field and its gradient of ALL spheres' dipoles in O(N) (``fmm_dipole_maps``, at
+  precision ``FAR_FMM_EPS_FACTOR`` times the GMRES tolerance) and the near pairs' own
+  dipole terms, a sparse matrix, are subtracted: FMM3D sums neighbouring boxes directly,
+  so the subtraction cancels them to round-off and leaves the far field and the FMM's
+  expansion error;
+* only the pairs that need l_p >= 2 are listed (:func:`pair_degrees`: a k-d tree search
+  within the distance beyond which the estimate below makes every pair far), so nothing
+  of size N^2 is formed on the FMM path;
 * pairs with l_p >= 2 use the closed form of the re-expansion, whose entries are spherical
   harmonics of the pair direction, T[(k, m'), (n, m)] = c Y_(n+k)^(m-m')(u) / d^(n+k+1)
   times radius factors (:func:`m2l_constants`, :func:`pair_blocks`), stored per unordered
@@ -76,29 +84,88 @@ PAIR_TOL_FACTOR = 0.1
 #: the time; numpy's float64 batched matmul of the many small low-degree blocks is also 8x
 #: slower than its float32 one (measured: 109k (15 x 8) blocks 127 ms against 15 ms)
 FLOAT32_MIN_TOL = 1e-6
+#: nearest centres queried per sphere for its nearest-neighbour factor rho_nn
+NN_QUERY = 8
+#: the far field is stored as dense matrices (27 N^2 numbers) while they take at most this
+#: many bytes (N ~ 1500 in float32); above, FMM3D sums all pairs' dipoles in O(N) and the
+#: near pairs' dipole terms (sparse) are subtracted
+FAR_DENSE_BYTES = 256 * 2 ** 20
+#: FMM3D precision of the far field per unit GMRES tolerance (its error sits below it)
+FAR_FMM_EPS_FACTOR = 0.1
 #: GMRES restart length (memory: restart x unknowns complex numbers)
 GMRES_RESTART = 60
 #: GMRES iteration limit (restart cycles x restart length)
 GMRES_MAXITER = 20
 
 
-def pair_degrees(pos, R, rtol, tol_factor=PAIR_TOL_FACTOR):
-    """Degree l_p >= 1 of every ordered pair (row-major ii, jj) from the error estimate
-    of the module docstring: (ii, jj, l_p), l_p an integer array (large for close pairs:
-    the caller caps it at L)."""
+def _rho(s):
+    """e^-xi, cosh xi = s = d / (R_i + R_j): the decay of the two-sphere problem."""
+    return np.exp(-np.arccosh(np.maximum(s, 1.0 + 1e-12)))
+
+
+def _nearest_rho(tree, pos, R):
+    """rho_nn (N,): the largest rho of each sphere over all others, and the closest centre
+    distance.  From the NN_QUERY nearest centres; a sphere whose best s = d/(R_i+R_j) could
+    still be beaten beyond them (unequal radii) is searched in the ball where it could be."""
     N = pos.shape[0]
-    ii, jj = np.nonzero(~np.eye(N, dtype=bool))
-    d = np.linalg.norm(pos[ii] - pos[jj], axis=1)
-    s = np.maximum(d / (R[ii] + R[jj]), 1.0 + 1e-12)
-    rho = np.exp(-np.arccosh(s))                          # e^-xi of each pair
-    rho_nn = np.full(N, 0.0)                               # nearest-neighbour factor
-    np.maximum.at(rho_nn, ii, rho)
-    rho_near = np.maximum(rho_nn[ii], rho_nn[jj])
-    w = (d.min() / d) ** 4
+    k = min(N, NN_QUERY + 1)
+    d, idx = tree.query(pos, k=k)
+    d, idx = d[:, 1:], idx[:, 1:]                     # drop the sphere itself
+    s = d / (R[:, None] + R[idx])
+    best = s.min(axis=1)
+    Rmax = R.max()
+    if k < N:  # a farther sphere has s >= d_k / (R_i + Rmax)
+        for i in np.nonzero(best * (R + Rmax) > d[:, -1])[0]:
+            j = np.asarray(tree.query_ball_point(pos[i], best[i] * (R[i] + Rmax)), dtype=int)
+            j = j[j != i]
+            best[i] = min(best[i], float(np.min(np.linalg.norm(pos[j] - pos[i], axis=1) / (R[i] + R[j]))))
+    return _rho(best), float(d[:, 0].min())
+
+
+def pair_degrees(pos, R, rtol, tol_factor=PAIR_TOL_FACTOR):
+    """Degree l_p >= 2 of the ordered pairs (row-major ii, jj) that need more than point
+    dipoles, from the error estimate of the module docstring: (ii, jj, l_p), l_p an integer
+    array (large for close pairs: the caller caps it at L).  Every other ordered pair is far
+    (l_p = 1).  A pair is far when (d_min/d)^4 rho rho_near <= tol, and since rho <=
+    rho(d / 2R_max) and rho_near <= max rho_nn, every pair beyond the distance where that
+    bound reaches tol is far: only the pairs within it are searched (k-d tree), so the
+    work and memory are O(N) per unit density instead of O(N^2)."""
+    from scipy.spatial import cKDTree
+
+    N = pos.shape[0]
+    none = (np.zeros(0, int), np.zeros(0, int), np.zeros(0, int))
+    if N < 2:
+        return none
+    tree = cKDTree(pos)
+    rho_nn, d_min = _nearest_rho(tree, pos, R)
+    tol = tol_factor * rtol
+    Rmax, rho_max = float(R.max()), float(rho_nn.max())
+
+    def bound(d):  # >= w rho rho_near of any pair at centre distance d; decreasing in d
+        return (d_min / d) ** 4 * _rho(d / (2.0 * Rmax)) * rho_max
+
+    if bound(d_min) <= tol:
+        return none
+    lo, hi = d_min, 2.0 * d_min
+    while bound(hi) > tol:
+        lo, hi = hi, 2.0 * hi
+    for _ in range(60):                       # bisection to 1e-18 relative (more than enough)
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if bound(mid) > tol else (lo, mid)
+    pairs = tree.query_pairs(hi * (1.0 + 1e-12), output_type="ndarray")
+    i, j = pairs[:, 0], pairs[:, 1]
+    d = np.linalg.norm(pos[i] - pos[j], axis=1)
+    rho = _rho(d / (R[i] + R[j]))
+    w = (d_min / d) ** 4
     # smallest l with w (rho rho_near)^l <= tol: l >= log(w / tol) / -log(rho rho_near)
-    q = -np.log(rho * rho_near)
-    l = np.ceil(np.log(w / (tol_factor * rtol)) / q)
-    return ii, jj, np.clip(l, 1, hm.MAX_DEGREE).astype(int)
+    q = -np.log(rho * np.maximum(rho_nn[i], rho_nn[j]))
+    lp = np.clip(np.ceil(np.log(w / tol) / q), 1, hm.MAX_DEGREE).astype(int)
+    keep = lp >= 2
+    ii = np.concatenate([i[keep], j[keep]])
+    jj = np.concatenate([j[keep], i[keep]])
+    lp = np.concatenate([lp[keep], lp[keep]])
+    order = np.lexsort((jj, ii))
+    return ii[order], jj[order], lp[order]
 
 
 def _l1_linear(c):
@@ -120,30 +187,69 @@ def _gradient_to_l2():
     return hm.project(vals, 2)[:, 2, :]                    # (6, 5)
 
 
+def _dipole_kernels(pos, R, ii, jj):
+    """Per ordered pair (ii <- jj) the 3 x 3 block of K1 and the 6 x 3 block of K2 (see
+    :func:`dipole_far_matrices`): (P, 3, 3), (P, 6, 3)."""
+    r = pos[ii] - pos[jj]
+    d = np.linalg.norm(r, axis=1)
+    e = r / d[:, None]
+    I = np.eye(3)
+    c1 = (R[jj] / d) ** 3
+    K1 = -c1[:, None, None] * (3.0 * e[:, :, None] * e[:, None, :] - I)
+    # d_b H_a = 3 Hs R_j^3/d^4 [v_a e_b + v_b e_a + (v.e) delta_ab - 5 (v.e) e_a e_b]
+    c2 = 3.0 * R[ii] * R[jj] ** 3 / d ** 4
+    K2 = np.empty((ii.size, 6, 3))
+    for k, (a, b) in enumerate(_SYM):
+        # coefficient of v_c in the (a, b) entry
+        K2[:, k] = c2[:, None] * (I[a][None, :] * e[:, b, None] + I[b][None, :] * e[:, a, None]
+                                  + (I[a, b] - 5.0 * e[:, a, None] * e[:, b, None]) * e)
+    return K1, K2
+
+
 def dipole_far_matrices(pos, R, ii, jj):
     """Dense real matrices of the point-dipole far field of the ordered pairs (ii, jj):
     K1 (3N, 3N) maps the sources' degree-1 Cartesian vectors v_j (``_l1_linear`` of a_j1;
     the potential Hs R_j^3 v.r/r^3) to the targets' -H/Hs (degree-1 local vector), K2 (6N, 3N)
-    to R_i grad H/Hs (unique components ``_SYM``).  Built on the full N x N grid (masked)."""
+    to R_i grad H/Hs (unique components ``_SYM``)."""
     N = pos.shape[0]
-    mask = np.zeros((N, N))
-    mask[ii, jj] = 1.0
-    r = pos[:, None, :] - pos[None, :, :]                                   # (N, N, 3)
-    d = np.sqrt(np.einsum("ijk,ijk->ij", r, r))
-    np.fill_diagonal(d, 1.0)
-    e = r / d[:, :, None]
-    I = np.eye(3)
-    c1 = mask * (R[None, :] / d) ** 3
-    K1 = -c1[:, :, None, None] * (3.0 * e[:, :, :, None] * e[:, :, None, :] - I)   # (N, N, 3, 3)
-    K1 = np.ascontiguousarray(K1.transpose(0, 2, 1, 3)).reshape(3 * N, 3 * N)
-    # d_b H_a = 3 Hs R_j^3/d^4 [v_a e_b + v_b e_a + (v.e) delta_ab - 5 (v.e) e_a e_b]
-    c2 = mask * 3.0 * R[:, None] * R[None, :] ** 3 / d ** 4
-    K2 = np.empty((N, 6, N, 3))
-    for k, (a, b) in enumerate(_SYM):
-        # coefficient of v_c in the (a, b) entry
-        K2[:, k] = (c2[:, :, None] * (I[a][None, None, :] * e[:, :, b, None] + I[b][None, None, :] * e[:, :, a, None]
-                                      + (I[a, b] - 5.0 * e[:, :, a, None] * e[:, :, b, None]) * e))
-    return K1, K2.reshape(6 * N, 3 * N)
+    b1, b2 = _dipole_kernels(pos, R, ii, jj)
+    K1, K2 = np.zeros((N, 3, N, 3)), np.zeros((N, 6, N, 3))
+    K1[ii, :, jj, :] = b1
+    K2[ii, :, jj, :] = b2
+    return K1.reshape(3 * N, 3 * N), K2.reshape(6 * N, 3 * N)
+
+
+def dipole_pair_matrices(pos, R, ii, jj):
+    """The same maps as :func:`dipole_far_matrices` for a sparse set of ordered pairs:
+    CSR matrices (3N, 3N), (6N, 3N)."""
+    from scipy.sparse import csr_matrix
+
+    N = pos.shape[0]
+    b1, b2 = _dipole_kernels(pos, R, ii, jj)
+    out = []
+    for b, k in ((b1, 3), (b2, 6)):
+        rows = (k * ii[:, None, None] + np.arange(k)[None, :, None]) + 0 * np.arange(3)[None, None, :]
+        cols = (3 * jj[:, None, None] + np.arange(3)[None, None, :]) + 0 * np.arange(k)[None, :, None]
+        out.append(csr_matrix((b.ravel(), (rows.ravel(), cols.ravel())), shape=(k * N, 3 * N)))
+    return out[0], out[1]
+
+
+def fmm_dipole_maps(pos, R, V, eps):
+    """K1 V and K2 V over ALL ordered pairs (every j != i) by FMM3D, for V (3N, nd) real:
+    the sources are the dipoles R_j^3 v_j.  fmm3dpy's potential of a dipole p is
+    p . r / (4 pi r^3), its gradient -H/(4 pi) and the Hessian -grad H/(4 pi); the far
+    field is this minus the near pairs' (:func:`dipole_pair_matrices`)."""
+    import fmm3dpy  # core dependency, imported on first use
+
+    N, nd = pos.shape[0], V.shape[1]
+    p = (V.reshape(N, 3, nd) * R[:, None, None] ** 3).transpose(2, 1, 0)   # (nd, 3, N)
+    out = fmm3dpy.lfmm3d(eps=eps, sources=np.ascontiguousarray(pos.T), nd=nd,
+                         dipvec=np.ascontiguousarray(p), pg=3)
+    grad = out.grad.reshape(nd, 3, N)
+    hess = out.hess.reshape(nd, 6, N)
+    w = 4.0 * np.pi * grad.transpose(2, 1, 0).reshape(3 * N, nd)
+    g = (-4.0 * np.pi) * (hess * R[None, None, :]).transpose(2, 1, 0).reshape(6 * N, nd)
+    return w, g
 
 
 @lru_cache(maxsize=64)
@@ -254,17 +360,29 @@ class TruncatedInteractions:
         self.dtype = np.float32 if (linear_tol is not None and linear_tol >= FLOAT32_MIN_TOL) else np.float64
         scale = float(R.max())
         self.pos, self.R = pos / scale, R / scale
-        ii, jj, lp = pair_degrees(pos, R, rtol, tol_factor) if self.N > 1 else (
-            np.zeros(0, int), np.zeros(0, int), np.zeros(0, int))
+        N = self.N
+        ii, jj, lp = pair_degrees(pos, R, rtol, tol_factor)   # the pairs with l_p >= 2
         self.pair_degree = lp
-        far = lp == 1
-        self.n_far = int(far.sum())
-        K1, K2 = dipole_far_matrices(self.pos, self.R, ii[far], jj[far])
-        self.K1, self.K2 = K1.astype(self.dtype, copy=False), K2.astype(self.dtype, copy=False)
+        self.n_far = N * (N - 1) - ii.size
         self.Q = _gradient_to_l2()
+        self.K1 = self.K2 = self.S1 = self.S2 = None
+        itemsize = np.dtype(self.dtype).itemsize
+        self.far_fmm = bool(self.n_far) and 27 * N * N * itemsize > FAR_DENSE_BYTES
+        if self.far_fmm:
+            # all pairs by FMM3D minus the near pairs' dipole terms
+            self.S1, self.S2 = dipole_pair_matrices(self.pos, self.R, ii, jj)
+            self.fmm_eps = max(FAR_FMM_EPS_FACTOR * (linear_tol if linear_tol else 1e-2 * rtol),
+                               1e-14)
+        elif self.n_far:
+            far = np.ones((N, N), bool)
+            far[ii, jj] = False
+            np.fill_diagonal(far, False)
+            fi, fj = np.nonzero(far)
+            K1, K2 = dipole_far_matrices(self.pos, self.R, fi, fj)
+            self.K1, self.K2 = K1.astype(self.dtype, copy=False), K2.astype(self.dtype, copy=False)
         # unordered pairs (i < j; the degree is symmetric) of each degree l >= 2; l >=
         # full_degree -> "full" (None)
-        up = (ii < jj) & ~far
+        up = ii < jj
         lcls = np.where(lp[up] >= full_degree, -1, lp[up])
         self.classes = [(None if l < 0 else int(l), ii[up][lcls == l], jj[up][lcls == l])
                         for l in np.unique(lcls)]
@@ -338,9 +456,15 @@ class TruncatedInteractions:
             out[:, n_t, Lout + m_t] += (w @ real_basis(Lw).conj()) * self.R[:, None] ** (n_t - 1)
         if self.n_far:
             v = _l1_linear(a[:, 1, La - 1:La + 2])                         # (N, 3) complex
-            V = np.concatenate([v.real.reshape(-1, 1), v.imag.reshape(-1, 1)], axis=1).astype(self.dtype)
-            w = (self.K1 @ V).astype(float)
-            g = (self.K2 @ V).astype(float)
+            V = np.concatenate([v.real.reshape(-1, 1), v.imag.reshape(-1, 1)], axis=1)
+            if self.far_fmm:
+                w, g = fmm_dipole_maps(self.pos, self.R, V, self.fmm_eps)
+                w -= self.S1 @ V
+                g -= self.S2 @ V
+            else:
+                V = V.astype(self.dtype)
+                w = (self.K1 @ V).astype(float)
+                g = (self.K2 @ V).astype(float)
             w = (w[:, 0] + 1j * w[:, 1]).reshape(N, 3)
             g = (g[:, 0] + 1j * g[:, 1]).reshape(N, 6)
             out[:, 1, Lout - 1:Lout + 2] += hm.l1_from_vector(w)
