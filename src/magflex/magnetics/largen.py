@@ -90,8 +90,10 @@ NN_QUERY = 8
 #: many bytes (N ~ 1500 in float32); above, FMM3D sums all pairs' dipoles in O(N) and the
 #: near pairs' dipole terms (sparse) are subtracted
 FAR_DENSE_BYTES = 256 * 2 ** 20
-#: FMM3D precision of the far field per unit GMRES tolerance (its error sits below it)
-FAR_FMM_EPS_FACTOR = 0.1
+#: FMM3D precision of the far field per unit GMRES tolerance: its error relative to the
+#: largest field sits far below eps on these clouds (N = 3000, 10 % volume fraction, nd = 2:
+#: 8e-10 at eps 1e-6 and 1e-5, 1.6e-7 at 1e-3; 0.26 s a call at 1e-6 against 0.37 at 1e-7)
+FAR_FMM_EPS_FACTOR = 1.0
 #: GMRES restart length (memory: restart x unknowns complex numbers)
 GMRES_RESTART = 60
 #: GMRES iteration limit (restart cycles x restart length)
