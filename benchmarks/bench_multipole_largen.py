@@ -7,17 +7,20 @@ Cases
 * the Fig. 9 row: four spheres along x, gap 0.2R, 100 mT along x, rtol 1e-6 -- target < 3 ms;
 * random clouds (random sequential addition in a cube, volume fraction 0.1, surface gaps
   >= 0.5R, saturating iron, 100 mT along (1, 0.3, 0.5)) at rtol 1e-4: N = 100 exact and
-  truncated, N = 300 exact and truncated, N = 1000 truncated -- target < 10 s.
+  truncated, N = 300 exact and truncated, N = 1000 truncated -- target < 10 s; N = 3000
+  truncated with the far field by FMM3D (the default above FAR_DENSE_BYTES) and dense.
 
 Errors: largest per-sphere force error over the largest force, against
 * small cases: the same solver at rtol 1e-10;
 * N = 100: the exact operator at rtol 1e-6;
 * N = 300: the exact operator at rtol 1e-4 (the exact rtol 1e-6 solve takes too long here);
-* N = 1000: the truncated operator at rtol 1e-6 (no exact solve is feasible).
+* N = 1000: the truncated operator at rtol 1e-6 (no exact solve is feasible);
+* N = 3000: the same solve with the dense far field (isolates the FMM's error).
 
 Times: small cases the median of 5 warm runs (wall) with the median and best CPU time of
 300 single calls; large cases one warm run (tables cached by a previous case).  ``--small`` runs the small cases only (they
-use no new option, so the script also times older versions of the code).  The machine's
+use no new option, so the script also times older versions of the code); ``--json`` ends the
+output with the rows as one JSON line (benchmarks/bench_largen_targets.py reads it).  The machine's
 load average is printed: the times are wall clock on 2 shared cores.
 """
 import os
@@ -69,7 +72,7 @@ def small(name, p, field):
     rows.append({"case": name, "method": "multipole rtol 1e-6", "time": f"{t * 1e3:.2f} ms",
                  "cpu": f"{cpu * 1e3:.2f} ms (best {best * 1e3:.2f})", "degree": r.degree,
                  "force_err": f"{force_err(r.forces, ref.forces):.1e}", "reference": "rtol 1e-10",
-                 "peak_MB": f"{peak:.1f}"})
+                 "peak_MB": f"{peak:.1f}", "cpu_s": cpu})
 
 
 def large(name, p, interactions, rtol, ref, ref_name):
@@ -82,7 +85,7 @@ def large(name, p, interactions, rtol, ref, ref_name):
     err = "-" if ref is None else f"{force_err(r.forces, ref.forces):.1e}"
     rows.append({"case": name, "method": f"{interactions} rtol {rtol:g}", "time": f"{w:.2f} s",
                  "cpu": f"{c:.2f} s", "degree": r.degree, "force_err": err, "reference": ref_name,
-                 "peak_MB": f"{peak:.0f}"})
+                 "peak_MB": f"{peak:.0f}", "wall_s": w})
     return r
 
 
@@ -106,7 +109,21 @@ if "--small" not in sys.argv:
     p = mf.Particles(cloud(1000), radius=R, material="iron")
     ref = mf.solve_magnetics(p, FIELD, rtol=1e-6, interactions="truncated")
     large("cloud N=1000", p, "truncated", 1e-4, ref, "truncated rtol 1e-6")
+    # N = 3000: the far field by FMM3D (27 N^2 dense numbers would take 0.97 GB) against
+    # the same solve with the dense far field forced
+    from magflex.magnetics import largen
+
+    p = mf.Particles(cloud(3000), radius=R, material="iron")
+    limit = largen.FAR_DENSE_BYTES
+    largen.FAR_DENSE_BYTES = 10 ** 12
+    ref = large("cloud N=3000 (dense far field)", p, "truncated", 1e-4, None, "-")
+    largen.FAR_DENSE_BYTES = limit
+    large("cloud N=3000 (FMM far field)", p, "truncated", 1e-4, ref, "dense far field")
     del rows[2 * 2]    # the warm-up row
 
 print(f"load average at end: {os.getloadavg()}")
 table(rows, ["case", "method", "time", "cpu", "degree", "force_err", "reference", "peak_MB"])
+if "--json" in sys.argv:  # the rows for benchmarks/bench_largen_targets.py
+    import json
+
+    print(json.dumps({"rows": rows}))
