@@ -102,9 +102,9 @@ from .result import MagneticResult, assembly_torque
 
 OPERATORS = ("auto", "dense", "fmm")
 #: N from which operator="auto" uses the FMM.  Whole default solves at 10 % volume
-#: fraction, 100 mT (benchmarks/bench_dipole_largen.py, load ~2.5 on 2 cores): N = 1e4
-#: dense (float32, stored blocks) 2.2 s, FMM 4.6 s; N = 2e4 dense (blocks no longer fit
-#: the 2 GB default and are recomputed) 15.0 s, FMM 10.7 s
+#: fraction, 100 mT (benchmarks/bench_dipole_largen.py --case N OP None, quiet 2 cores,
+#: 2026-12-22, the checked FMM of dipole_fmm): dense float32 / FMM 2.6 / 4.9 s at
+#: N = 12 000, 4.4 / 4.4 s at 15 000, 8.1 / 5.4 s at 20 000
 AUTO_FMM_N = 15000
 #: up to this many spheres the default dense operator sums every pair exactly (no far-field
 #: expansion) and solves the 3N x 3N system directly (LU) instead of by CG: for the robots'
