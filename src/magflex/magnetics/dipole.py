@@ -89,7 +89,6 @@ import tracemalloc
 
 import numpy as np
 from scipy import sparse
-from scipy.sparse.linalg import LinearOperator, cg, gmres
 from scipy.spatial import cKDTree
 
 from ..errors import MagflexInputError
@@ -98,6 +97,7 @@ from ..units import MU0
 from ..validate import fail
 from . import dipole_fmm as fmm
 from .dipole_fmm import FMM_BYTES_PER_DIPOLE, FMMDipoleOperator, fmm_eps
+from .dipole_krylov import linear_solve, observables
 from .result import MagneticResult, assembly_torque
 
 OPERATORS = ("auto", "dense", "fmm")
@@ -653,7 +653,8 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
     while True:
         sq = np.repeat(np.sqrt(_FOUR_PI * rho ** 3 * (mu - 1.0) / (mu + 2.0)), 3)
         b = sq * h0.ravel()
-        v, its, lin_ok, solver_used = _linear_solve(op, sq, b, v, krylov_tol, max_iter, bar)
+        v, its, lin_ok, solver_used = linear_solve(op, sq, b, v, krylov_tol, max_iter, bar,
+                                                   DIRECT_N)
         total_its += its
         if linear:
             break
@@ -672,8 +673,8 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
     # -- observables: one float64 field + force pass (and refinement for float32) ---------
     t_force = time.perf_counter()
     bn = max(float(np.linalg.norm(b)), 1e-300)
-    v, Tm, Fpair, residual, its, refinements = _observables(op, sq, h0, v, bn, target,
-                                                            max_refine, max_iter, bar)
+    v, Tm, Fpair, residual, its, refinements = observables(op, sq, h0, v, bn, target,
+                                                           max_refine, max_iter, bar, DIRECT_N)
     total_its += its
     check = None
     if operator == "fmm":  # the FMM checked against direct sums at sampled spheres
@@ -683,8 +684,8 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
                 and eps > fmm.FMM_EPS_MIN:
             eps = max(eps / fmm.FMM_TIGHTEN, fmm.FMM_EPS_MIN)
             op, tightenings = FMMDipoleOperator(y, eps, op.matvecs), tightenings + 1
-            v, Tm, Fpair, residual, its, r2 = _observables(op, sq, h0, v, bn, target,
-                                                           max_refine, max_iter, bar)
+            v, Tm, Fpair, residual, its, r2 = observables(op, sq, h0, v, bn, target,
+                                                          max_refine, max_iter, bar, DIRECT_N)
             total_its, refinements = total_its + its, refinements + r2
             check = fmm.verify(y, v, sq, h0, g0, Fpair, sample)
     if bar is not None:
@@ -756,62 +757,5 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
                           iterations=total_its, info=info)
 
 
-def _observables(op, sq, h0, v, bn, refine_tol, max_refine, max_iter, bar):
-    """One float64 field + force pass of ``op`` at v; while its residual is above
-    ``refine_tol``, iterative refinement against it (up to ``max_refine`` rounds).
-    Returns v, T m, pair forces, residual, Krylov iterations, refinements."""
-    N = h0.shape[0]
-    its, refinements = 0, 0
-    while True:
-        Tm, Fpair = op.field_and_forces((sq * v).reshape(N, 3))
-        rvec = sq * (h0 + Tm).ravel() - v
-        residual = float(np.linalg.norm(rvec) / bn)
-        if not (residual > refine_tol and refinements < max_refine):
-            return v, Tm, Fpair, residual, its, refinements
-        # iterative refinement against the exact float64 residual: the Krylov recurrence's
-        # residual drifts from the true one (and a float32 far field is only ~1e-6 accurate);
-        # a Krylov solve of the correction equation closes the gap
-        dv, k, _, _ = _linear_solve(op, sq, rvec, None, 1e-4, max_iter, bar)
-        its += k
-        refinements += 1
-        v = v + dv
-
-
 def _fmm_check_ok(check, target) -> bool:
     return check[0] <= target and check[1] <= fmm.FORCE_TOL_FACTOR * target
-
-
-def _linear_solve(op, sq, b, x0, rtol, max_iter, bar):
-    """CG on (I - S T S) v = b, GMRES if CG fails; LU when every pair is in the exact
-    near-field matrix (see ``DIRECT_N``).  Returns v, iterations, ok, solver."""
-    n = b.size
-    N = n // 3
-    if getattr(op, "all_near", False) and N <= DIRECT_N:
-        if op.T_dense is None:
-            op.T_dense = op.T_near.toarray()
-        Asys = np.eye(n) - sq[:, None] * op.T_dense * sq[None, :]
-        return np.linalg.solve(Asys, b), 1, True, "direct"
-
-    def matvec(v):
-        return v - sq * op.apply((sq * v).reshape(N, 3)).ravel()
-
-    A = LinearOperator((n, n), matvec=matvec, dtype=float)
-    if not np.any(b):
-        return np.zeros(n), 0, True, "cg"
-    count = [0]
-
-    def cb(_):
-        count[0] += 1
-        if bar is not None:
-            bar.update(1)
-
-    v, info = cg(A, b, x0=x0, rtol=rtol, atol=0.0, maxiter=max_iter, callback=cb)
-    if info == 0:
-        return v, count[0], True, "cg"
-    if count[0] >= max_iter:
-        return v, count[0], False, "cg"
-    # CG broke down (indefinite operator): GMRES from where it stopped
-    v2, info2 = gmres(A, b, x0=v, rtol=rtol, atol=0.0, restart=min(50, n),
-                      maxiter=max(1, (max_iter - count[0]) // 50 + 1),
-                      callback=cb, callback_type="pr_norm")
-    return v2, count[0], info2 == 0, "gmres"
