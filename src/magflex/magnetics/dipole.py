@@ -692,13 +692,14 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
         bar.close()
     m = (sq * v).reshape(N, 3)
     Hloc = h0 + Tm
+    force_si, torque_si = MU0 * Hs ** 2 * R0 ** 2, MU0 * Hs ** 2 * R0 ** 3
     Fext = np.einsum("nij,nj->ni", g0, m)
     if operator == "fmm":
         # the pair forces sum to zero (Newton's third law); the FMM's error in their sum
         # is removed (a shift by that error / N: far below its error per sphere)
         Fpair = Fpair - Fpair.mean(axis=0)
-    F = (Fext + Fpair) * (MU0 * Hs ** 2 * R0 ** 2)
-    Tq = np.cross(m, Hloc) * (MU0 * Hs ** 2 * R0 ** 3)
+    F = (Fext + Fpair) * force_si
+    Tq = np.cross(m, Hloc) * torque_si
     m_si = m * (Hs * R0 ** 3)
     W = 0.5 * MU0 * float(np.sum(m_si * (h0 * Hs)))
     t_force = time.perf_counter() - t_force
@@ -709,8 +710,7 @@ def _solve(pos, R, mats, field, rtol, max_iter, chunk, budget, progress, precisi
         # under a joint rotation of centres and moments), so the assembly torque is the
         # applied field's: sum r x (m . grad) H0 + m x H0 (equal to the dense path's
         # sum r x F + m x H_loc to round-off), free of the FMM's error in the pair terms
-        torque, c = assembly_torque(pos, Fext[inv] * (MU0 * Hs ** 2 * R0 ** 2),
-                                    np.cross(m, h0)[inv] * (MU0 * Hs ** 2 * R0 ** 3))
+        torque, c = assembly_torque(pos, Fext[inv] * force_si, np.cross(m, h0)[inv] * torque_si)
     else:
         torque, c = assembly_torque(pos, F, Tq)
 

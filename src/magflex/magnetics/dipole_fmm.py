@@ -67,9 +67,9 @@ FMM_EPS_RATIO = 100.0
 #: loosest eps requested: FMM3D at eps 1e-1 errs by 1 % of the interaction field and saves
 #: only ~20 % of the time of eps 1e-2 (N = 1e5: 1.2 against 1.45 s a field evaluation)
 FMM_EPS_MAX = 1e-2
-#: eps in [5e-4, 5e-3) buys FMM3D 2.1.0 little over 1e-2 (N = 1e5 cloud: 5e-4 against 9e-4
-#: relative error of the interaction field, at 1.3x the time) and 4e-4 is 100x more
-#: accurate (4e-6): requests in the gap go to its lower end, 4e-4
+#: eps from 5e-4 up to 5e-3 buys FMM3D 2.1.0 little over 1e-2 (N = 1e5 cloud: 5e-4 against
+#: 9e-4 relative error of the interaction field, at 1.3x the time) and 4e-4 is 100x more
+#: accurate (4e-6): requests in [lo, hi) go to lo = 4e-4
 FMM_EPS_GAP = (4e-4, 5e-3)
 #: smallest eps requested from FMM3D (float64 round-off of the sums sits just below)
 FMM_EPS_MIN = 1e-14

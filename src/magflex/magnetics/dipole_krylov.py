@@ -8,7 +8,7 @@ import numpy as np
 from scipy.sparse.linalg import LinearOperator, cg, gmres
 
 
-def observables(op, sq, h0, v, bn, refine_tol, max_refine, max_iter, bar, direct_n=100):
+def observables(op, sq, h0, v, bn, refine_tol, max_refine, max_iter, bar, direct_n):
     """One float64 field + force pass of ``op`` at v; while its residual is above
     ``refine_tol``, iterative refinement against it (up to ``max_refine`` rounds).
     Returns v, T m, pair forces, residual, Krylov iterations, refinements."""
@@ -29,9 +29,10 @@ def observables(op, sq, h0, v, bn, refine_tol, max_refine, max_iter, bar, direct
         v = v + dv
 
 
-def linear_solve(op, sq, b, x0, rtol, max_iter, bar, direct_n=100):
+def linear_solve(op, sq, b, x0, rtol, max_iter, bar, direct_n):
     """CG on (I - S T S) v = b, GMRES if CG fails; LU when every pair is in the exact
-    near-field matrix and N <= ``direct_n`` (``dipole.DIRECT_N``).  Returns v, iterations, ok, solver."""
+    near-field matrix and N <= ``direct_n`` (``dipole.DIRECT_N``).  Returns v, iterations,
+    ok, solver."""
     n = b.size
     N = n // 3
     if getattr(op, "all_near", False) and N <= direct_n:

@@ -229,9 +229,9 @@ def dipole_pair_matrices(pos, R, ii, jj):
     N = pos.shape[0]
     b1, b2 = _dipole_kernels(pos, R, ii, jj)
     out = []
-    for b, k in ((b1, 3), (b2, 6)):
-        rows = (k * ii[:, None, None] + np.arange(k)[None, :, None]) + 0 * np.arange(3)[None, None, :]
-        cols = (3 * jj[:, None, None] + np.arange(3)[None, None, :]) + 0 * np.arange(k)[None, :, None]
+    for b, k in ((b1, 3), (b2, 6)):  # block entry (p, a, c) sits at row k i_p + a, column 3 j_p + c
+        rows = np.broadcast_to(k * ii[:, None, None] + np.arange(k)[None, :, None], b.shape)
+        cols = np.broadcast_to(3 * jj[:, None, None] + np.arange(3)[None, None, :], b.shape)
         out.append(csr_matrix((b.ravel(), (rows.ravel(), cols.ravel())), shape=(k * N, 3 * N)))
     return out[0], out[1]
 
@@ -372,9 +372,11 @@ class TruncatedInteractions:
         self.far_fmm = bool(self.n_far) and 27 * N * N * itemsize > FAR_DENSE_BYTES
         if self.far_fmm:
             # all pairs by FMM3D minus the near pairs' dipole terms
+            from .multipole import TRUNCATED_LINEAR_TOL  # the solver's GMRES tolerance
+
             self.S1, self.S2 = dipole_pair_matrices(self.pos, self.R, ii, jj)
-            self.fmm_eps = max(FAR_FMM_EPS_FACTOR * (linear_tol if linear_tol else 1e-2 * rtol),
-                               1e-14)
+            gmres_tol = linear_tol if linear_tol else TRUNCATED_LINEAR_TOL * rtol
+            self.fmm_eps = max(FAR_FMM_EPS_FACTOR * gmres_tol, 1e-14)
         elif self.n_far:
             far = np.ones((N, N), bool)
             far[ii, jj] = False
