@@ -254,3 +254,29 @@ def test_calibrated_joints_reproduce_the_body_fem_and_keep_the_mirror():
         nrm = np.array([-np.sin(a.angle), np.cos(a.angle), 0.0])
         u = float(nrm @ (net.particle_jacobian(net.q0) @ dq).reshape(N, 3)[i])
         assert u == pytest.approx(np.mean(info["sideways_fem_m_per_Nm"]), rel=1e-6)
+
+
+def test_fused_body_kinematics_is_the_arms_own_and_its_jacobian_differentiates_it():
+    """The one-pass kinematics of every arm (the time integrator's) against the per-arm
+    methods (nodes, particle centres, Jacobian) and against central differences of its own
+    positions, on two turned arms with local offsets at a bent state."""
+    L, w, t = 3e-3, 0.8e-3, 0.5e-3
+    arms = [Arm.with_row(L, w, t, 3, "1.0 R", R, side=side, angle=ang, root=root, n_elements=20)
+            for side, ang, root in (("left", 0.4, (0.0, 0.5e-3)), ("right", -0.7, (0.2e-3, -0.5e-3)))]
+    net = RodNetwork(arms, local_compliance="stokes", rigid_particles=False)
+    assert all(r.n > r.nr for r in net.rods)           # the offsets are coordinates
+    q = np.random.default_rng(3).normal(size=net.n) * 3e-5
+    nodes, X, J = net.body_kinematics(q)
+    np.testing.assert_allclose(nodes, np.vstack(net.arm_nodes(q)), rtol=0, atol=1e-15 * L)
+    np.testing.assert_allclose(X, net.particle_positions(q)[:, :2], rtol=0, atol=1e-15 * L)
+    P = net.particle_jacobian(q).reshape(len(X), 3, net.n)
+    np.testing.assert_allclose(J, P[:, :2], rtol=0, atol=1e-13)
+    assert np.all(P[:, 2] == 0)
+    h = 1e-10
+    for c in (0, 11, net.rods[0].nr + 1, net.n - 1):
+        e = np.zeros(net.n)
+        e[c] = h
+        fd = (net.body_kinematics(q + e)[1] - net.body_kinematics(q - e)[1]) / (2 * h)
+        np.testing.assert_allclose(J[:, :, c], fd, rtol=0, atol=1e-6)
+        if c in (net.rods[0].nr + 1, net.n - 1):    # an offset moves its particle along a unit vector
+            assert np.linalg.norm(J[:, :, c], axis=1).max() == pytest.approx(1.0, abs=1e-12)

@@ -112,12 +112,7 @@ class RobotDynamics(MagneticStep):
             self._prev[s.start], self._next[s.stop - 1] = s.start, s.stop - 1
         self.node_mass = self.rho_m * self.widths * self.thick * self.ds
         self.node_volume = self.widths * self.thick * self.ds
-        self._Jn = []
-        for k in range(len(net.arms)):
-            Jk = np.zeros((net.rods[k].ne + 1, 2, self.nq))
-            Jk[:, :, net._q_slices[k]] = net.node_jacobian(k).reshape(net.rods[k].ne + 1, 2, -1)
-            self._Jn.append(Jk)
-        self._Jn = np.concatenate(self._Jn, axis=0)
+        self._Jn = net.node_jacobians()
         p = net.particles
         V_p = 4.0 / 3.0 * np.pi * p.radii ** 3
         self.particle_mass = np.array([(m.density - self.rho_m) * v for m, v in zip(p.materials, V_p)])
@@ -221,11 +216,12 @@ class RobotDynamics(MagneticStep):
 
     def body_points(self, q):
         """Body-frame points (P, 2) and d/dq (P, 2, nq)."""
-        nodes = np.vstack(self.net.arm_nodes(q))
-        Xp = self.net.particle_positions(q)[:, :2]
-        Pj = self.net.particle_jacobian(q).reshape(self.N, 3, self.nq)[:, :2]
-        X = np.vstack([nodes, Xp, self.base_pts])
-        J = np.concatenate([self._Jn, Pj, np.zeros((len(self.base_pts), 2, self.nq))], axis=0)
+        nodes, Xp, Pj = self.net.body_kinematics(q)
+        nn, N = self.n_nodes, self.N
+        X = np.empty((self.n_body, 2))
+        X[:nn], X[nn:nn + N], X[nn + N:] = nodes, Xp, self.base_pts
+        J = np.zeros((self.n_body, 2, self.nq))
+        J[:nn], J[nn:nn + N] = self._Jn, Pj
         return X, J
 
     def kinematics(self, z):

@@ -121,13 +121,20 @@ class EnergyMixin:
         return U
 
     def _EI_nodes(self):
-        """Bending stiffness at each turning-angle node (harmonic mean of its edges)."""
+        """Bending stiffness at each turning-angle node (harmonic mean of its edges); kept
+        while ``EI_edge`` is the same array (it is set once, at construction)."""
+        memo = getattr(self, "_EI_nodes_memo", None)
+        if memo is not None and memo[0] is self.EI_edge:
+            return memo[1]
         EIe = self.EI_edge
         if self.ghost_start:
             EIe = np.concatenate([[EIe[0]], EIe])
         if self.ghost_end:
             EIe = np.concatenate([EIe, [EIe[-1]]])
-        return 2.0 / (1.0 / EIe[:-1] + 1.0 / EIe[1:])
+        out = 2.0 / (1.0 / EIe[:-1] + 1.0 / EIe[1:])
+        out.flags.writeable = False
+        self._EI_nodes_memo = (self.EI_edge, out)
+        return out
 
     def energy(self, q):
         r = self.nodes(q)
@@ -146,7 +153,12 @@ class EnergyMixin:
 
     def _vor(self):
         """Voronoi length of each turning-angle node: h inside, h/2 at a clamp (the ghost
-        edge stands for the clamped tangent at the end point itself)."""
+        edge stands for the clamped tangent at the end point itself); kept while the
+        joint compliance and ``EI_edge`` are those it was computed with."""
+        key = (getattr(self, "joint_compliance", 0.0), self._EI_nodes())
+        memo = getattr(self, "_vor_memo", None)
+        if memo is not None and memo[0][0] == key[0] and memo[0][1] is key[1]:
+            return memo[1]
         n_ang = self.ne - 1 + int(self.ghost_start) + int(self.ghost_end)
         v = np.full(n_ang, self.h)
         if self.ghost_start:
@@ -155,6 +167,8 @@ class EnergyMixin:
             v[0] = self.h / 2 + self._EI_nodes()[0] * getattr(self, "joint_compliance", 0.0)
         if self.ghost_end:
             v[-1] = self.h / 2
+        v.flags.writeable = False
+        self._vor_memo = (key, v)
         return v
 
     def internal(self, q, tangent=True):
@@ -162,7 +176,10 @@ class EnergyMixin:
         one batched gradient evaluation), with the band
         structure used: node i's gradient depends on nodes i-2..i+2 only (i-3..i+3 with the
         stretch-bending coupling), so DOFs whose nodes are 5 (7) apart are perturbed
-        together (10 (14) gradient pairs instead of 2n)."""
+        together (10 (14) gradient pairs instead of 2n).  (One-sided differences, half
+        the gradients, were tried for the time integrator's Newton matrices: their ~1e-6
+        relative error against the rods' axial-to-bending stiffness ratio slowed Newton by
+        10% on the swimmer.)"""
         q = np.asarray(q, float)
         r = self.nodes(q)
         if self.stretch_floor is not None:
@@ -175,12 +192,9 @@ class EnergyMixin:
                 raise MechanicsConvergenceError(
                     f"rod: matrix compressed to a stretch of {lam.min():.4f}, below the "
                     f"matrix law's zero-stress stretch {self.stretch_floor:.4f} (collapse)")
-        f = self._gradient_full(r).ravel()[self.free]
         ul = q[self.nr:]
-        if self.n > self.nr:
-            f = np.concatenate([f, self.K_loc @ ul])
         if not tangent:
-            return f, None
+            return self._with_local(self._gradient_full(r).ravel()[self.free], ul), None
         nr = self.nr
         if not hasattr(self, "_colors"):
             node = self.free // 2
@@ -206,8 +220,13 @@ class EnergyMixin:
         R = np.broadcast_to(self.nodes0.ravel(), (2 * nc, self.nodes0.size)).copy()
         R[:, self.free] += np.concatenate([q + D, q - D])[:, :nr]
         G = self._gradient_full(R.reshape(2 * nc, -1, 2)).reshape(2 * nc, -1)[:, self.free]
+        f = self._gradient_full(r).ravel()[self.free]
         for k, (sel, rows, cols) in enumerate(self._colors):
             K[rows, cols] = ((G[k] - G[nc + k]) / (2 * h))[rows]
         K = 0.5 * (K + K.T)
         K[nr:, nr:] = self.K_loc
-        return f, K
+        return self._with_local(f, ul), K
+
+    def _with_local(self, f, ul):
+        """The rod DOFs' gradient f with the local offsets' K_loc u appended."""
+        return np.concatenate([f, self.K_loc @ ul]) if self.n > self.nr else f

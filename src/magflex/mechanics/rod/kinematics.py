@@ -22,6 +22,27 @@ def _chord_hessian(v, c, lc):
             + (3.0 * ve / lc ** 5)[:, None, None] * (c[:, :, None] * c[:, None, :]))
 
 
+def section_points(r, k, xi, fa, fb, e, u):
+    """Particle centres carried by their sections, and their chord-frame derivatives.
+
+    r (nn, 2) node positions (any frame that is a rotation and shift of the arm's), for
+    each particle: the attachment edge k and fraction xi, its section's chord nodes fa, fb,
+    its offset e across the strip and its local offsets u (N, 2) = (u_t, u_n).  Returns
+    (X (N, 2), t (N, 2), n (N, 2), dX (N, 2, 2)): X = A + (e + u_n) n(c) + u_t t(c) with
+    A = r_k + xi (r_(k+1) - r_k), c = r_fb - r_fa, t = c/|c|, n = J t, and dX = dX/dc
+    (the frame terms: dt/dc = (I - t t^T)/|c|, dn/dc = J dt/dc), so that
+    dX/dr_k = (1 - xi) I, dX/dr_(k+1) = xi I, dX/dr_fb = dX, dX/dr_fa = -dX (added up)."""
+    c = r[fb] - r[fa]
+    lc = np.sqrt(np.einsum("pa,pa->p", c, c))
+    t = c / lc[:, None]
+    n = _perp(t)
+    b, a = (e + u[:, 1])[:, None], u[:, 0:1]
+    X = r[k] + xi[:, None] * (r[k + 1] - r[k]) + b * n + a * t
+    dt = (np.eye(2) - t[:, :, None] * t[:, None, :]) / lc[:, None, None]
+    dX = b[:, :, None] * (_ROT @ dt) + a[:, :, None] * dt
+    return X, t, n, dX
+
+
 class KinematicsMixin:
     """Rod kinematics; see the module docstring."""
 
@@ -53,25 +74,20 @@ class KinematicsMixin:
         """Centres (N, 3) m: X_p = A_p + (e_p + u_n) n(c) + u_t t(c), with A_p = r_k + xi e_k
         the attachment point on the centreline, c the chord of the particle's section (the
         nodes bounding the edges it covers) and t = c/|c|, n = J t its frame."""
-        r = self.nodes(q)
-        k, xi = self.k_p, self.xi_p
-        c = r[self.fb_p] - r[self.fa_p]
-        ch = c / np.linalg.norm(c, axis=1)[:, None]
-        nh = _perp(ch)
-        u = self._offsets(q)
-        A = r[k] + xi[:, None] * (r[k + 1] - r[k])
-        X2 = A + (self.e_p[:, None] + u[:, 1:2]) * nh + u[:, 0:1] * ch
-        return np.column_stack([X2, np.zeros(len(k))])
+        X2 = self._sections(q)[0]
+        return np.column_stack([X2, np.zeros(len(X2))])
+
+    def _sections(self, q):
+        """:func:`section_points` of this rod's particles at q (its own frame)."""
+        return section_points(self.nodes(q), self.k_p, self.xi_p, self.fa_p, self.fb_p,
+                              self.e_p, self._offsets(q))
 
     def particle_jacobian(self, q):
         """dX/dq (3N, n) of :meth:`particle_positions`: the attachment point's (1 - xi, xi) on
         nodes k, k + 1, and the frame terms through the chord c = r_b - r_a, with
         dt/dc = (I - t t^T)/|c|, dn/dc = J dt/dc."""
-        r = self.nodes(q)
-        N, nn = len(self.k_p), r.shape[0]
-        u = self._offsets(q)
-        ch, lc, dt = self._chord_frames(r)
-        dX = (self.e_p + u[:, 1])[:, None, None] * (_ROT @ dt) + u[:, 0, None, None] * dt
+        N, nn = len(self.k_p), self.nodes0.shape[0]
+        _, ch, nh, dX = self._sections(q)
         # J4[p, node, :2, :] = dX_p / dr_node (the z row stays zero); each (p, node) pair
         # appears once per term, so plain fancy-index updates accumulate correctly
         J4 = self._attachment_jacobian(nn).copy()
@@ -83,7 +99,7 @@ class KinematicsMixin:
             return J
         Jl = np.zeros((N, 3, N, 2))
         Jl[P, :2, P, 0] = ch
-        Jl[P, :2, P, 1] = _perp(ch)
+        Jl[P, :2, P, 1] = nh
         return np.hstack([J, Jl.reshape(3 * N, 2 * N)])
 
     def _attachment_jacobian(self, nn):

@@ -10,7 +10,11 @@ import numpy as np
 
 def perp(v):
     """v rotated by +90 degrees in the plane (..., 2)."""
-    return np.stack([-v[..., 1], v[..., 0]], axis=-1)
+    v = np.asarray(v)
+    out = np.empty(v.shape, np.result_type(v, float))
+    out[..., 0] = -v[..., 1]
+    out[..., 1] = v[..., 0]
+    return out
 
 
 def stokes_mobility(X, R, G):
