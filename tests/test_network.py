@@ -280,3 +280,13 @@ def test_fused_body_kinematics_is_the_arms_own_and_its_jacobian_differentiates_i
         np.testing.assert_allclose(J[:, :, c], fd, rtol=0, atol=1e-6)
         if c in (net.rods[0].nr + 1, net.n - 1):    # an offset moves its particle along a unit vector
             assert np.linalg.norm(J[:, :, c], axis=1).max() == pytest.approx(1.0, abs=1e-12)
+    # the load terms of the same pass: the torques' load and the geometric stiffness
+    rng = np.random.default_rng(4)
+    F = rng.normal(size=(len(X), 3)) * 1e-4
+    Tz = rng.normal(size=len(X)) * 1e-7
+    Q, K = net.stacked.load_terms(q, F, Tz)
+    np.testing.assert_allclose(Q, net.torque_load(q, Tz), rtol=0, atol=1e-14 * np.abs(Q).max())
+    K0 = net.load_geometric_stiffness(q, F)
+    np.testing.assert_allclose(K, K0, rtol=0, atol=1e-14 * np.abs(K0).max())
+    assert np.abs(K0).max() > 0 and np.abs(K[net.rods[0].nr]).max() > 0   # (offset rows too)
+    assert net.stacked.load_terms(q, F, Tz, jacobian=False)[1] is None

@@ -171,13 +171,15 @@ class MagneticStep:
         # base's: its translation takes their sum, its turn their moment), the torques' apart
         _, J = self.kinematics(z)
         Jp = J[self.n_nodes:self.n_nodes + self.N]          # (N, 2, n)
-        Q += np.einsum("pdn,pd->n", Jp, F[:, :2])
-        Q[:nq] += self.net.torque_load(q, T[:, 2])
+        Jpf = Jp.reshape(2 * self.N, n)
+        Q += Jpf.T @ F[:, :2].ravel()
+        # the torques' load and the rods' geometric terms, every arm in one pass
+        Qt, Kg = self.net.stacked.load_terms(q, Fb, T[:, 2], jacobian)
+        Q[:nq] += Qt
         if jacobian:
             K2 = Km.reshape(self.N, 3, self.N, 3)[:, :2, :, :2]
-            Jpf = Jp.reshape(2 * self.N, n)
             dQ += Jpf.T @ (K2.reshape(2 * self.N, 2 * self.N) @ Jpf)
-            dQ[:nq, :nq] += self.net.load_geometric_stiffness(q, Fb)
+            dQ[:nq, :nq] += Kg
         if self.free:
             Q[nq + 2] += float(T[:, 2].sum())
             if jacobian:

@@ -233,50 +233,21 @@ class RodNetwork(MechanicsModel):
             self._Jn = np.concatenate(parts, axis=0)
         return self._Jn
 
-    def _stacked(self):
-        """Every arm's particle sections as indices into the stacked nodes and q (cached):
-        the constant part of :meth:`body_kinematics`."""
+    @property
+    def stacked(self):
+        """Every arm's particle sections on the stacked nodes (:class:`.stacked.StackedArms`,
+        built once): the one-pass kinematics and load terms of the time integrator."""
         if getattr(self, "_stack", None) is None:
-            from .kinematics import section_points  # noqa: F401  (the kernel it feeds)
+            from .stacked import StackedArms
 
-            Jn = self.node_jacobians()
-            base = np.vstack(self.arm_nodes(self.q0))
-            node0 = np.cumsum([0] + [r.nodes0.shape[0] for r in self.rods])
-            idx = {key: np.concatenate([getattr(r, key) + node0[k] for k, r in enumerate(self.rods)])
-                   for key in ("k_p", "fa_p", "fb_p")}
-            # the local offsets' (u_t, u_n) columns of q, -1 without local compliance
-            off = np.full((len(self.particles), 2), -1)
-            for k, r in enumerate(self.rods):
-                if r.n > r.nr:
-                    off[self._p_slices[k]] = self._q_slices[k].start + r.nr + np.arange(r.n - r.nr).reshape(-1, 2)
-            self._stack = {"base": base, "flatJ": Jn.reshape(-1, self.n), "Jn": Jn, "off": off,
-                           "xi": np.concatenate([r.xi_p for r in self.rods]),
-                           "e": np.concatenate([r.e_p for r in self.rods]), **idx}
+            self._stack = StackedArms(self)
         return self._stack
 
     def body_kinematics(self, q):
         """(nodes (n_nodes, 2), particle centres (N, 2), their Jacobian (N, 2, n)) of every
-        arm in the body frame, in one pass (:func:`.kinematics.section_points` on the
-        stacked nodes: a rotated frame carries the sections alike); the same as
-        :meth:`arm_nodes`, :meth:`particle_positions` and :meth:`particle_jacobian`."""
-        from .kinematics import section_points
-
-        st = self._stacked()
-        q = np.asarray(q, float)
-        r = st["base"] + (st["flatJ"] @ q).reshape(-1, 2)
-        off = st["off"]
-        u = np.where(off >= 0, q[np.maximum(off, 0)], 0.0)
-        k, fa, fb, xi = st["k_p"], st["fa_p"], st["fb_p"], st["xi"]
-        X, t, nrm, dX = section_points(r, k, xi, fa, fb, st["e"], u)
-        Jn = st["Jn"]
-        J = ((1.0 - xi)[:, None, None] * Jn[k] + xi[:, None, None] * Jn[k + 1]
-             + np.matmul(dX, Jn[fb] - Jn[fa]))
-        has = off[:, 0] >= 0
-        if np.any(has):
-            P = np.nonzero(has)[0]
-            J[P, :, off[P, 0]] += t[P]
-            J[P, :, off[P, 1]] += nrm[P]
-        return r, X, J
+        arm in the body frame, in one pass: the same as :meth:`arm_nodes`,
+        :meth:`particle_positions` and :meth:`particle_jacobian`."""
+        return self.stacked.kinematics(q)
 
     def node_gradient_to_q(self, k, g_body):
         """dE/dq_k from dE/d(arm k's body-frame nodes) (n_k + 1, 2)."""
