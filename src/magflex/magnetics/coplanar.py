@@ -5,18 +5,19 @@ into :class:`~magflex.magnetics.multipole._Interactions`).
 Every pair operator keeps the parity (n + m) mod 2, and the potentials are real, so each
 parity block is one real matrix, built once per geometry and degree by scaling
 :func:`planar.planar_real_kernel`; one right-hand side (the forces) is solved by GMRES on
-it, many (the stiffness's columns) by one LU.  The mixin reads the host's ``N``, ``planar``,
-``d``, ``alpha``, ``ii``, ``jj``, ``Rt``, ``Rs`` and its caches ``_dense`` and ``_lu``.
+it (:func:`.krylov.dense_gmres`), many (the stiffness's columns) by one LU.  The mixin
+reads the host's ``N``, ``planar``, ``d``, ``alpha``, ``ii``, ``jj``, ``Rt``, ``Rs`` and its
+caches ``_dense`` and ``_lu``.
 """
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse.linalg import gmres
 
 from . import harmonics as hm
 from . import planar as pl
 from .collinear import ORDER_ROUNDOFF
 from .harmonics import pad as _pad
+from .krylov import dense_gmres
 
 #: coplanar solves: a parity block whose right-hand side is below this fraction of the
 #: largest coefficient is round-off of an exact zero and is not solved (the threshold of
@@ -136,17 +137,10 @@ class PlanarBlocks:
                 g0 = None
                 if x0 is not None:
                     g0 = pl.to_real(_pad(x0, L)[:, n_c[pc], L + m_c[pc]], cl).ravel()
-                count = [0]
-
-                def cb(_):
-                    count[0] += 1
-
-                sol, info = gmres(M, b[:, 0], x0=g0, rtol=tol, atol=0.0,
-                                  restart=min(200, M.shape[0]), maxiter=50, callback=cb,
-                                  callback_type="pr_norm")
+                sol, k, conv = dense_gmres(M, b[:, 0], x0=g0, rtol=tol, restart=200, max_cycles=50)
                 sol = sol[:, None]
-                its += count[0]
-                ok = ok and info == 0
+                its += k
+                ok = ok and conv
             else:
                 M, lu = self._planar_lu(B, L, parity)
                 sol = lu_solve(lu, b, check_finite=False)
