@@ -5,6 +5,7 @@ import pytest
 from scipy.special import sph_harm_y
 
 import magflex as mf
+from magflex.errors import MagflexInputError
 from magflex.units import MU0
 
 from conftest import R, beta, pair
@@ -286,6 +287,34 @@ def test_saturating_pair_low_and_high_field_limits():
     F_sat = -3 * MU0 * m_sat ** 2 / (2 * np.pi * (2.2 * R) ** 4)
     assert abs(r.forces[1, 0] / F_sat - 1) < 3e-3
     np.testing.assert_allclose(r.moments[:, 0], m_sat, rtol=3e-5, atol=0)   # 1 - 1.1e-5
+
+
+def test_saturation_warm_start_and_secants_change_the_work_not_the_answer():
+    """A saturating coplanar row along a field ramp (the robots' case): each solve started
+    from the last one's permeabilities and Anderson secants gives the cold solve's answer
+    (to the saturation tolerance) in fewer fixed-point iterations; bad secants are refused."""
+    fk = mf.FrohlichKennelly(chi0=1000.0, Ms=1.71e6)
+    pos = np.array([[0, 0, 0], [2.3, 0, 0], [4.6, 0.2, 0], [1.0, 2.5, 0]]) * R
+    p = mf.Particles(pos, radius=R, material=fk)
+    warm = cold = 0
+    prev = None
+    for B in (0.100, 0.104, 0.108, 0.112):
+        f = mf.UniformField(B, direction=[1, 0.3, 0])
+        r0 = solve(p, f, degree=6, error_check=False)
+        kw = {} if prev is None else {"mu_guess": prev.info["mu_effective"],
+                                      "mu_secants": prev.info["_mu_secants"]}
+        r1 = solve(p, f, degree=6, error_check=False, **kw)
+        # both stop within saturation_rtol = 1e-6 of the fixed point in beta: forces ~2e-6
+        np.testing.assert_allclose(r1.forces, r0.forces, rtol=0, atol=5e-6 * np.abs(r0.forces).max())
+        assert r1.info["_mu_secants"] is not None and r1.info["_mu_secants"][0].shape[0] == 4
+        if prev is not None:
+            warm += r1.info["saturation_iterations"]
+            cold += solve(p, f, degree=6, error_check=False,
+                          mu_guess=prev.info["mu_effective"]).info["saturation_iterations"]
+        prev = r1
+    assert warm < cold
+    with pytest.raises(MagflexInputError, match="mu_secants"):
+        solve(p, mf.UniformField(0.1), mu_secants=(np.zeros((3, 1)), np.zeros((3, 1))))
 
 
 @pytest.mark.parametrize("config", ["row", "triangle", "gradient"])

@@ -17,7 +17,8 @@ carries an error estimate: whenever the smallest gap has moved by more than
 ``CHECK_FRACTION`` from where the degree was last checked, the forces are also computed at
 degree + 2; a change above the solver's ``rtol`` drops the kept degree (the call is solved
 adaptively instead).  The saturation fixed point starts from the last effective
-permeabilities.  Both change the work, not the answer (to the solver's rtol).
+permeabilities (extrapolated in the applied field strength along a ramp) and mixes its
+first step with the last solve's Anderson secants.  Both change the work, not the answer (to the solver's rtol).
 
 The load is *stateful* (the kept degree, the checked gap, the warm start): ``state()`` and
 ``set_state()`` save and restore it, so that a resumed run repeats an interrupted one exactly.
@@ -33,6 +34,7 @@ from ..validate import fail, unit_vector
 
 KEEP_RANGE = (0.9, 1.5)   # a kept degree is used while the smallest gap is in this range x its gap
 CHECK_FRACTION = 0.1      # re-check a kept degree at degree + 2 when the gap moved by this much
+MU_EXTRAPOLATION = 1.0    # the warm start extrapolates up to this many of the last field steps
 DEFAULT_RTOL = 1e-6       # the multipole solver's default tolerance
 
 
@@ -80,6 +82,8 @@ class MagneticLoad:
         self._frozen = None     # (degree, smallest gap at which it was chosen)
         self._checked = None    # (smallest gap at the last check, its error estimate)
         self._mu = None         # effective permeabilities of the last solve (warm start)
+        self._mu_prev = None    # (applied field strength, permeabilities) of the two last solves
+        self._secants = None    # the saturation iteration's last Anderson secants (dX, dF)
         self.last = {"converged": True, "error_estimate": 0.0, "degree": None, "message": ""}
 
     def _uniform(self, B):
@@ -90,7 +94,11 @@ class MagneticLoad:
         """The history the next solve depends on, as plain JSON types."""
         return {"frozen": None if self._frozen is None else [int(self._frozen[0]), float(self._frozen[1])],
                 "checked": None if self._checked is None else [float(v) for v in self._checked],
-                "mu": None if self._mu is None else [float(v) for v in self._mu]}
+                "mu": None if self._mu is None else [float(v) for v in self._mu],
+                "mu_history": None if self._mu_prev is None else
+                [[float(h), [float(v) for v in m]] for h, m in self._mu_prev],
+                "mu_secants": None if self._secants is None else [np.asarray(v, float).tolist()
+                                                                  for v in self._secants]}
 
     def set_state(self, state: dict | None) -> None:
         state = state or {}
@@ -98,13 +106,18 @@ class MagneticLoad:
         self._frozen = None if fr is None else (int(fr[0]), float(fr[1]))
         self._checked = None if ch is None else (float(ch[0]), float(ch[1]))
         self._mu = None if mu is None else np.asarray(mu, float)
+        hist = state.get("mu_history")
+        self._mu_prev = None if hist is None else [(float(h), np.asarray(m, float)) for h, m in hist]
+        sec = state.get("mu_secants")
+        self._secants = None if sec is None else tuple(np.asarray(v, float) for v in sec)
 
     # -- multipole bookkeeping -------------------------------------------------------------
     def _gap(self, X):
         return min_gap(X, self.particles.radii)
 
-    def _multipole_options(self, X):
-        """Degree (kept or adaptive) and saturation warm start for the next multipole solve."""
+    def _multipole_options(self, X, Hs=None):
+        """Degree (kept or adaptive) and saturation warm start for the next multipole solve
+        (``Hs``: its applied field strength, for the warm start's extrapolation)."""
         opts = dict(self.options)
         if "degree" not in opts and self._frozen is not None and X.shape[0] > 1:
             g = self._gap(X)
@@ -112,12 +125,34 @@ class MagneticLoad:
                 opts["degree"] = self._frozen[0]
                 opts["error_check"] = False
         if self._mu is not None and not self.linear:
-            opts["mu_guess"] = self._mu
+            opts["mu_guess"] = self._mu_guess(Hs)
+            if self._secants is not None:
+                opts["mu_secants"] = self._secants
         return opts
 
-    def _remember(self, X, r, adaptive):
+    def _mu_guess(self, Hs):
+        """The saturation warm start: the last effective permeabilities, extrapolated
+        linearly in the applied field strength from the last two solves while the field
+        changes in the same sense by at most their step (a field ramp: the fixed point then
+        starts ~ the square of a step's change away)."""
+        hist = self._mu_prev
+        if Hs is None or hist is None or len(hist) < 2:
+            return self._mu
+        (h0, m0), (h1, m1) = hist
+        if h1 == h0 or not -1.0 <= (Hs - h1) / (h1 - h0) <= MU_EXTRAPOLATION:
+            return self._mu
+        return np.maximum(m1 + (m1 - m0) * ((Hs - h1) / (h1 - h0)), 1.0)
+
+    def _remember(self, X, r, adaptive, Hs=None):
         if not self.linear and "mu_effective" in r.info:
             self._mu = np.asarray(r.info["mu_effective"], float)
+            if Hs is not None:
+                hist = (self._mu_prev or [])[-1:]
+                if hist and hist[0][0] == Hs:
+                    hist = []
+                self._mu_prev = hist + [(float(Hs), self._mu)]
+            if r.info.get("_mu_secants") is not None:
+                self._secants = r.info["_mu_secants"]
         if adaptive and X.shape[0] > 1 and r.converged:
             g = self._gap(X)
             # keep the lower degree of the adaptive loop's last comparison: the force change
@@ -168,18 +203,19 @@ class MagneticLoad:
         f = self.field(B)
         if self.method == "multipole":
             stiff = (True if columns is None else list(columns)) if need_stiffness else False
-            opts = self._multipole_options(X)
+            Hs = float(np.max(np.linalg.norm(f.H(X), axis=1)))
+            opts = self._multipole_options(X, Hs)
             kept = opts.get("error_check") is False and "degree" not in self.options
             r = solve(p, f, method="multipole", stiffness=stiff, **opts)
             err = r.error_estimate
             if kept and r.converged:
                 err = self._check_kept_degree(p, f, X, r, opts)
                 if err is None:                        # the kept degree is not good enough
-                    opts = self._multipole_options(X)
+                    opts = self._multipole_options(X, Hs)
                     kept = False
                     r = solve(p, f, method="multipole", stiffness=stiff, **opts)
                     err = r.error_estimate
-            self._remember(X, r, adaptive=not kept and "degree" not in self.options)
+            self._remember(X, r, adaptive=not kept and "degree" not in self.options, Hs=Hs)
             self.last = {"converged": bool(r.converged), "error_estimate": err,
                          "degree": int(r.degree), "message": r.message}
             return r.forces, r.sphere_torques, r.stiffness

@@ -378,7 +378,8 @@ def next_degree(L):
 # ---------------------------------------------------------------------------------------
 def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
           max_degree: int = 200, saturation_rtol: float = 1e-6, max_saturation_iter: int = 100,
-          stiffness=False, mu_guess=None, error_check=True, interactions="auto"):
+          stiffness=False, mu_guess=None, error_check=True, interactions="auto",
+          mu_secants=None):
     """Multipole solution; see the module docstring.  Returns a :class:`MagneticResult`.
 
     ``degree`` fixes L (no adaptivity); with ``error_check`` (default) the forces are also
@@ -392,6 +393,11 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     ``mu_guess`` (N,) starts the saturation fixed point from these effective relative
     permeabilities (e.g. those of a nearby state, ``result.info["mu_effective"]``)
     instead of the isolated-sphere estimate; it changes the work, not the answer.
+    ``mu_secants`` (dX, dF), each (N, k): secant pairs of a nearby solve's saturation
+    iteration (``result.info["_mu_secants"]``: differences of log mu and of the fixed-point
+    residual); the first Anderson step takes them for its own, so that it is nearly a
+    Newton step instead of a plain one (the robots in time: 3 iterations per solve in a
+    field ramp become 2); it changes the work, not the answer.
     ``interactions``: ``"exact"`` re-expands every pair at the full degree L (the
     reference; O(N^2 L^3)); ``"truncated"`` gives each pair the degree its distance needs
     for ``rtol`` and treats far pairs as point dipoles (:mod:`magflex.magnetics.largen`:
@@ -409,7 +415,8 @@ def solve(particles, field, rtol: float = 1e-6, degree: int | None = None,
     """
     with _blas_controller().limit(limits=1, user_api="blas"):
         return _solve(particles, field, rtol, degree, max_degree, saturation_rtol,
-                      max_saturation_iter, stiffness, mu_guess, error_check, interactions)
+                      max_saturation_iter, stiffness, mu_guess, error_check, interactions,
+                      mu_secants)
 
 
 @lru_cache(maxsize=1)
@@ -440,7 +447,7 @@ def _use_truncated(interactions, N, axis, normal):
 
 
 def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_saturation_iter,
-           stiffness, mu_guess, error_check, interactions="exact"):
+           stiffness, mu_guess, error_check, interactions="exact", mu_secants=None):
     """:func:`solve` (its arguments, positional)."""
     t0 = time.perf_counter()
     pos, R = particles.positions, particles.radii
@@ -470,6 +477,18 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
             raise MagflexInputError(f"Input mu_guess must be {N} relative permeabilities >= 1; "
                                     f"instead received {mu_guess!r}")
         mu0_guess = g.copy()
+    secants = [None]                  # the last Anderson secant pairs (dX, dF), (N, k) each
+    if mu_secants is not None and not linear:
+        try:
+            dX, dF = (np.asarray(v, dtype=float) for v in mu_secants)
+        except (TypeError, ValueError):
+            dX = dF = np.zeros(0)
+        if not (dX.ndim == 2 and dX.shape == dF.shape and dX.shape[0] == N and dX.shape[1] > 0
+                and np.all(np.isfinite(dX)) and np.all(np.isfinite(dF))):
+            raise MagflexInputError(f"Input mu_secants must be two finite ({N}, k) arrays "
+                                    "(a solve's info['_mu_secants']); instead received "
+                                    f"{mu_secants!r}")
+        secants[0] = (dX, dF)
 
     # (one sphere: any axis; the collinear path is exact for it)
     axis = np.array([0.0, 0.0, 1.0]) if N == 1 else _line_axis(pos)
@@ -549,7 +568,8 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
         """Linear solve, or the effective-permeability fixed point for saturating spheres,
         mu = g(mu) (g: secant permeability of the mean internal field), accelerated by
         Anderson mixing over the last 3 iterates (the plain iteration contracts only by
-        ~0.5 per step near saturation)."""
+        ~0.5 per step near saturation); the first step mixes with the secants of the
+        previous iteration (this solve's, or ``mu_secants``) when there are any."""
         its_sat = 0
         hist_x, hist_f = [], []
         while True:
@@ -579,6 +599,10 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
             if len(hist_f) > 1:
                 dF = np.array([hist_f[k + 1] - hist_f[k] for k in range(len(hist_f) - 1)]).T
                 dX = np.array([hist_x[k + 1] - hist_x[k] for k in range(len(hist_x) - 1)]).T
+                secants[0] = (dX, dF)
+            elif secants[0] is not None:
+                dX, dF = secants[0]
+            if len(hist_f) > 1 or secants[0] is not None:
                 gam = np.linalg.lstsq(dF, fx, rcond=None)[0]
                 cand = x + fx - (dX + dF) @ gam
                 if np.all(np.isfinite(cand)):
@@ -692,6 +716,7 @@ def _solve(particles, field, rtol, degree, max_degree, saturation_rtol, max_satu
             "pair_degrees": inter.counts(L) if truncated else None,
             "degree_history": history,
             "mu_effective": mu.tolist(), "saturation_iterations": its_sat,
+            "_mu_secants": secants[0],
             "time_s": time.perf_counter() - t0,
             # expansions in the solver frame (x_frame = x @ frame), for checks; not exported
             "_a": a, "_A": A, "_frame": Rm, "_Hs": Hs}
