@@ -491,8 +491,10 @@ class RobotDynamics(MagneticStep):
         return self.program.breakpoints(t0, t1)
 
     def events(self, t, z, V):
+        """Contact and floor events of an accepted state (the contacts' own check: the rods'
+        stretch checks are not events in time)."""
         q, _, _ = self.split(z)
-        ev = [e for e in self.net.check(q) if e.get("kind") in ("object_contact", "arm_contact")]
+        ev = [] if self.net.contact is None else list(self.net.contact.check(q))
         if self.floor is not None:
             ev += self.floor.events(V, self.weight)
         return ev

@@ -343,12 +343,20 @@ def _attempt(system, hist, h, atol, rtol, cnt, err_atol, fresh=False):
 
 
 def _factor(A):
-    from scipy.linalg import lu_factor
+    """LU factors of the Newton matrix (LAPACK getrf directly: scipy's ``lu_factor`` and
+    ``lu_solve`` wrappers cost as much as the 180 x 180 solve itself); an exactly singular
+    matrix raises LinAlgError, a non-finite one gives a non-finite step (both: the step is
+    halved)."""
+    from scipy.linalg.lapack import dgetrf
 
-    return lu_factor(A, check_finite=True)
+    lu, piv, info = dgetrf(A)
+    if info > 0:
+        raise np.linalg.LinAlgError(f"singular Newton matrix (zero pivot {info})")
+    return lu, piv
 
 
 def _solve(lu, r):
-    from scipy.linalg import lu_solve
+    from scipy.linalg.lapack import dgetrs
 
-    return lu_solve(lu, r)
+    x, info = dgetrs(lu[0], lu[1], r)
+    return x

@@ -52,16 +52,19 @@ class EnergyMixin:
         or None), batched over leading axes.  Matrix edges with the matrix law
         integrate it over the width (fibres), less the linear bending the nodes already
         carry; calibrated particle edges take their strain at the shifted neutral axis."""
-        N = self._axial_force(self._stretch_eff(lam, phi))
-        if self._yc is None and self._fibre is None:
-            return N, None
+        yc, f = self._yc, self._fibre
+        if yc is None and f is None:
+            return self._axial_force(lam), None
+        kap = self._kappa_edges(phi)
+        # (the fibre edges' force is the width integral below: not the law at one stretch)
+        N = self._axial_force(lam if yc is None else lam - yc * kap, skip=f)
         v = np.zeros_like(N)          # (1/h) dE/dkappa per edge
-        if self._yc is not None:
-            c = self._yc != 0
-            v[..., c] -= N[..., c] * self._yc[c]
-        if self._fibre is not None:
-            f = self._fibre
-            lg = self._fibre_stretches(lam, phi)
+        if yc is not None:
+            c = self._yc_edges()
+            v[..., c] -= N[..., c] * yc[c]
+        if f is not None:
+            kf = kap[..., f]
+            lg = lam[..., f, None] - _YG * (self.w / 2) * kf[..., None]
             P = self._c * self.mat.uniaxial_nominal_stress(lg)
             half = self.t * self.w / 2
             N[..., f] = half * (_WG[2] * P[..., 2] + _WG[3] * (P[..., 1] + P[..., 3])
@@ -70,48 +73,62 @@ class EnergyMixin:
             # bending's linear part
             y3, y4 = _YG[3] * self.w / 2, _YG[4] * self.w / 2
             v[..., f] += (half * (_WG[3] * y3 * (P[..., 1] - P[..., 3]) + _WG[4] * y4 * (P[..., 0] - P[..., 4]))
-                          - self.EI0 * self._kappa_edges(phi)[..., f])
+                          - self.EI0 * kf)
         g = v @ self._S            # d kappa_k / d phi_j = S[k, j] / h
         if getattr(self, "joint_compliance", 0.0) and self.ghost_start:
             g[..., 0] *= (self.h / 2) / self._vor()[0]   # (the clamp angle's material share)
         return N, g
 
+    def _yc_edges(self):
+        """The edges with a shifted neutral axis (y_c != 0), kept with ``_yc``."""
+        memo = getattr(self, "_yc_memo", None)
+        if memo is None or memo[0] is not self._yc:
+            memo = self._yc_memo = (self._yc, self._yc != 0)
+        return memo[1]
+
     def _gradient_full(self, r):
         """dE/dr (..., n+1, 2) for node coordinates r (..., n+1, 2): batched over leading
         axes (the tangent evaluates all its coloured perturbations in one call)."""
         e = np.diff(r, axis=-2)
-        le = np.linalg.norm(e, axis=-1)
-        g = np.zeros_like(r)
-        E = self._edges(r)
+        E = self._edges_of(e)
+        ee = np.einsum("...i,...i->...", E, E)
+        off = 1 if self.ghost_start else 0
+        le = np.sqrt(ee[..., off:off + self.ne])
         a, b = E[..., :-1, :], E[..., 1:, :]
-        phi = self._turning_angles(r, E)
+        phi = np.arctan2(a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0], np.sum(a * b, axis=-1))
         N, dphi = self._axial(le / self.h, phi)
-        fs = (N / le)[..., None] * e   # dE_s/de
-        g[..., :-1, :] -= fs
-        g[..., 1:, :] += fs
         m = self._EI_nodes() * phi / self._vor()                # dE_b/dphi
         if dphi is not None:
             m = m + dphi
-        # phi = theta_b - theta_a, d theta/de = perp(e)/|e|^2
-        gE = np.zeros_like(E)
-        gE[..., :-1, :] -= m[..., None] * _perp(a) / np.sum(a * a, axis=-1)[..., None]
-        gE[..., 1:, :] += m[..., None] * _perp(b) / np.sum(b * b, axis=-1)[..., None]
-        # edges -> nodes (ghost edges are fixed)
-        off = 1 if self.ghost_start else 0
-        ge = gE[..., off:off + self.ne, :]
-        g[..., :-1, :] -= ge
-        g[..., 1:, :] += ge
+        # phi = theta_b - theta_a, d theta/de = perp(e)/|e|^2: per edge, the turning
+        # angles at its two ends (ghost edges are fixed, their share is dropped)
+        pE = _perp(E) / ee[..., None]
+        w = np.zeros(E.shape[:-1])
+        w[..., :-1] -= m
+        w[..., 1:] += m
+        fe = (N / le)[..., None] * e + (w[..., off:off + self.ne, None] * pE[..., off:off + self.ne, :])
+        g = np.zeros_like(r)
+        g[..., :-1, :] -= fe
+        g[..., 1:, :] += fe
         return g
 
-    def _axial_force(self, lam):
+    def _axial_force(self, lam, skip=None):
         """Axial force (N) of each edge at (effective) stretch lam: EA (lam - 1), or with the
         matrix law (EA / E) c P(lam) on the matrix edges and the calibrated (not rigid)
-        particle edges; rigid edges over particles stay linear."""
+        particle edges; rigid edges over particles stay linear.  ``skip``: edges (a mask)
+        whose force the caller sets itself (the law is not evaluated there)."""
         N = self.EA * (lam - 1.0)
         if self.axial_law == "law":
-            s = self._mr
+            s = self._mr if skip is None else self._law_edges(skip)
             N[..., s] = (self.EA[s] / self.E) * self._c * self.mat.uniaxial_nominal_stress(lam[..., s])
         return N
+
+    def _law_edges(self, skip):
+        """The matrix-law edges less ``skip`` (kept for the last ``skip``)."""
+        memo = getattr(self, "_law_memo", None)
+        if memo is None or memo[0] is not skip or memo[1] is not self._mr:
+            memo = self._law_memo = (skip, self._mr, self._mr & ~skip)
+        return memo[2]
 
     def _axial_energy(self, lam):
         U = 0.5 * self.EA * self.h * (lam - 1.0) ** 2

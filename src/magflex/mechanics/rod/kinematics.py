@@ -62,7 +62,10 @@ class KinematicsMixin:
 
     def _edges(self, r):
         """Edge vectors (..., n [+ ghosts], 2) of node arrays r (..., n + 1, 2)."""
-        e = np.diff(r, axis=-2)
+        return self._edges_of(np.diff(r, axis=-2))
+
+    def _edges_of(self, e):
+        """The edges e (..., n, 2) with the clamps' ghost edges."""
         ghost = np.broadcast_to(np.array([self.h, 0.0]), e.shape[:-2] + (1, 2))
         if self.ghost_start:
             e = np.concatenate([ghost, e], axis=-2)
