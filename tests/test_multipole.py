@@ -430,3 +430,22 @@ def test_coplanar_path_agrees_with_general_path(monkeypatch, field):
     np.testing.assert_allclose(r3.stiffness[:, cols], r4.stiffness[:, cols], rtol=0,
                                atol=1e-12 * np.abs(r4.stiffness).max())
     assert r3.info["coplanar"] and not np.any(np.delete(r3.stiffness, cols, axis=1))
+
+
+@pytest.mark.parametrize("radii", ["equal", "unequal"])
+def test_coplanar_operator_built_by_reciprocity_is_every_pair_built(radii):
+    """The coplanar parity blocks build one pair of each reversed couple and take the other
+    by reciprocity ((-1)^(m + m') and the radius ratio): the same operator as every ordered
+    pair built on its own, both parities."""
+    from magflex.magnetics.multipole import _Interactions
+
+    rng = np.random.default_rng(5)
+    pos = np.c_[rng.uniform(0, 10, (6, 2)), np.zeros(6)]
+    R = np.ones(6) if radii == "equal" else rng.uniform(0.5, 1.5, 6)
+    a = _Interactions(pos, R, collinear=False, planar=True)
+    b = _Interactions(pos, R, collinear=False, planar=True)
+    b._recip = (np.arange(b.ii.size), np.zeros(0, int))         # every pair on its own
+    assert a._reciprocal_pairs()[1].size == 15
+    for L, parity in ((3, 0), (7, 0), (7, 1)):
+        Ta, Tb = a._planar_operator(L, parity)["T"], b._planar_operator(L, parity)["T"]
+        np.testing.assert_allclose(Ta, Tb, rtol=0, atol=1e-14 * np.abs(Tb).max())

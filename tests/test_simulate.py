@@ -256,6 +256,26 @@ def test_point_force_geometric_term_is_the_derivative_of_the_mapped_forces():
     assert np.abs(K[:, sysm.nq + 2]).max() > 0
 
 
+def test_point_jacobian_differentiates_the_points_of_a_turned_free_body():
+    """The mass points' world Jacobian (the arms' nodes scattered and turned, the particles,
+    the base) against central differences of their positions, at a bent, shifted and turned
+    state: every coordinate's column."""
+    from magflex.robots.simulate import build_system
+
+    sysm, _ = build_system(RobotDesign(tomllib.loads(design(fluid="stokes"))))
+    rng = np.random.default_rng(2)
+    z = np.zeros(sysm.n)
+    z[:sysm.nq] = 2e-6 * rng.standard_normal(sysm.nq)
+    z[sysm.nq:sysm.nq + 3] = [1e-5, -2e-5, 0.4]
+    X, J = sysm.kinematics(z)
+    for j in range(sysm.n):
+        e = np.zeros(sysm.n)
+        e[j] = 1e-9 if j < sysm.nq else 1e-7
+        fd = (sysm.kinematics(z + e)[0] - sysm.kinematics(z - e)[0]) / (2 * e[j])
+        assert np.abs(fd - J[:, :, j]).max() <= 1e-6 * max(np.abs(fd).max(), 1.0), j
+    assert np.all(J[:sysm.n_body, 0, sysm.nq] == 1.0) and np.abs(J[:, :, sysm.nq + 2]).max() > 1e-4
+
+
 @pytest.mark.parametrize("floor", ["true", "false"])
 def test_stokes_pull_switched_on_at_t0_slides_at_the_force_balance_speed(floor):
     # a field and gradient switched on at t = 0 (a step: the particles' offsets against their

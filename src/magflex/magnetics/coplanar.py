@@ -68,14 +68,18 @@ class PlanarBlocks:
             Q = pl.planar_real_kernel(L, parity)                      # (4, rows, cols)
             # the pair's distance and azimuth alpha: T_p = sum_k diag(a_k) Q_k diag(b_k) with
             # a = t_row (cos, sin, cos, sin)(alpha |m_row|), b = t_col (cos, sin, sin, cos)(alpha |m_col|)
-            # (see planar.planar_real_kernel)
-            d = self.d[:, None]
-            tr = (self.Rt[:, None] / d) ** rl["n"]
-            tc = (self.Rs[:, None] / d) ** (cl["n"] + 1) * (self.Rs / self.Rt)[:, None]
-            ar, ac = np.outer(self.alpha, rl["m"]), np.outer(self.alpha, cl["m"])
+            # (see planar.planar_real_kernel).  Reciprocity: the reversed pair (alpha + pi,
+            # radii swapped) is the same block times (-1)^(m_row + m_col)
+            # (Rt/Rs)^(n_col + 3 - n_row), so only one of each pair is built
+            fwd, rev = self._reciprocal_pairs()
+            d = self.d[fwd, None]
+            Rt, Rs, alpha = self.Rt[fwd], self.Rs[fwd], self.alpha[fwd]
+            tr = (Rt[:, None] / d) ** rl["n"]
+            tc = (Rs[:, None] / d) ** (cl["n"] + 1) * (Rs / Rt)[:, None]
+            ar, ac = np.outer(alpha, rl["m"]), np.outer(alpha, cl["m"])
             cr, sr, cc, sc = tr * np.cos(ar), tr * np.sin(ar), tc * np.cos(ac), tc * np.sin(ac)
             # each (Re/Im row, Re/Im column) block has two of the four terms
-            Tr = np.empty((self.d.size, tr.shape[1], tc.shape[1]))
+            Tr = np.empty((fwd.size, tr.shape[1], tc.shape[1]))
             for r0, r1, ri in rl["runs"]:
                 R = slice(r0, r1)
                 for c0, c1, ci in cl["runs"]:
@@ -85,10 +89,27 @@ class PlanarBlocks:
                     np.multiply(cr[:, R, None] * Q[k][R, Cs], bc[:, None, Cs], out=blk)
                     blk += sr[:, R, None] * Q[k + 1][R, Cs] * bs[:, None, Cs]
             T4 = np.zeros((self.N, Tr.shape[1], self.N, Tr.shape[2]))
-            T4[self.ii, :, self.jj, :] = Tr
+            T4[self.ii[fwd], :, self.jj[fwd], :] = Tr
+            if rev.size:
+                S = (-1.0) ** np.add.outer(rl["m"], cl["m"])
+                if np.any(Rt != Rs):
+                    S = S[None] * (Rt / Rs)[:, None, None] ** np.add.outer(-rl["n"], cl["n"] + 3)[None]
+                T4[self.ii[rev], :, self.jj[rev], :] = Tr * S
             self._dense[key] = {"rows": rl, "cols": cl, "packed_rows": rows, "packed_cols": cols,
                                 "T": T4}
         return self._dense[key]
+
+    def _reciprocal_pairs(self):
+        """(fwd, rev): indices of the pairs i < j and of their reversed pairs (j, i) in
+        ``ii``, ``jj`` (every pair has its reverse: all ordered pairs); else (all, none)."""
+        if getattr(self, "_recip", None) is None:
+            where = {(int(i), int(j)): p for p, (i, j) in enumerate(zip(self.ii, self.jj))}
+            fwd = np.nonzero(self.ii < self.jj)[0]
+            rev = np.array([where.get((int(self.jj[p]), int(self.ii[p])), -1) for p in fwd], int)
+            if fwd.size * 2 != self.ii.size or np.any(rev < 0):
+                fwd, rev = np.arange(self.ii.size), np.zeros(0, int)
+            self._recip = (fwd, rev)
+        return self._recip
 
     def _planar_matrix(self, B, L, parity):
         """The real parity block M = I - B T at degree L."""

@@ -115,7 +115,12 @@ class ContactModel:
                 for i in np.nonzero(g < 0)[0]:
                     out.append({"arm": k, "node": int(i), "object": o, "gap": float(g[i]), "n": n[i],
                                 "H": H[i], "k": self.kn[k][i], "point": P[i] - self.half[k] * n[i]})
+        lo = [P.min(axis=0) for P in nodes] if self.pairs else []
+        hi = [P.max(axis=0) for P in nodes] if self.pairs else []
         for a, b, ok in self.pairs:
+            # two arms whose node boxes are farther apart than their half widths: no contact
+            if np.any(np.maximum(lo[a] - hi[b], lo[b] - hi[a]) > self.half[a] + self.half[b]):
+                continue
             v = nodes[a][:, None] - nodes[b][None]
             D = np.linalg.norm(v, axis=2)
             g = D - self.half[a] - self.half[b]

@@ -113,6 +113,9 @@ class RobotDynamics(MagneticStep):
         self.node_mass = self.rho_m * self.widths * self.thick * self.ds
         self.node_volume = self.widths * self.thick * self.ds
         self._Jn = net.node_jacobians()
+        # its non-zeros: (node, column) pairs and the node's 2-vector there
+        kk, cc = np.nonzero(np.any(self._Jn != 0, axis=1))
+        self._Jn_nz = (kk, cc, self._Jn[kk, :, cc])
         p = net.particles
         V_p = 4.0 / 3.0 * np.pi * p.radii ** 3
         self.particle_mass = np.array([(m.density - self.rho_m) * v for m, v in zip(p.materials, V_p)])
@@ -215,7 +218,7 @@ class RobotDynamics(MagneticStep):
         return self.o_rest + np.asarray(z[self.o_start:], float).reshape(-1, 2)
 
     def body_points(self, q):
-        """Body-frame points (P, 2) and d/dq (P, 2, nq)."""
+        """Body-frame points (P_body, 2) and d/dq (P_body, 2, nq)."""
         nodes, Xp, Pj = self.net.body_kinematics(q)
         nn, N = self.n_nodes, self.N
         X = np.empty((self.n_body, 2))
@@ -238,19 +241,27 @@ class RobotDynamics(MagneticStep):
 
     def _kinematics(self, z):
         q, c, th = self.split(z)
-        Xb, Jb = self.body_points(q)
-        nb = self.n_body
-        X = np.zeros((self.P, 2))
-        J = np.zeros((self.P, 2, self.n))
+        nb, nn, N, nq = self.n_body, self.n_nodes, self.N, self.nq
         if not self.free:
-            X[:nb], J[:nb, :, :self.nq] = Xb, Jb
+            X = np.zeros((self.P, 2))
+            J = np.zeros((self.P, 2, self.n))
+            X[:nb], J[:nb, :, :nq] = self.body_points(q)
         else:
+            # the body's points turned by the base: X = X_c + c + R (X_b - X_c); the nodes'
+            # Jacobian is the constant scatter _Jn turned (only its non-zeros: _Jn_nz)
+            nodes, Xp, Pj = self.net.body_kinematics(q)
             Rm, dR = _rot(th), _drot(th)
-            rel = Xb - self.Xc
+            X = np.empty((self.P, 2))
+            rel = np.empty((nb, 2))
+            rel[:nn], rel[nn:nn + N], rel[nn + N:] = nodes, Xp, self.base_pts
+            rel -= self.Xc
             X[:nb] = self.Xc + c + rel @ Rm.T
-            J[:nb, :, :self.nq] = np.matmul(Rm, Jb)
-            J[:nb, 0, self.nq] = J[:nb, 1, self.nq + 1] = 1.0
-            J[:nb, :, self.nq + 2] = rel @ dR.T
+            J = np.zeros((self.P, 2, self.n))
+            kk, cc, vals = self._Jn_nz
+            J[kk, :, cc] = vals @ Rm.T
+            J[nn:nn + N, :, :nq] = np.matmul(Rm, Pj)
+            J[:nb, 0, nq] = J[:nb, 1, nq + 1] = 1.0
+            J[:nb, :, nq + 2] = rel @ dR.T
         for j in range(len(self.objects)):
             X[nb + j] = self.o_rest[j] + z[self.o_start + 2 * j:self.o_start + 2 * j + 2]
             J[nb + j, :, self.o_start + 2 * j:self.o_start + 2 * j + 2] = np.eye(2)
@@ -339,7 +350,7 @@ class RobotDynamics(MagneticStep):
         """The integrator's force terms at (t, z, V, zdot): a dict with Q (n,), dQdz (n, n),
         f, dfdV (point forces, their velocity Jacobian), and Qv, dQdzdot (contact friction),
         Cg (viscoelasticity).  ``jacobian=False`` leaves the z-Jacobians of the elastic and
-        magnetic terms out (dQdz zero, Cg absent): an iteration on a reused Newton matrix
+        magnetic terms out (dQdz None, Cg absent): an iteration on a reused Newton matrix
         needs the residual only; ``jacobian=True`` may lag the rods' elastic tangent
         (:meth:`_elastic`), ``jacobian="fresh"`` does not."""
         q, c, th = self.split(z)
@@ -348,11 +359,13 @@ class RobotDynamics(MagneticStep):
             Rm_o, u_o = self._place_objects(z)
         f_el, K_el = self._elastic(q, jacobian)
         Q = np.zeros(n)
-        dQ = np.zeros((n, n))
+        dQ = np.zeros((n, n)) if (jacobian or self.objects) else None   # (None: residual only)
         Q[:nq] -= f_el
         if jacobian:
             dQ[:nq, :nq] -= K_el
         extra = self._object_contact(z, Rm_o, u_o, Q, dQ, V) if self.objects else None
+        if not jacobian:
+            dQ = None
         Qm, dQm = self.magnetic_generalized(z, jacobian=jacobian)
         Q += Qm
         if jacobian:
