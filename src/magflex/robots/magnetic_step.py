@@ -75,7 +75,10 @@ class MagneticStep:
             F, T, _ = self.load(Xw, 1.0, need_stiffness=False)
             K = big @ Kb @ big.T
         else:
-            F, T, K = self.load(Xw, 1.0)
+            # the in-plane columns only: the body moves in its plane (the particles' heights
+            # are fixed), so the out-of-plane columns never act (and in-plane moves of
+            # coplanar spheres leave the odd parity block unsolved)
+            F, T, K = self.load(Xw, 1.0, columns=self._in_plane)
             self.stats["magnetic_stiffness_solves"] += 1
             if key is not None:
                 self._K_key = (key[0], key[1], big.T @ np.asarray(K, float) @ big)
@@ -84,6 +87,11 @@ class MagneticStep:
         self._lin = (Xw, F, T, K)
         if key is not None:
             self._lin_key = (key, key[0], key[1], F @ R3, T @ R3, big.T @ K @ big)
+
+    @property
+    def _in_plane(self):
+        """The flat indices 3k, 3k + 1 of the particles' in-plane coordinates."""
+        return np.stack([3 * np.arange(self.N), 3 * np.arange(self.N) + 1], axis=1).ravel()
 
     def _stale_stiffness(self, key):
         """The body-frame stiffness of the last stiffness solve, scaled by (B / B_then)^2,
