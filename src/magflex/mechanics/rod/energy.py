@@ -228,18 +228,22 @@ class EnergyMixin:
                     for c in sel:
                         owner[near[:, c]] = c
                     self._colors.append((sel, np.nonzero(owner >= 0)[0], owner[owner >= 0]))
+            # every colour's (row, column) entries at once: K[rows, cols] = dG[colour, rows]
+            self._color_entries = tuple(np.concatenate(v) for v in zip(
+                *[(np.full(rows.size, k), rows, cols) for k, (_, rows, cols) in enumerate(self._colors)]))
         K = np.zeros((self.n, self.n))
         h = 1e-7 * self.L
         nc = len(self._colors)
         D = np.zeros((nc, self.n))
         for k, (sel, _, _) in enumerate(self._colors):
             D[k, sel] = h
-        R = np.broadcast_to(self.nodes0.ravel(), (2 * nc, self.nodes0.size)).copy()
-        R[:, self.free] += np.concatenate([q + D, q - D])[:, :nr]
-        G = self._gradient_full(R.reshape(2 * nc, -1, 2)).reshape(2 * nc, -1)[:, self.free]
-        f = self._gradient_full(r).ravel()[self.free]
-        for k, (sel, rows, cols) in enumerate(self._colors):
-            K[rows, cols] = ((G[k] - G[nc + k]) / (2 * h))[rows]
+        # the perturbed states and, last, q itself: one batched gradient
+        R = np.broadcast_to(self.nodes0.ravel(), (2 * nc + 1, self.nodes0.size)).copy()
+        R[:, self.free] += np.concatenate([q + D, q - D, q[None]])[:, :nr]
+        G = self._gradient_full(R.reshape(2 * nc + 1, -1, 2)).reshape(2 * nc + 1, -1)[:, self.free]
+        f = G[2 * nc]
+        ck, rows, cols = self._color_entries
+        K[rows, cols] = (G[ck, rows] - G[nc + ck, rows]) / (2 * h)
         K = 0.5 * (K + K.T)
         K[nr:, nr:] = self.K_loc
         return self._with_local(f, ul), K

@@ -76,7 +76,8 @@ class StackedArms:
         u = self._offsets(q)
         a, b = u[:, 0], self.e + u[:, 1]
         lc = np.sqrt(cc)
-        H = a[:, None, None] * _chord_hessian(F, c, lc) + b[:, None, None] * _chord_hessian(-perp(F), c, lc)
+        # (the chord Hessian is linear in its vector: a h(F) + b h(-perp F) in one call)
+        H = _chord_hessian(a[:, None] * F - b[:, None] * perp(F), c, lc)
         D2 = self.D.reshape(-1, self.n)                                   # (2N, n)
         K = D2.T @ np.matmul(H, self.D).reshape(-1, self.n)
         P = self._with_off
@@ -84,10 +85,10 @@ class StackedArms:
             t = c[P] / lc[P, None]
             dt = (np.eye(2) - t[:, :, None] * t[:, None, :]) / lc[P, None, None]
             # d/dc of (F.t) and (F.n), per particle: the (chord, u_t) and (chord, u_n) terms
-            gt = np.einsum("pba,pb->pa", dt, F[P])
-            gn = np.einsum("pba,pb->pa", _ROT @ dt, F[P])
-            for col, gg in ((self.off[P, 0], gt), (self.off[P, 1], gn)):
-                v = np.einsum("pa,pan->pn", gg, self.D[P])                 # (|P|, n)
-                K[:, col] += v.T             # (each offset is one particle's: no repeats)
-                K[col, :] += v
+            gtn = np.stack([np.einsum("pba,pb->pa", dt, F[P]),
+                            np.einsum("pba,pb->pa", _ROT @ dt, F[P])], axis=1)   # (|P|, 2, 2)
+            v = np.matmul(gtn, self.D[P]).reshape(-1, self.n)        # rows (u_t, u_n) per particle
+            col = self.off[P].ravel()
+            K[:, col] += v.T                 # (each offset is one particle's: no repeats)
+            K[col, :] += v
         return Q, K
