@@ -132,7 +132,10 @@ class _Interactions(PlanarBlocks):
         if n not in self._D:
             lam, V = hm.jy_eigen(n)
             m = np.arange(-n, n + 1)
-            ph_b = np.exp(1j * np.outer(self.beta, lam))          # d(-beta) eigen-phases
+            b = self.beta
+            if np.all(b == b[0]):      # (one polar angle for every pair: coplanar centres)
+                b = b[:1]
+            ph_b = np.exp(1j * np.outer(b, lam))                  # d(-beta) eigen-phases
             Df = np.matmul(V[None, :, :] * ph_b[:, None, :], V.conj().T[None]) \
                 * np.exp(1j * np.outer(self.alpha, m))[:, None, :]
             Db = np.conj(np.transpose(Df, (0, 2, 1)))               # unitary: D(R) = D(R^-1)^H
