@@ -290,3 +290,25 @@ def test_fused_body_kinematics_is_the_arms_own_and_its_jacobian_differentiates_i
     np.testing.assert_allclose(K, K0, rtol=0, atol=1e-14 * np.abs(K0).max())
     assert np.abs(K0).max() > 0 and np.abs(K[net.rods[0].nr]).max() > 0   # (offset rows too)
     assert net.stacked.load_terms(q, F, Tz, jacobian=False)[1] is None
+
+
+def test_mirror_twin_arms_are_evaluated_together_with_the_same_numbers():
+    """Arms that are mirror images in their own frames (rows on the left and right edges,
+    any roots and angles) are found as twins and evaluated in one batch, the second
+    mirrored: the same forces and tangent as arm by arm; a row shifted along one arm, or
+    another count, is no twin."""
+    L, w, t = 3e-3, 0.8e-3, 0.5e-3
+    mk = lambda side, ang, root, at=None, count=3: Arm.with_row(L, w, t, count, "1.0 R", R, side=side, at=at,
+                                                               angle=ang, root=root, n_elements=20)
+    arms = [mk("left", 0.3, (0.0, 0.5e-3)), mk("right", -0.3, (0.0, -0.5e-3))]
+    net = RodNetwork(arms, local_compliance="stokes", rigid_particles=False)
+    (k0, k1, S), = net.twins()
+    assert (k0, k1) == (0, 1) and set(np.unique(S)) == {-1.0, 1.0}
+    q = np.random.default_rng(6).normal(size=net.n) * 3e-6
+    f, K = net.elastic(q)
+    net._twins = []                                      # arm by arm
+    f0, K0 = net.elastic(q)
+    np.testing.assert_allclose(f, f0, rtol=0, atol=1e-12 * np.abs(f0).max())
+    np.testing.assert_allclose(K, K0, rtol=0, atol=1e-10 * np.abs(K0).max())
+    for other in (mk("right", -0.3, (0.0, -0.5e-3), at=1.6e-3), mk("right", -0.3, (0.0, -0.5e-3), count=2)):
+        assert RodNetwork([arms[0], other], local_compliance="stokes", rigid_particles=False).twins() == []

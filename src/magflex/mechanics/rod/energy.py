@@ -198,20 +198,22 @@ class EnergyMixin:
         relative error against the rods' axial-to-bending stiffness ratio slowed Newton by
         10% on the swimmer.)"""
         q = np.asarray(q, float)
-        r = self.nodes(q)
+        batch = q.shape[:-1]          # (q may be a batch (B, n): f (B, n), K (B, n, n))
+        r = self._nodes_of(q)
         if self.stretch_floor is not None:
             phi = self._turning_angles(r)
-            lam_e = np.linalg.norm(np.diff(r, axis=0), axis=1) / self.h
-            lam = self._stretch_eff(lam_e, phi)[self._mr]
+            lam_e = np.linalg.norm(np.diff(r, axis=-2), axis=-1) / self.h
+            lam = self._stretch_eff(lam_e, phi)[..., self._mr].ravel()
             if self._fibre is not None:
                 lam = np.concatenate([lam, self._fibre_stretches(lam_e, phi).ravel()])
             if lam.size and lam.min() < self.stretch_floor:
                 raise MechanicsConvergenceError(
                     f"rod: matrix compressed to a stretch of {lam.min():.4f}, below the "
                     f"matrix law's zero-stress stretch {self.stretch_floor:.4f} (collapse)")
-        ul = q[self.nr:]
+        ul = q[..., self.nr:]
         if not tangent:
-            return self._with_local(self._gradient_full(r).ravel()[self.free], ul), None
+            g = self._gradient_full(r).reshape(batch + (-1,))[..., self.free]
+            return self._with_local(g, ul), None
         nr = self.nr
         if not hasattr(self, "_colors"):
             node = self.free // 2
@@ -231,23 +233,31 @@ class EnergyMixin:
             # every colour's (row, column) entries at once: K[rows, cols] = dG[colour, rows]
             self._color_entries = tuple(np.concatenate(v) for v in zip(
                 *[(np.full(rows.size, k), rows, cols) for k, (_, rows, cols) in enumerate(self._colors)]))
-        K = np.zeros((self.n, self.n))
+        K = np.zeros(batch + (self.n, self.n))
         h = 1e-7 * self.L
         nc = len(self._colors)
         D = np.zeros((nc, self.n))
         for k, (sel, _, _) in enumerate(self._colors):
             D[k, sel] = h
         # the perturbed states and, last, q itself: one batched gradient
-        R = np.broadcast_to(self.nodes0.ravel(), (2 * nc + 1, self.nodes0.size)).copy()
-        R[:, self.free] += np.concatenate([q + D, q - D, q[None]])[:, :nr]
-        G = self._gradient_full(R.reshape(2 * nc + 1, -1, 2)).reshape(2 * nc + 1, -1)[:, self.free]
-        f = G[2 * nc]
+        qb = q[..., None, :]
+        Z = np.concatenate([qb + D, qb - D, qb], axis=-2)
+        G = self._gradient_full(self._nodes_of(Z)).reshape(Z.shape[:-1] + (-1,))[..., self.free]
+        f = G[..., 2 * nc, :]
         ck, rows, cols = self._color_entries
-        K[rows, cols] = (G[ck, rows] - G[nc + ck, rows]) / (2 * h)
-        K = 0.5 * (K + K.T)
-        K[nr:, nr:] = self.K_loc
+        K[..., rows, cols] = (G[..., ck, rows] - G[..., nc + ck, rows]) / (2 * h)
+        K = 0.5 * (K + np.swapaxes(K, -1, -2))
+        K[..., nr:, nr:] = self.K_loc
         return self._with_local(f, ul), K
 
+    def _nodes_of(self, q):
+        """Nodes (..., n + 1, 2) of generalized coordinates q (..., n)."""
+        if q.ndim == 1:
+            return self.nodes(q)
+        r = np.broadcast_to(self.nodes0.ravel(), q.shape[:-1] + (self.nodes0.size,)).copy()
+        r[..., self.free] += q[..., :self.nr]
+        return r.reshape(q.shape[:-1] + self.nodes0.shape)
+
     def _with_local(self, f, ul):
-        """The rod DOFs' gradient f with the local offsets' K_loc u appended."""
-        return np.concatenate([f, self.K_loc @ ul]) if self.n > self.nr else f
+        """The rod DOFs' gradient f (..., nr) with the local offsets' K_loc u appended."""
+        return np.concatenate([f, ul @ self.K_loc.T], axis=-1) if self.n > self.nr else f

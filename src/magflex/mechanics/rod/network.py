@@ -119,6 +119,38 @@ class Arm:
         return self.to_body(np.array([[0, -h], [L, -h], [L, h], [0, h], [0, -h]], float))
 
 
+def _mirror_signs(r0, r1):
+    """The signs S with E_r1(q) = E_r0(S q) when rod r1 is rod r0 mirrored across its axis
+    (:meth:`RodNetwork.twins`), else None."""
+    same = (r0.n == r1.n and r0.nr == r1.nr and np.array_equal(r0.free, r1.free)
+            and type(r0) is type(r1) and (r0.mat is r1.mat or r0.mat == r1.mat)
+            and all(getattr(r0, a) == getattr(r1, a) for a in ("h", "w", "t", "L", "ne", "axial_law",
+                                                               "stretch_floor", "ghost_start", "ghost_end"))
+            and getattr(r0, "joint_compliance", 0.0) == getattr(r1, "joint_compliance", 0.0)
+            and all(np.array_equal(getattr(r0, a), getattr(r1, a))
+                    for a in ("EA", "EI_edge", "nodes0", "k_p", "xi_p", "fa_p", "fb_p", "_mr"))
+            and np.array_equal(r0.e_p, -r1.e_p)
+            and (r0._fibre is None) == (r1._fibre is None)
+            and (r0._fibre is None or np.array_equal(r0._fibre, r1._fibre))
+            and (r0._yc is None) == (r1._yc is None)
+            and (r0._yc is None or np.array_equal(r0._yc, -r1._yc)))
+    if not same:
+        return None
+    S = np.where(r0.free % 2 == 0, 1.0, -1.0)
+    if r0.n > r0.nr:
+        S = np.concatenate([S, np.tile([1.0, -1.0], (r0.n - r0.nr) // 2)])
+    Sl = S[r0.nr:]
+    if not np.allclose(r1.K_loc, Sl[:, None] * r0.K_loc * Sl[None, :], rtol=1e-12, atol=0):
+        return None
+    q = np.random.default_rng(0).standard_normal(r0.n) * 1e-3 * r0.h
+    f0, K0 = r0.internal(S * q)
+    f1, K1 = r1.internal(q)
+    if (np.abs(f1 - S * f0).max() > 1e-9 * np.abs(f1).max()
+            or np.abs(K1 - S[:, None] * K0 * S[None, :]).max() > 1e-9 * np.abs(K1).max()):
+        return None
+    return S
+
+
 class RodNetwork(MechanicsModel):
     """Arms clamped to a rigid, held base (module docstring).
 
@@ -267,15 +299,47 @@ class RodNetwork(MechanicsModel):
 
     # -- the MechanicsModel interface -----------------------------------------------------
     def elastic(self, q, tangent=True):
-        """The arms' elastic (f_int, K), without contact."""
+        """The arms' elastic (f_int, K), without contact.  Mirror-image twin arms (see
+        :meth:`twins`) are evaluated together, the second mirrored onto the first: one
+        batched evaluation instead of two (the same numbers to round-off)."""
         f = np.zeros(self.n)
         K = np.zeros((self.n, self.n)) if tangent else None
-        for r, s, qk in zip(self.rods, self._q_slices, self.split(q)):
+        qs = self.split(q)
+        pairs = self.twins()
+        done = set()
+        for k0, k1, S in pairs:
+            fb, Kb = self.rods[k0].internal(np.stack([qs[k0], S * qs[k1]]), tangent=tangent)
+            s0, s1 = self._q_slices[k0], self._q_slices[k1]
+            f[s0], f[s1] = fb[0], S * fb[1]
+            if tangent:
+                K[s0, s0], K[s1, s1] = Kb[0], S[:, None] * Kb[1] * S[None, :]
+            done |= {k0, k1}
+        for k, (r, s, qk) in enumerate(zip(self.rods, self._q_slices, qs)):
+            if k in done:
+                continue
             fk, Kk = r.internal(qk, tangent=tangent)
             f[s] = fk
             if tangent:
                 K[s, s] = Kk
         return f, K
+
+    def twins(self):
+        """[(k0, k1, S)]: arm k1's rod is arm k0's mirrored across its axis (the same strip,
+        law, discretisation, root compliance and calibration, particles at -y), so that
+        E_k1(q) = E_k0(S q) with S the signs (+1 along, -1 across the axis; local offsets
+        (+1, -1)).  Found once: the parameters compared, then the gradient and tangent at a
+        bent state checked against the mirrored ones (to 1e-9)."""
+        if getattr(self, "_twins", None) is None:
+            self._twins, used = [], set()
+            for k1, r1 in enumerate(self.rods):
+                for k0 in range(k1):
+                    if k0 in used or k1 in used:
+                        continue
+                    S = _mirror_signs(self.rods[k0], r1)
+                    if S is not None:
+                        self._twins.append((k0, k1, S))
+                        used |= {k0, k1}
+        return self._twins
 
     def internal(self, q, tangent=True):
         f, K = self.elastic(q, tangent)
