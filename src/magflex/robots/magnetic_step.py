@@ -147,8 +147,11 @@ class MagneticStep:
         reused (a uniform field: no gradient, no magnets), else None."""
         if self.reuse_tol <= 0 or not fld.uniform:
             return None
-        q = self.split(z)[0]
-        Xb = self.net.particle_positions(q)
+        # the body frame's centres from the points' world positions (the kinematics' memo)
+        _, c, th = self.split(z)
+        Xb = np.array(self.net.particles.positions, float)
+        X, _ = self.kinematics(z)
+        Xb[:, :2] = self.Xc + (X[self.n_nodes:self.n_nodes + self.N] - self.Xc - c) @ _rot(th)
         return Xb, self._R3(z).T @ (fld.B0 * fld.scale)
 
     def _reusable(self, key):
