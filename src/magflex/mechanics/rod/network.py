@@ -214,6 +214,7 @@ class RodNetwork(MechanicsModel):
             for r, ck in zip(self.rods, c):
                 r.joint_compliance = float(ck)
         self.joint_compliances = [float(getattr(r, "joint_compliance", 0.0)) for r in self.rods]
+        self._twins = None      # (found again with the roots' compliances: the joints' calibration ran without)
 
     def _check_arms_apart(self):
         """Arms may overlap only where they join the base: two arms' bands must be apart at
