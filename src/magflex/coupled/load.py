@@ -34,7 +34,7 @@ from ..validate import fail, unit_vector
 
 KEEP_RANGE = (0.9, 1.5)   # a kept degree is used while the smallest gap is in this range x its gap
 CHECK_FRACTION = 0.1      # re-check a kept degree at degree + 2 when the gap moved by this much
-MU_EXTRAPOLATION = 1.0    # the warm start extrapolates up to this many of the last field steps
+MU_EXTRAPOLATION = 1.0    # the warm start extra-/interpolates within this many of the last field steps
 DEFAULT_RTOL = 1e-6       # the multipole solver's default tolerance
 
 
@@ -131,15 +131,16 @@ class MagneticLoad:
         return opts
 
     def _mu_guess(self, Hs):
-        """The saturation warm start: the last effective permeabilities, extrapolated
-        linearly in the applied field strength from the last two solves while the field
-        changes in the same sense by at most their step (a field ramp: the fixed point then
-        starts ~ the square of a step's change away)."""
+        """The saturation warm start: the last effective permeabilities, taken linearly in
+        the applied field strength from the last two solves while the field is within
+        ``MU_EXTRAPOLATION`` of their step from the last (along a ramp, or back between them
+        after a rejected step: the fixed point then starts ~ the square of a step's change
+        away)."""
         hist = self._mu_prev
         if Hs is None or hist is None or len(hist) < 2:
             return self._mu
         (h0, m0), (h1, m1) = hist
-        if h1 == h0 or not -1.0 <= (Hs - h1) / (h1 - h0) <= MU_EXTRAPOLATION:
+        if h1 == h0 or abs((Hs - h1) / (h1 - h0)) > MU_EXTRAPOLATION:
             return self._mu
         return np.maximum(m1 + (m1 - m0) * ((Hs - h1) / (h1 - h0)), 1.0)
 

@@ -43,6 +43,24 @@ def section_points(r, k, xi, fa, fb, e, u):
     return X, t, n, dX
 
 
+def section_load_terms(c, F, e, u):
+    """The second-derivative terms of the load P(q)^T F of forces F (N, 2) held fixed on
+    particles carried by their sections (:func:`section_points`; c (N, 2) the chords, e the
+    offsets across the strip, u (N, 2) the local offsets): their frame terms are
+    a t(c) + b n(c) with a = u_t, b = e + u_n, and F . n(c) = (J^T F) . c/|c| = -perp(F) . t.
+    Returns (H (N, 2, 2), G (N, 2, 2)): H the chord Hessian of a F.t + b F.n (the Hessian
+    h(v) = -(v c^T + c v^T)/|c|^3 - (v.c)/|c|^3 I + 3 (v.c) c c^T/|c|^5 of v.c/|c| is linear
+    in v: one call), G[:, 0] = d(F.t)/dc and G[:, 1] = d(F.n)/dc, the mixed (chord, u_t)
+    and (chord, u_n) terms.  Frame-covariant: any rotated frame of c and F."""
+    lc = np.sqrt(np.einsum("pa,pa->p", c, c))
+    a, b = u[:, 0], e + u[:, 1]
+    H = _chord_hessian(a[:, None] * F - b[:, None] * _perp(F), c, lc)
+    t = c / lc[:, None]
+    dt = (np.eye(2) - t[:, :, None] * t[:, None, :]) / lc[:, None, None]
+    G = np.stack([np.einsum("pba,pb->pa", dt, F), np.einsum("pba,pb->pa", _ROT @ dt, F)], axis=1)
+    return H, G
+
+
 class KinematicsMixin:
     """Rod kinematics; see the module docstring."""
 
@@ -118,14 +136,6 @@ class KinematicsMixin:
             self._J_attach = J4
         return J4
 
-    def _chord_frames(self, r):
-        """(t (N, 2), |c| (N,), dt/dc (N, 2, 2)) of the particles' section chords c = r_b - r_a."""
-        c = r[self.fb_p] - r[self.fa_p]
-        lc = np.linalg.norm(c, axis=1)
-        ch = c / lc[:, None]
-        dt = (np.eye(2) - ch[:, :, None] * ch[:, None, :]) / lc[:, None, None]
-        return ch, lc, dt
-
     def _angle_jacobian(self, q):
         """d theta_p / dq of each particle's section chord (the particle turns with it)."""
         r = self.nodes(q)
@@ -142,21 +152,14 @@ class KinematicsMixin:
         return self.particle_jacobian(q).T @ F.ravel() + self._angle_jacobian(q).T @ T[:, 2]
 
     def load_geometric_stiffness(self, q, F):
-        """d(P(q)^T F)/dq at fixed F.  The frame terms of X_p are a t(c) + b n(c) with
-        a = u_t, b = e_p + u_n; F . t(c) = F . c/|c| and F . n(c) = w . c/|c| (w = J^T F),
-        whose c-Hessians are h(v) = -(v c^T + c v^T)/|c|^3 - (v.c)/|c|^3 I
-        + 3 (v.c) c c^T/|c|^5; the mixed (c, u) terms are dt/dc^T F and dn/dc^T F.
-        (The attachment point is linear in the nodes: no second derivative.)"""
+        """d(P(q)^T F)/dq at fixed F: the chord terms of :func:`section_load_terms` scattered
+        to the chords' nodes and the local offsets.  (The attachment point is linear in the
+        nodes: no second derivative.)"""
         r = self.nodes(q)
-        u = self._offsets(q)
         nfull, N = r.size, len(self.k_p)
         nl = self.n - self.nr
-        a, b = u[:, 0], self.e_p + u[:, 1]
-        c = r[self.fb_p] - r[self.fa_p]
-        lc = np.linalg.norm(c, axis=1)
-        Fp = np.asarray(F, float)[:, :2]
-        H = (a[:, None, None] * _chord_hessian(Fp, c, lc)
-             + b[:, None, None] * _chord_hessian(-_perp(Fp), c, lc))       # J^T F = -perp(F)
+        H, Gc = section_load_terms(r[self.fb_p] - r[self.fa_p], np.asarray(F, float)[:, :2],
+                                   self.e_p, self._offsets(q))
         # H_p enters the blocks (a, a), (b, b) with +, (a, b), (b, a) with - of the chord's
         # nodes a, b: scattered with one bincount (pairs may repeat between particles)
         i = np.concatenate([self.fa_p, self.fb_p, self.fa_p, self.fb_p])
@@ -169,10 +172,7 @@ class KinematicsMixin:
         Kf = np.zeros((nfull + nl,) * 2)
         Kf[:nfull, :nfull] = K4.reshape(nfull, nfull)
         if nl:
-            _, _, dt = self._chord_frames(r)
-            # d/dc of (F.t) and (F.n): columns for u_t, u_n
-            g = np.stack([np.einsum("pba,pb->pa", dt, Fp),
-                          np.einsum("pba,pb->pa", _ROT @ dt, Fp)], axis=2)     # (N, 2, 2)
+            g = np.swapaxes(Gc, 1, 2)         # (N, chord coordinate, u_t / u_n)
             G4 = np.zeros((nfull // 2, 2, N, 2))
             P = np.arange(N)
             G4[self.fb_p, :, P] += g          # (node, particle) pairs are unique per term

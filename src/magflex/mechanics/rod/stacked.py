@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kinematics import _ROT, _chord_hessian, section_points
+from .kinematics import section_load_terms, section_points
 from .local import perp
 
 
@@ -72,22 +72,12 @@ class StackedArms:
         Q = np.einsum("p,pa,pan->n", np.asarray(Tz, float), g, self.D)
         if not jacobian:
             return Q, None
-        F = np.asarray(F, float)[:, :2]
-        u = self._offsets(q)
-        a, b = u[:, 0], self.e + u[:, 1]
-        lc = np.sqrt(cc)
-        # (the chord Hessian is linear in its vector: a h(F) + b h(-perp F) in one call)
-        H = _chord_hessian(a[:, None] * F - b[:, None] * perp(F), c, lc)
+        H, G = section_load_terms(c, np.asarray(F, float)[:, :2], self.e, self._offsets(q))
         D2 = self.D.reshape(-1, self.n)                                   # (2N, n)
         K = D2.T @ np.matmul(H, self.D).reshape(-1, self.n)
         P = self._with_off
         if P.size:
-            t = c[P] / lc[P, None]
-            dt = (np.eye(2) - t[:, :, None] * t[:, None, :]) / lc[P, None, None]
-            # d/dc of (F.t) and (F.n), per particle: the (chord, u_t) and (chord, u_n) terms
-            gtn = np.stack([np.einsum("pba,pb->pa", dt, F[P]),
-                            np.einsum("pba,pb->pa", _ROT @ dt, F[P])], axis=1)   # (|P|, 2, 2)
-            v = np.matmul(gtn, self.D[P]).reshape(-1, self.n)        # rows (u_t, u_n) per particle
+            v = np.matmul(G[P], self.D[P]).reshape(-1, self.n)        # rows (u_t, u_n) per particle
             col = self.off[P].ravel()
             K[:, col] += v.T                 # (each offset is one particle's: no repeats)
             K[col, :] += v
